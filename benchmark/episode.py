@@ -1,0 +1,142 @@
+"""Closed-loop simulation of one controller on one scenario day, recorded as a tidy trajectory."""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+import pandas as pd
+
+from benchmark.controller import Action, Controller, Observation
+from benchmark.plant import (
+    CONTROL_INTERVAL_S,
+    INPUT_NAMES,
+    PlantParameters,
+    PlantState,
+    Stepper,
+    check_inputs,
+    evaluate_outputs,
+    steady_state,
+)
+from benchmark.scenarios import Scenario
+
+STEPS_PER_DAY = 96
+# Column order of a trajectory; the export contract of the README relies on these names.
+TRAJECTORY_COLUMNS = (
+    "step",
+    "time_s",
+    "price",
+    *INPUT_NAMES,
+    "xi_liq",
+    "impurity_ppm",
+    "dt_irc_k",
+    "n_tank_mol",
+    "f_tank_mol_s",
+    "product_mol_s",
+    "sump_holdup_mol",
+    "p_comp_w",
+    "p_liq_w",
+    "p_tur_w",
+    "p_net_w",
+    "step_cost",
+    "solve_time_s",
+    "solver_status",
+    "solver_failed",
+)
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    trajectory: pd.DataFrame
+    status: str  # "ok" or "failed"
+    error: str | None
+    wall_time_s: float
+
+
+@cache
+def initial_state(params: PlantParameters, demand_mol_s: float, tank_mol: float) -> tuple[PlantState, np.ndarray]:
+    """Nominal steady state (production = demand at nominal air) with the scenario's tank level."""
+    return steady_state(params, demand_mol_s=demand_mol_s, tank_mol=tank_mol)
+
+
+def step_cost(price_per_mwh: float, p_net_w: float, dt_s: float) -> float:
+    """Electricity cost of one interval [currency]: price [currency/MWh] · energy [MWh]."""
+    return price_per_mwh * p_net_w * dt_s / 3.6e9
+
+
+def _validated_action(action: object) -> Action:
+    if not isinstance(action, Action):
+        raise TypeError(f"controller must return an Action, got {type(action).__name__}")
+    inputs = np.asarray(action.inputs, dtype=float)
+    if inputs.shape != (len(INPUT_NAMES),) or not np.all(np.isfinite(inputs)):
+        raise ValueError(f"controller returned invalid plant inputs {inputs!r} (need 4 finite values)")
+    return action
+
+
+def run_episode(
+    controller: Controller,
+    scenario: Scenario,
+    params: PlantParameters,
+    stepper: Stepper | None = None,
+    steps: int = STEPS_PER_DAY,
+) -> EpisodeResult:
+    """Play ``controller`` on ``scenario``; a controller or plant error fails the episode, keeping its rows."""
+    stepper = stepper or Stepper(params, CONTROL_INTERVAL_S)
+    state, inputs = initial_state(params, scenario.demand_mol_s, scenario.initial_tank_mol)
+    rows: list[dict] = []
+    started = time.perf_counter()
+    try:
+        controller.reset(scenario)
+        for k in range(steps):
+            observation = Observation(
+                step=k,
+                time_s=k * stepper.dt_s,
+                outputs=evaluate_outputs(params, state, inputs, scenario.demand_mol_s),
+                state=state,
+                previous_inputs=inputs,
+                forecast=scenario.forecast(k, STEPS_PER_DAY + 48 - k),
+            )
+            t0 = time.perf_counter()
+            action = _validated_action(controller.act(observation))
+            solve_time = time.perf_counter() - t0
+            inputs = check_inputs(action.inputs, params)
+            result = stepper.step(state, inputs, scenario.demand_mol_s)
+            state = result.state
+            rows.append(_row(k, stepper.dt_s, float(scenario.prices[k]), inputs, result, action, solve_time))
+    except Exception as err:  # noqa: BLE001 - any controller or plant failure fails this cell only
+        detail = "".join(traceback.format_exception_only(type(err), err)).strip()
+        return EpisodeResult(_frame(rows), "failed", f"step {len(rows)}: {detail}", time.perf_counter() - started)
+    return EpisodeResult(_frame(rows), "ok", None, time.perf_counter() - started)
+
+
+def _row(k, dt_s, price, inputs, result, action: Action, solve_time: float) -> dict:
+    out = result.outputs
+    p_net = result.mean_power_w("net")
+    row = {"step": k, "time_s": k * dt_s, "price": price}
+    row.update(zip(INPUT_NAMES, (float(v) for v in inputs), strict=True))
+    row.update(
+        xi_liq=out["xi_liq"],
+        impurity_ppm=out["impurity_ppm"],
+        dt_irc_k=out["dt_irc_k"],
+        n_tank_mol=out["n_tank_mol"],
+        f_tank_mol_s=out["f_tank_mol_s"],
+        product_mol_s=out["product_mol_s"],
+        sump_holdup_mol=out["sump_holdup_mol"],
+        # Powers are interval averages from the integrator's quadratures, so cost is exact energy · price.
+        p_comp_w=result.mean_power_w("comp"),
+        p_liq_w=result.mean_power_w("liq"),
+        p_tur_w=result.mean_power_w("tur"),
+        p_net_w=p_net,
+        step_cost=step_cost(price, p_net, dt_s),
+        solve_time_s=solve_time,
+        solver_status=action.solver_status,
+        solver_failed=bool(action.solver_failed),
+    )
+    return row
+
+
+def _frame(rows: list[dict]) -> pd.DataFrame:
+    return pd.DataFrame(rows, columns=list(TRAJECTORY_COLUMNS))

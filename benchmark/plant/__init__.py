@@ -1,0 +1,44 @@
+"""The one nitrogen ASU plant model shared by every controller."""
+
+from benchmark.plant.model import OUTPUT_NAMES, QUADRATURE_NAMES, PlantFunctions, StateLayout, plant_functions
+from benchmark.plant.parameters import INPUT_NAMES, NOMINAL_INPUTS, InputBounds, PlantParameters
+from benchmark.plant.simulator import (
+    CONTROL_INTERVAL_S,
+    DiscreteLinearModel,
+    LinearModel,
+    PlantError,
+    PlantState,
+    Stepper,
+    StepResult,
+    check_inputs,
+    consistent_algebraics,
+    evaluate_outputs,
+    inputs_from_mapping,
+    linearise,
+    steady_state,
+)
+
+__all__ = [
+    "CONTROL_INTERVAL_S",
+    "INPUT_NAMES",
+    "NOMINAL_INPUTS",
+    "OUTPUT_NAMES",
+    "QUADRATURE_NAMES",
+    "DiscreteLinearModel",
+    "InputBounds",
+    "LinearModel",
+    "PlantError",
+    "PlantFunctions",
+    "PlantParameters",
+    "PlantState",
+    "StateLayout",
+    "StepResult",
+    "Stepper",
+    "check_inputs",
+    "consistent_algebraics",
+    "evaluate_outputs",
+    "inputs_from_mapping",
+    "linearise",
+    "plant_functions",
+    "steady_state",
+]
