@@ -11,35 +11,40 @@ Scenario sets are declarative (`ScenarioSet`) and built from the bundled series 
 | belgium_da | 2022-07-01 .. 2023-06-30 | 2023-07-01 .. 2024-07-29 |
 | ercot_dam, ercot_rtm | 2024-06-01 .. 2024-11-30 | 2024-12-01 .. 2025-03-27 |
 
-For every market there are `<market>:train`, `<market>:test` and test-period subsets `<market>:volatile`
-(10 largest daily spreads max - min), `<market>:negative` (up to 10 days with the most negative quarter hours),
-`<market>:calm` (10 smallest spreads) and `<market>:monthly` (first complete day on or after the 15th of each
-test month). The unprefixed names (`train`, `test`, ...) are aliases for the default market `epex_da`. The set
-`default` holds three epex_da test days: the most volatile, the one with the most negative quarter hours and
-the calmest; it is the default profile because it covers the three price regimes and runs in minutes.
-Rankings break ties by date; scenarios in a set are in date order.
+Every market has `<market>:train`, `<market>:test` and the test-period subsets
+`<market>:volatile` (10 largest daily spreads, max - min), `<market>:negative` (up to 10 days with
+the most negative quarter hours), `<market>:calm` (10 smallest spreads) and `<market>:monthly`
+(first complete day on or after the 15th of each test month). The unprefixed names (`train`,
+`test`, ...) are aliases for the default market `epex_da`. The set `default` holds three epex_da
+test days: the most volatile, the one with the most negative quarter hours and the calmest; it is
+the default profile because it covers the three price regimes and runs in minutes. Rankings break
+ties by date; scenarios in a set are in date order.
 
-Daylight saving: the files hold local clock time, so a DST day may repeat or skip an hour. A day is complete only
-with exactly 24 hourly (or 96 quarter-hourly) distinct values on the regular grid; incomplete days (of the
-bundled files only some Belgian DST days) are dropped. A repeated hour keeps its first value but still marks the
-day incomplete. The lookahead and previous day come from the real series; where the neighbouring day is missing
-the lookahead holds the day's own last 12 h and the previous day falls back to the day itself. The lookahead of a
-split's last day reaches into the next split's first 12 h; it is only seen as a forecast, never scored.
+Daylight saving: the files hold local clock time, so a DST day may repeat or skip an hour. A day is
+complete only with exactly 24 hourly (or 96 quarter-hourly) distinct values on the regular grid;
+incomplete days are dropped (in the bundled files: the Belgian DST days). A repeated hour keeps its
+first value but still marks its day incomplete. Lookahead and previous day come from the real
+series; where that neighbouring day is missing, the lookahead holds the day's own last 12 h and the
+previous day falls back to the day itself. The lookahead of a split's last day reaches into the
+next split's first 12 h; it is only seen as a forecast, never scored.
 
-User files (`load_price_file`) must be strictly regular (no gaps, duplicates or DST jumps); every complete day
-becomes a scenario. `resolve_scenarios` accepts a set name or such a file wherever a set name is expected.
+User files (`load_price_file`) must be strictly regular (no gaps, duplicates or DST jumps); every
+complete day becomes a scenario. `resolve_scenarios` takes a set name or such a file path, so a
+file works wherever a set name does.
 """
 
 from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import math
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from datetime import date, datetime, timedelta
 from functools import cache
+from itertools import pairwise
 from pathlib import Path
 from types import MappingProxyType
 
@@ -58,7 +63,7 @@ MINUTES_PER_DAY = 24 * 60
 FORECAST_KINDS = ("perfect", "noisy", "persistence")
 PRICE_DIR = Path(__file__).parent / "data" / "prices"
 DEFAULT_MARKET = "epex_da"
-# Plant nominal product and seed tank hold-up (benchmark.plant.parameters); kept literal to avoid an import cycle.
+# Plant nominal product and seed tank hold-up (benchmark.plant.parameters), literal to avoid a cycle.
 DEFAULT_DEMAND_MOL_S = 18.24
 DEFAULT_INITIAL_TANK_MOL = 1_728_000.0
 # Random-walk-like day-ahead forecast error: 5/MWh after 1 h, 17/MWh after 12 h, 24/MWh after 24 h.
@@ -111,7 +116,8 @@ def get_market(name: str) -> Market:
 
 
 def _frozen_array(values: object, name: str, length: int) -> FloatArray:
-    arr = np.array(values, dtype=np.float64)  # always a private copy, so freezing cannot leak to the caller
+    # A private copy (freezing must not leak to the caller); + 0.0 turns -0.0 into 0.0 for hashing.
+    arr = np.array(values, dtype=np.float64) + 0.0
     if arr.shape != (length,):
         raise ValueError(f"{name} must have shape ({length},), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -225,7 +231,7 @@ class Scenario:
         return int(np.count_nonzero(self.prices < 0))
 
     def forecast(self, step: int, horizon: int) -> FloatArray:
-        """Prices the controller sees at decision `step` (0..95) for quarter hours step .. step + horizon - 1."""
+        """Prices visible at decision `step` (0..95) for quarter hours step .. step + horizon - 1."""
         available = STEPS_PER_DAY + LOOKAHEAD_STEPS - step
         if not 0 <= step < STEPS_PER_DAY:
             raise ValueError(f"step must be in 0..{STEPS_PER_DAY - 1}, got {step}")
@@ -543,7 +549,7 @@ def set_summary(name: str) -> dict[str, object]:
 
 
 class PriceFileError(ValueError):
-    """Malformed user price file; the message names the file, the 1-based line (header = 1) and the problem."""
+    """Malformed user price file; the message names the file, the line (header = 1) and the problem."""
 
     def __init__(self, path: str | Path, line: int, problem: str) -> None:
         super().__init__(f"{path}, line {line}: {problem}")
@@ -595,7 +601,7 @@ def _read_rows(path: Path) -> list[_Row]:
         raise PriceFileError(path, _decode_error_line(exc), "file is not UTF-8 text") from None
     if not text.strip():
         raise PriceFileError(path, 1, "file is empty")
-    reader = csv.reader(text.splitlines())
+    reader = csv.reader(io.StringIO(text, newline=""))
     header = [name.strip() for name in next(reader)]
     for column in ("timestamp", "price"):
         if column not in header:
@@ -645,7 +651,7 @@ def _fmt_minutes(minutes: float) -> str:
 
 def _resolution(rows: Sequence[_Row], path: Path) -> int:
     """Spacing in minutes (15 or 60): the most common step, each row checked against it."""
-    steps = [(b.timestamp - a.timestamp).total_seconds() / 60 for a, b in zip(rows, rows[1:], strict=False)]
+    steps = [(b.timestamp - a.timestamp).total_seconds() / 60 for a, b in pairwise(rows)]
     counts = Counter(steps)
     step = min(counts, key=lambda s: (-counts[s], s))
     if step not in (15, 60):
@@ -687,8 +693,9 @@ def load_price_file(
 ) -> list[Scenario]:
     """Scenarios from a user CSV with columns `timestamp` (ISO 8601, local time) and `price` (currency/MWh).
 
-    Hourly or quarter-hourly spacing is detected; every complete calendar day becomes a scenario (partial first
-    and last days are dropped). Negative prices are valid. Raises PriceFileError for malformed input.
+    Hourly or quarter-hourly spacing is detected; every complete calendar day becomes a scenario
+    (partial first and last days are dropped). Negative prices are valid. Malformed input raises
+    PriceFileError.
     """
     path = Path(path)
     rows = _read_rows(path)
