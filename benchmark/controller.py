@@ -82,11 +82,22 @@ _REGISTRY: dict[str, str] = {
 }
 
 
-def register_controller(name: str, target: str) -> None:
+# Controllers whose behaviour depends on the seed (trained policies); the others are deterministic and are run
+# once per scenario unless the forecast itself is seeded.
+_SEEDED: set[str] = {"direct_rl", "rl_lmpc"}
+
+
+def register_controller(name: str, target: str, seeded: bool = False) -> None:
     """Register a controller factory given as 'module:attribute'."""
     if ":" not in target:
         raise ValueError(f"controller target must look like 'module:attribute', got {target!r}")
     _REGISTRY[name] = target
+    if seeded:
+        _SEEDED.add(name)
+
+
+def is_seeded(name: str) -> bool:
+    return name in _SEEDED
 
 
 def controller_names() -> list[str]:

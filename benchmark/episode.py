@@ -106,7 +106,7 @@ def run_episode(
             result = stepper.step(state, inputs, scenario.demand_mol_s)
             state = result.state
             rows.append(_row(k, stepper.dt_s, float(scenario.prices[k]), inputs, result, action, solve_time))
-    except Exception as err:  # noqa: BLE001 - any controller or plant failure fails this cell only
+    except Exception as err:
         detail = "".join(traceback.format_exception_only(type(err), err)).strip()
         return EpisodeResult(_frame(rows), "failed", f"step {len(rows)}: {detail}", time.perf_counter() - started)
     return EpisodeResult(_frame(rows), "ok", None, time.perf_counter() - started)

@@ -122,7 +122,7 @@ def add_gaps(table: pd.DataFrame, reference_controller: str = "enmpc") -> pd.Dat
     out["gap_pct"] = np.nan
     out["suspicious"] = False
     ok = out["status"] == "ok"
-    for scenario, rows in out[ok].groupby("scenario"):
+    for _, rows in out[ok].groupby("scenario"):
         ref_rows = rows[rows["controller"] == reference_controller]
         best = ref_rows["cost"].min() if len(ref_rows) else rows["cost"].min()
         idx = rows.index
@@ -162,7 +162,7 @@ def bootstrap_ci(
     if not groups:
         return float("nan"), float("nan")
     pooled = np.concatenate(groups)
-    if len(groups) == 1 and groups[0].size == 1 or np.ptp(pooled) == 0.0:
+    if (len(groups) == 1 and groups[0].size == 1) or np.ptp(pooled) == 0.0:
         value = float(statistic(pooled))
         return value, value
     rng = np.random.default_rng(seed)

@@ -1,0 +1,239 @@
+"""Command line: run, list, show, export, plant, train, report."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Sequence
+
+import pandas as pd
+
+from benchmark.controller import available_controller_names, controller_names, is_seeded
+from benchmark.experiment import Experiment, load_experiment
+from benchmark.store import DEFAULT_STORE, Store
+
+# Commands that live in packages `benchmark` must not import statically (dependencies point one way).
+_TRAIN = "agents.training:train_and_store"
+_REPORT = "reports.build:build_report"
+
+
+def _hook(target: str):
+    module, attr = target.split(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.replace(" ", "").split(",") if v]
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from err
+
+
+def _names(values: Sequence[str] | None) -> list[str]:
+    return [n for v in values or () for n in v.split(",") if n]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m benchmark", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def store_arg(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--store", default=str(DEFAULT_STORE), help=f"result database (default {DEFAULT_STORE})")
+
+    run = sub.add_parser("run", help="play controllers on scenarios and store the scored cells")
+    run.add_argument("--all", action="store_true", help="every registered controller on the profile's sets")
+    run.add_argument("--experiment", default="default", help="TOML file or bundled profile (default, full, smoke)")
+    run.add_argument("--controller", action="append", help="controller name(s), comma-separated or repeated")
+    run.add_argument("--scenarios", action="append", help="scenario set name(s) or price CSV file(s)")
+    run.add_argument("--prices", action="append", help="a price CSV (timestamp,price): every complete day")
+    run.add_argument("--seeds", type=_int_list, help="comma-separated seeds, e.g. 0,1,2")
+    run.add_argument("--jobs", type=int, default=2, help="worker processes for the local pool (1 = in-process)")
+    run.add_argument("--executor", default="local", help="'local' or 'dask://HOST:PORT'")
+    run.add_argument("--run-id", help="run name; running again with the same id resumes and adds cells")
+    run.add_argument("--no-train", action="store_true", help="do not train RL agents that have no policy")
+    store_arg(run)
+
+    lst = sub.add_parser("list", help="list controllers, scenario sets or stored runs")
+    lst.add_argument("what", choices=("controllers", "scenarios", "runs"))
+    store_arg(lst)
+
+    show = sub.add_parser("show", help="KPI table of a run in the terminal")
+    show.add_argument("run", nargs="?", help="run id (default: the latest)")
+    store_arg(show)
+
+    export = sub.add_parser("export", help="write kpis, trajectories and learning curves of a run")
+    export.add_argument("run")
+    group = export.add_mutually_exclusive_group(required=True)
+    group.add_argument("--csv", metavar="DIR")
+    group.add_argument("--parquet", metavar="DIR")
+    store_arg(export)
+
+    plant = sub.add_parser("plant", help="nominal steady state and the input-box corners")
+    plant.add_argument("--json", action="store_true", help="one JSON object {nominal, corners}")
+
+    train = sub.add_parser("train", help="train RL agents and store curves and best policies")
+    train.add_argument("--agent", required=True, choices=("direct_rl", "rl_lmpc"))
+    train.add_argument("--algo", default="DDPG", help="any stable-baselines3 algorithm name")
+    train.add_argument("--steps", type=int, default=10_000)
+    train.add_argument("--seeds", type=int, default=1, help="number of seeds: 0..K-1")
+    train.add_argument("--eval-every", type=int, default=1_000)
+    train.add_argument("--run-id", default="default")
+    store_arg(train)
+
+    report = sub.add_parser("report", help="generate the HTML report of a run")
+    report.add_argument("run", nargs="?", help="run id (default: the latest)")
+    report.add_argument("--out", help="output directory (default reports/out/<run>)")
+    store_arg(report)
+    return parser
+
+
+def _experiment_from_args(args: argparse.Namespace) -> Experiment:
+    experiment = load_experiment(args.experiment)
+    controllers = _names(args.controller)
+    if not args.all and not controllers:
+        raise ValueError("say which controllers: --all, or --controller NAME[,NAME...]")
+    if args.all and not controllers:
+        # Every registered controller, as the profile configures it (or with defaults when it does not).
+        controllers = available_controller_names()
+    unknown = [c for c in controllers if c not in controller_names()]
+    if unknown:
+        raise ValueError(f"unknown controller {unknown[0]!r}; valid names: {', '.join(controller_names())}")
+    scenarios = _names(args.scenarios) + list(args.prices or [])
+    return experiment.with_overrides(controllers, scenarios or None, args.seeds)
+
+
+def _ensure_policies(experiment: Experiment, store: Store, run_id: str) -> None:
+    """Train the run's RL agents that have no stored policy (run --all then works on a fresh clone)."""
+    for spec in experiment.controllers:
+        if not is_seeded(spec.name):
+            continue
+        for seed in experiment.seeds_for(spec):
+            if store.load_policy(run_id, spec.name, seed) is None:
+                t = experiment.training
+                print(f"training {spec.name} seed {seed} ({t.algo}, {t.steps} steps)", file=sys.stderr)
+                _hook(_TRAIN)(agent=spec.name, algo=t.algo, steps=t.steps, seed=seed, store=store, run_id=run_id,
+                              eval_every=t.eval_every)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from benchmark.runner import run_experiment
+
+    experiment = _experiment_from_args(args)
+    store = Store(args.store)
+    run_id = args.run_id or experiment.name
+    if not args.no_train:
+        _ensure_policies(experiment, store, run_id)
+    summary = run_experiment(experiment, store, run_id, jobs=args.jobs, executor_spec=args.executor)
+    print(
+        f"{summary.finished} of {summary.total} cells ok, {summary.failed} failed, {summary.computed} computed now",
+        file=sys.stderr,
+    )
+    if summary.interrupted:
+        print(f"interrupted: run again with --run-id {run_id} to resume", file=sys.stderr)
+    print(f"run: {run_id}")
+    return 130 if summary.interrupted else 0
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    if args.what == "controllers":
+        available = set(available_controller_names())
+        for name in controller_names():
+            print(f"{name:14s} {'' if name in available else '(not installed)'}".rstrip())
+    elif args.what == "scenarios":
+        from benchmark.scenarios import list_sets, set_summary
+
+        rows = [set_summary(name) for name in list_sets()]
+        print(_format_frame(pd.DataFrame(rows)))
+    else:
+        print(_format_frame(Store(args.store).runs()))
+    return 0
+
+
+def _format_frame(frame: pd.DataFrame) -> str:
+    with pd.option_context("display.max_rows", 500, "display.max_columns", 50, "display.width", 200,
+                           "display.float_format", "{:.4g}".format):
+        return frame.to_string(index=False)
+
+
+def _run_or_latest(store: Store, run: str | None) -> str:
+    run_id = run or store.latest_run()
+    if run_id is None:
+        raise ValueError(f"no runs in {store.path}: run `python -m benchmark run --all` first")
+    store.require_run(run_id)
+    return run_id
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from benchmark.metrics import aggregate
+    from benchmark.tables import kpi_table
+
+    store = Store(args.store)
+    run_id = _run_or_latest(store, args.run)
+    table = kpi_table(store, run_id)
+    cols = ["controller", "scenario", "seed", "status", "cost", "savings_pct", "gap_pct", "energy_mwh",
+            "terminal_dev_pct", "viol_impurity_integral", "viol_dt_irc_integral", "viol_tank_integral",
+            "viol_sump_integral", "solve_p50_s", "solver_failures", "suspicious"]
+    print(f"run {run_id}: {len(table)} cells")
+    print(_format_frame(table[cols]))
+    print()
+    print(_format_frame(aggregate(table)))
+    failed = table[table["status"] != "ok"]
+    for _, row in failed.iterrows():
+        print(f"failed: {row['controller']} {row['scenario']} seed {row['seed']}: {row['error']}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from benchmark.tables import export_run
+
+    store = Store(args.store)
+    store.require_run(args.run)
+    fmt, directory = ("csv", args.csv) if args.csv else ("parquet", args.parquet)
+    for path in export_run(store, args.run, directory, fmt):
+        print(path)
+    return 0
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    from benchmark.plant import PlantParameters
+    from benchmark.plant.overview import format_overview, plant_overview
+
+    overview = plant_overview(PlantParameters())
+    print(json.dumps(overview, indent=2) if args.json else format_overview(overview))
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    store = Store(args.store)
+    for seed in range(args.seeds):
+        _hook(_TRAIN)(agent=args.agent, algo=args.algo, steps=args.steps, seed=seed, store=store,
+                      run_id=args.run_id, eval_every=args.eval_every)
+    print(f"run: {args.run_id}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    store = Store(args.store)
+    run_id = _run_or_latest(store, args.run)
+    path = _hook(_REPORT)(store_path=str(store.path), run_id=run_id, out_dir=args.out)
+    print(path)
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "list": cmd_list, "show": cmd_show, "export": cmd_export, "plant": cmd_plant,
+            "train": cmd_train, "report": cmd_report}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, KeyError, RuntimeError, OSError, ImportError) as err:
+        message = err.args[0] if isinstance(err, KeyError) and err.args else err
+        print(f"error: {message}", file=sys.stderr)
+        return 2

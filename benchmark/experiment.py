@@ -1,0 +1,115 @@
+"""Experiment files (TOML): which controllers, with which options, on which scenario sets and seeds."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from benchmark.controller import controller_names, is_seeded
+from benchmark.scenarios import FORECAST_KINDS
+
+EXPERIMENT_DIR = "experiments"
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    name: str
+    options: dict[str, Any] = field(default_factory=dict)
+    seeds: tuple[int, ...] | None = None  # None: the experiment's seeds if seeded, else (0,)
+
+
+@dataclass(frozen=True)
+class TrainingSpec:
+    """How `run` trains RL agents that have no stored policy in the run."""
+
+    steps: int = 10_000
+    algo: str = "DDPG"
+    eval_every: int = 1_000
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    controllers: tuple[ControllerSpec, ...]
+    scenarios: tuple[str, ...] = ("default",)
+    seeds: tuple[int, ...] = (0,)
+    forecast: str = "perfect"
+    training: TrainingSpec = field(default_factory=TrainingSpec)
+
+    def __post_init__(self) -> None:
+        if self.forecast not in FORECAST_KINDS:
+            raise ValueError(f"unknown forecast kind {self.forecast!r}; valid: {', '.join(FORECAST_KINDS)}")
+        valid = controller_names()
+        for spec in self.controllers:
+            if spec.name not in valid:
+                raise ValueError(f"unknown controller {spec.name!r}; valid names: {', '.join(valid)}")
+        if not self.controllers:
+            raise ValueError("an experiment needs at least one controller")
+
+    def seeds_for(self, spec: ControllerSpec) -> tuple[int, ...]:
+        if spec.seeds is not None:
+            return spec.seeds
+        # A seeded forecast makes every controller stochastic, so every controller then runs every seed.
+        return self.seeds if is_seeded(spec.name) or self.forecast == "noisy" else (0,)
+
+    def with_overrides(
+        self,
+        controllers: list[str] | None = None,
+        scenarios: list[str] | None = None,
+        seeds: list[int] | None = None,
+    ) -> Experiment:
+        specs = self.controllers
+        if controllers:
+            by_name = {s.name: s for s in self.controllers}
+            specs = tuple(by_name.get(n, ControllerSpec(n)) for n in controllers)
+        return Experiment(
+            name=self.name,
+            controllers=specs,
+            scenarios=tuple(scenarios) if scenarios else self.scenarios,
+            seeds=tuple(seeds) if seeds else self.seeds,
+            forecast=self.forecast,
+            training=self.training,
+        )
+
+
+def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
+    known = {"name", "scenarios", "seeds", "forecast", "controllers", "training"}
+    unknown = set(data) - known
+    if unknown:
+        raise ValueError(f"{source}: unknown keys {sorted(unknown)}; valid: {sorted(known)}")
+    specs = []
+    for name, options in data.get("controllers", {}).items():
+        options = dict(options)
+        seeds = options.pop("seeds", None)
+        specs.append(ControllerSpec(name, options, tuple(seeds) if seeds is not None else None))
+    training = TrainingSpec(**data.get("training", {}))
+    return Experiment(
+        name=data.get("name", Path(source).stem),
+        controllers=tuple(specs),
+        scenarios=tuple(data.get("scenarios", ("default",))),
+        seeds=tuple(data.get("seeds", (0,))),
+        forecast=data.get("forecast", "perfect"),
+        training=training,
+    )
+
+
+def load_experiment(path_or_name: str | Path) -> Experiment:
+    """Load a TOML experiment file, or a bundled profile by name ('default', 'full', 'smoke')."""
+    path = Path(path_or_name)
+    if path.suffix == ".toml" and path.exists():
+        text, source = path.read_text(), str(path)
+    else:
+        bundled = resources.files("benchmark") / EXPERIMENT_DIR / f"{path_or_name}.toml"
+        if not bundled.is_file():
+            names = sorted(p.name.removesuffix(".toml") for p in (resources.files("benchmark") / EXPERIMENT_DIR)
+                           .iterdir() if p.name.endswith(".toml"))
+            raise ValueError(f"no experiment file {path_or_name!r}; bundled profiles: {', '.join(names)}")
+        text, source = bundled.read_text(), f"{path_or_name}.toml"
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{source}: invalid TOML: {err}") from err
+    return parse_experiment(data, source)

@@ -1,0 +1,346 @@
+"""Expands an experiment into cells, skips the finished ones, runs the rest and stores each as it finishes."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, replace
+from functools import cache
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from benchmark.controller import ControllerConfig, make_controller
+from benchmark.episode import STEPS_PER_DAY, run_episode
+from benchmark.experiment import ControllerSpec, Experiment
+from benchmark.metrics import cell_kpis
+from benchmark.plant import CONTROL_INTERVAL_S, PlantParameters
+from benchmark.scenarios import Scenario, resolve_scenarios
+from benchmark.store import CellRecord, Store, dumps
+
+REFERENCE_CONTROLLER = "steady_state"
+_PACKAGES = ("benchmark", "baselines", "agents")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One (controller, scenario, seed) unit of work; picklable so it can go to any executor."""
+
+    controller: str
+    options: dict[str, Any]
+    scenario: Scenario
+    seed: int
+    params: PlantParameters
+    store_path: str
+    run_id: str | None
+    policy_hash: str | None = None
+    reference_cost: float | None = None
+
+    @property
+    def cell_hash(self) -> str:
+        identity = {
+            "controller": self.controller,
+            "options": self.options,
+            "scenario": self.scenario.content_hash,
+            "seed": self.seed,
+            "params": repr(self.params),
+            "policy": self.policy_hash,
+            "code": code_version(),
+        }
+        return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
+
+
+@cache
+def code_version() -> str:
+    """Hash of the suite's source: any code change makes new cells, so cached results are never stale."""
+    digest = hashlib.sha256()
+    root = Path(__file__).resolve().parent.parent
+    for package in _PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def execute_cell(cell: Cell) -> CellRecord:
+    """Build the controller, play the day, score it. Runs in a worker; never raises for a controller error."""
+    config = ControllerConfig(
+        name=cell.controller, params=cell.params, options=cell.options, seed=cell.seed,
+        store_path=cell.store_path, run_id=cell.run_id,
+    )
+    started = time.perf_counter()
+    try:
+        controller = make_controller(config)
+    except Exception as err:
+        return _record(cell, "failed", f"building controller: {type(err).__name__}: {err}", None, started)
+    result = run_episode(controller, cell.scenario, cell.params)
+    complete = result.status == "ok" and len(result.trajectory) == STEPS_PER_DAY
+    kpis = cell_kpis(result.trajectory, CONTROL_INTERVAL_S, cell.reference_cost) if complete else {}
+    record = _record(cell, result.status, result.error, result.trajectory, started)
+    return replace(record, kpis=kpis)
+
+
+def _record(cell: Cell, status: str, error: str | None, trajectory, started: float) -> CellRecord:
+    import pandas as pd
+
+    from benchmark.episode import TRAJECTORY_COLUMNS
+
+    return CellRecord(
+        cell_hash=cell.cell_hash,
+        controller=cell.controller,
+        scenario=cell.scenario.name,
+        scenario_hash=cell.scenario.content_hash,
+        seed=cell.seed,
+        config={"options": cell.options, "forecast": cell.scenario.forecast_kind, "policy": cell.policy_hash},
+        status=status,
+        error=error,
+        wall_time_s=time.perf_counter() - started,
+        kpis={},
+        trajectory=trajectory if trajectory is not None else pd.DataFrame(columns=list(TRAJECTORY_COLUMNS)),
+    )
+
+
+def scenarios_for(experiment: Experiment, seed: int) -> list[Scenario]:
+    scenarios: list[Scenario] = []
+    for spec in experiment.scenarios:
+        for s in resolve_scenarios(spec):
+            if experiment.forecast != "perfect" or s.forecast_kind != "perfect":
+                s = s.with_forecast(experiment.forecast, seed)
+            scenarios.append(s)
+    unique = {s.content_hash: s for s in scenarios}
+    return list(unique.values())
+
+
+def expand(experiment: Experiment, params: PlantParameters, store: Store, run_id: str) -> list[Cell]:
+    cells = []
+    for spec in experiment.controllers:
+        for seed in experiment.seeds_for(spec):
+            policy_hash = _policy_hash(store, run_id, spec, seed)
+            for scenario in scenarios_for(experiment, seed):
+                cells.append(Cell(spec.name, dict(spec.options), scenario, seed, params, str(store.path), run_id,
+                                  policy_hash))
+    return cells
+
+
+def _policy_hash(store: Store, run_id: str, spec: ControllerSpec, seed: int) -> str | None:
+    stored = store.load_policy(run_id, spec.name, seed)
+    return hashlib.sha256(stored[1]).hexdigest()[:16] if stored else None
+
+
+def reference_cell(scenario: Scenario, params: PlantParameters, store: Store) -> Cell:
+    return Cell(REFERENCE_CONTROLLER, {}, scenario, 0, params, str(store.path), None)
+
+
+# --- executors --------------------------------------------------------------------------------------------
+
+
+class InlineExecutor:
+    """Runs each cell in this process when it is submitted (jobs = 1: simplest to debug, no start-up cost)."""
+
+    def submit(self, fn: Callable, arg: object) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fn(arg))
+        except BaseException as err:
+            future.set_exception(err)
+        return future
+
+    def shutdown(self) -> None:
+        return None
+
+
+@contextmanager
+def make_executor(spec: str, jobs: int) -> Iterator[Any]:
+    """'local' (a process pool of ``jobs`` workers) or 'dask://HOST:PORT' (a distributed.Client)."""
+    if spec.startswith("dask://"):
+        from distributed import Client
+
+        client = Client(f"tcp://{spec.removeprefix('dask://')}")
+        try:
+            yield client
+        finally:
+            client.close()
+    elif spec == "local":
+        if jobs <= 1:
+            yield InlineExecutor()
+            return
+        import multiprocessing
+
+        # spawn: torch and CasADi start threads, which fork would copy in a broken state.
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            yield pool
+        except BaseException:
+            # Interrupted: stop the workers now rather than let them finish cells nobody will store.
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            raise
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+    else:
+        raise ValueError(f"unknown executor {spec!r}; use 'local' or 'dask://HOST:PORT'")
+
+
+def _wait_any(futures: set) -> tuple[set, set]:
+    first = next(iter(futures))
+    if type(first).__module__.startswith("distributed"):
+        from distributed import wait as dask_wait
+
+        done = dask_wait(list(futures), return_when="FIRST_COMPLETED")
+        return set(done.done), set(done.not_done)
+    done, pending = wait(futures, return_when=FIRST_COMPLETED)
+    return done, pending
+
+
+# --- the run ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    run_id: str
+    total: int
+    finished: int
+    computed: int
+    failed: int
+    interrupted: bool = False
+
+
+def manifest(experiment: Experiment, params: PlantParameters, jobs: int, executor: str) -> dict[str, Any]:
+    versions = {}
+    for pkg in ("asu-dr-bench", "numpy", "scipy", "pandas", "casadi", "pyomo", "cvxpy", "piqp", "torch",
+                "stable-baselines3", "gymnasium", "dask", "distributed"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    return {
+        "experiment": asdict(experiment),
+        "plant_parameters": repr(params),
+        "code_version": code_version(),
+        "git": _git_revision(),
+        "versions": versions,
+        "solvers": {"casadi_ipopt": "bundled with casadi (MUMPS)", "pyomo_ipopt": _ipopt_version()},
+        "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
+                    "cpus": os.cpu_count(), "processor": platform.processor()},
+        "executor": executor,
+        "jobs": jobs,
+        "started_at": time.time(),
+    }
+
+
+def _git_revision() -> str | None:
+    root = Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True,
+                               timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if rev.returncode != 0:
+        return None
+    return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def _ipopt_version() -> str | None:
+    exe = Path(sys.prefix) / "bin" / "ipopt"
+    try:
+        out = subprocess.run([str(exe), "-v"], capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip().splitlines()[0] if out.stdout.strip() else None
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """A kill (SIGTERM) stops as cleanly as Ctrl-C: finished cells are already committed."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor: Any, desc: str,
+              progress: bool | None = None) -> None:
+    """Submit cells and write each result the moment it arrives."""
+    if not cells:
+        return
+    futures = {executor.submit(execute_cell, c) for c in cells}
+    bar = tqdm(total=len(cells), desc=desc, unit="cell", disable=progress is False if progress is not None
+               else None, file=sys.stderr)
+    try:
+        pending = futures
+        while pending:
+            done, pending = _wait_any(pending)
+            for fut in done:
+                record: CellRecord = fut.result()
+                store.write_cell(record, run_id)
+                bar.update(1)
+                bar.set_postfix_str(f"{record.controller} {record.scenario} {record.status}")
+    finally:
+        bar.close()
+        for fut in futures:
+            fut.cancel()
+
+
+def reference_costs(scenarios: Sequence[Scenario], params: PlantParameters, store: Store, executor: Any,
+                    progress: bool | None = None) -> dict[str, float]:
+    """Steady-state cost of every scenario, computed once and cached in the store like any cell."""
+    cells = {s.content_hash: reference_cell(s, params, store) for s in scenarios}
+    done = store.ok_cell_hashes(c.cell_hash for c in cells.values())
+    run_cells([c for c in cells.values() if c.cell_hash not in done], store, None, executor, "reference",
+              progress)
+    table = store.cells(hashes=[c.cell_hash for c in cells.values()])
+    by_hash = dict(zip(table["cell_hash"], table["cost"], strict=True)) if "cost" in table else {}
+    missing = [s.name for h, s in ((c.cell_hash, c.scenario) for c in cells.values()) if h not in by_hash]
+    if missing:
+        raise RuntimeError(f"steady-state reference failed on {missing[:5]}: see `show` for the error")
+    return {key: float(by_hash[c.cell_hash]) for key, c in cells.items()}
+
+
+def run_experiment(
+    experiment: Experiment,
+    store: Store,
+    run_id: str,
+    jobs: int = 1,
+    executor_spec: str = "local",
+    params: PlantParameters | None = None,
+    progress: bool | None = None,
+) -> RunSummary:
+    params = params or PlantParameters()
+    store.ensure_run(run_id, manifest(experiment, params, jobs, executor_spec))
+    cells = expand(experiment, params, store, run_id)
+    hashes = {c.cell_hash for c in cells}
+    already = store.ok_cell_hashes(hashes)
+    interrupted = False
+    try:
+        with _sigterm_as_interrupt(), make_executor(executor_spec, jobs) as executor:
+            refs = reference_costs([c.scenario for c in cells], params, store, executor, progress)
+            cells = [replace(c, reference_cost=refs[c.scenario.content_hash]) for c in cells]
+            store.link_cells(run_id, already)
+            todo = [c for c in cells if c.cell_hash not in already]
+            run_cells(todo, store, run_id, executor, run_id, progress)
+    except KeyboardInterrupt:
+        interrupted = True
+    table = store.cells(run_id)
+    table = table[table["cell_hash"].isin(hashes)]
+    finished = int((table["status"] == "ok").sum())
+    failed = int((table["status"] != "ok").sum())
+    return RunSummary(run_id, len(hashes), finished, finished + failed - len(already), failed, interrupted)

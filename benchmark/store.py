@@ -1,0 +1,311 @@
+"""The result store: one SQLite file in WAL mode.
+
+Results are content-addressed: a cell's hash covers the controller and its options, the scenario, the seed, the
+plant parameters and the code, so a finished cell is never computed twice, in any run. A run is a named set of
+cells plus a manifest. Every finished cell is written in its own transaction: an interrupted run loses at most
+the cells in flight.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from collections.abc import Iterable, Mapping
+from contextlib import closing
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from benchmark.episode import TRAJECTORY_COLUMNS
+
+DEFAULT_STORE = Path("results") / "benchmark.db"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    run_id TEXT PRIMARY KEY,
+    created_at REAL NOT NULL,
+    manifest TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS results (
+    cell_hash TEXT PRIMARY KEY,
+    controller TEXT NOT NULL,
+    scenario TEXT NOT NULL,
+    scenario_hash TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    config TEXT NOT NULL,
+    status TEXT NOT NULL,
+    error TEXT,
+    wall_time_s REAL,
+    kpis TEXT NOT NULL,
+    created_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS run_cells (
+    run_id TEXT NOT NULL REFERENCES runs(run_id),
+    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
+    added_at REAL NOT NULL,
+    PRIMARY KEY (run_id, cell_hash)
+);
+CREATE TABLE IF NOT EXISTS trajectories (
+    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
+    {trajectory_columns},
+    PRIMARY KEY (cell_hash, step)
+);
+CREATE TABLE IF NOT EXISTS learning_curves (
+    run_id TEXT NOT NULL,
+    controller TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    timesteps INTEGER NOT NULL,
+    eval_return REAL NOT NULL,
+    extra TEXT NOT NULL,
+    PRIMARY KEY (run_id, controller, seed, timesteps)
+);
+CREATE TABLE IF NOT EXISTS policies (
+    run_id TEXT NOT NULL,
+    controller TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    algo TEXT NOT NULL,
+    policy BLOB NOT NULL,
+    meta TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    PRIMARY KEY (run_id, controller, seed)
+);
+"""
+
+
+def _column_type(name: str) -> str:
+    if name in ("step", "solver_failed"):
+        return f"{name} INTEGER"
+    if name == "solver_status":
+        return f"{name} TEXT"
+    return f"{name} REAL"
+
+
+@dataclass(frozen=True)
+class CellRecord:
+    """A finished cell as the runner hands it to the store."""
+
+    cell_hash: str
+    controller: str
+    scenario: str
+    scenario_hash: str
+    seed: int
+    config: Mapping[str, object]
+    status: str
+    error: str | None
+    wall_time_s: float
+    kpis: Mapping[str, float]
+    trajectory: pd.DataFrame
+
+
+def _json_default(obj: object) -> object:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def dumps(obj: object) -> str:
+    return json.dumps(obj, sort_keys=True, default=_json_default)
+
+
+class Store:
+    """Thin, transactional access to the result database."""
+
+    def __init__(self, path: str | Path = DEFAULT_STORE) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with closing(self._connect()) as con, con:
+            con.execute("PRAGMA journal_mode=WAL")
+            columns = ",\n    ".join(_column_type(c) for c in TRAJECTORY_COLUMNS)
+            con.executescript(_SCHEMA.format(trajectory_columns=columns))
+
+    def _connect(self) -> sqlite3.Connection:
+        con = sqlite3.connect(self.path, timeout=60.0)
+        con.execute("PRAGMA foreign_keys=ON")
+        return con
+
+    # --- runs ---
+    def ensure_run(self, run_id: str, manifest: Mapping[str, object]) -> None:
+        """Create the run, or keep it (running again with the same id adds cells to it)."""
+        with closing(self._connect()) as con, con:
+            con.execute(
+                "INSERT OR IGNORE INTO runs (run_id, created_at, manifest) VALUES (?, ?, ?)",
+                (run_id, time.time(), dumps(manifest)),
+            )
+
+    def runs(self) -> pd.DataFrame:
+        with closing(self._connect()) as con:
+            return pd.read_sql_query(
+                "SELECT r.run_id, r.created_at, COUNT(c.cell_hash) AS cells FROM runs r "
+                "LEFT JOIN run_cells c ON c.run_id = r.run_id GROUP BY r.run_id ORDER BY r.created_at",
+                con,
+            )
+
+    def latest_run(self) -> str | None:
+        with closing(self._connect()) as con:
+            row = con.execute("SELECT run_id FROM runs ORDER BY created_at DESC LIMIT 1").fetchone()
+        return row[0] if row else None
+
+    def manifest(self, run_id: str) -> dict:
+        with closing(self._connect()) as con:
+            row = con.execute("SELECT manifest FROM runs WHERE run_id = ?", (run_id,)).fetchone()
+        if row is None:
+            raise KeyError(self._unknown_run(run_id))
+        return json.loads(row[0])
+
+    def require_run(self, run_id: str) -> None:
+        self.manifest(run_id)
+
+    def _unknown_run(self, run_id: str) -> str:
+        known = ", ".join(self.runs()["run_id"]) or "none"
+        return f"no run {run_id!r} in {self.path}; stored runs: {known}"
+
+    # --- cells ---
+    def ok_cell_hashes(self, hashes: Iterable[str]) -> set[str]:
+        """Which of these cells are already finished successfully (in any run)."""
+        wanted = list(hashes)
+        found: set[str] = set()
+        with closing(self._connect()) as con:
+            for i in range(0, len(wanted), 500):
+                chunk = wanted[i : i + 500]
+                marks = ",".join("?" * len(chunk))
+                rows = con.execute(
+                    f"SELECT cell_hash FROM results WHERE status = 'ok' AND cell_hash IN ({marks})", chunk
+                )
+                found.update(r[0] for r in rows)
+        return found
+
+    def write_cell(self, record: CellRecord, run_id: str | None) -> None:
+        """Write one finished cell (and link it to the run) in a single transaction."""
+        traj = record.trajectory.loc[:, list(TRAJECTORY_COLUMNS)]
+        with closing(self._connect()) as con, con:
+            con.execute("DELETE FROM trajectories WHERE cell_hash = ?", (record.cell_hash,))
+            con.execute(
+                "INSERT OR REPLACE INTO results (cell_hash, controller, scenario, scenario_hash, seed, config, "
+                "status, error, wall_time_s, kpis, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    record.cell_hash, record.controller, record.scenario, record.scenario_hash, record.seed,
+                    dumps(record.config), record.status, record.error, record.wall_time_s,
+                    dumps(record.kpis), time.time(),
+                ),
+            )
+            marks = ",".join("?" * (len(TRAJECTORY_COLUMNS) + 1))
+            con.executemany(
+                f"INSERT INTO trajectories (cell_hash, {', '.join(TRAJECTORY_COLUMNS)}) VALUES ({marks})",
+                ((record.cell_hash, *(_sql_value(v) for v in row)) for row in traj.itertuples(index=False)),
+            )
+            if run_id is not None:
+                self._link(con, run_id, record.cell_hash)
+
+    def link_cells(self, run_id: str, hashes: Iterable[str]) -> None:
+        with closing(self._connect()) as con, con:
+            for h in hashes:
+                self._link(con, run_id, h)
+
+    @staticmethod
+    def _link(con: sqlite3.Connection, run_id: str, cell_hash: str) -> None:
+        con.execute(
+            "INSERT OR IGNORE INTO run_cells (run_id, cell_hash, added_at) VALUES (?, ?, ?)",
+            (run_id, cell_hash, time.time()),
+        )
+
+    def cells(self, run_id: str | None = None, hashes: Iterable[str] | None = None) -> pd.DataFrame:
+        """One row per cell with its KPIs flattened into columns."""
+        query = (
+            "SELECT r.cell_hash, r.controller, r.scenario, r.scenario_hash, r.seed, r.config, r.status, "
+            "r.error, r.wall_time_s, r.kpis, r.created_at FROM results r"
+        )
+        args: list[object] = []
+        if run_id is not None:
+            self.require_run(run_id)
+            query += " JOIN run_cells c ON c.cell_hash = r.cell_hash WHERE c.run_id = ?"
+            args.append(run_id)
+        with closing(self._connect()) as con:
+            frame = pd.read_sql_query(query + " ORDER BY r.controller, r.scenario, r.seed", con, params=args)
+        if hashes is not None:
+            frame = frame[frame["cell_hash"].isin(set(hashes))]
+        kpis = pd.DataFrame([json.loads(k) for k in frame["kpis"]], index=frame.index)
+        return pd.concat([frame.drop(columns=["kpis"]), kpis], axis=1)
+
+    def trajectories(self, run_id: str) -> pd.DataFrame:
+        self.require_run(run_id)
+        with closing(self._connect()) as con:
+            return pd.read_sql_query(
+                "SELECT r.controller, r.scenario, r.seed, t.* FROM trajectories t "
+                "JOIN results r ON r.cell_hash = t.cell_hash "
+                "JOIN run_cells c ON c.cell_hash = t.cell_hash WHERE c.run_id = ? "
+                "ORDER BY r.controller, r.scenario, r.seed, t.step",
+                con,
+                params=[run_id],
+            ).drop(columns=["cell_hash"])
+
+    def trajectory(self, cell_hash: str) -> pd.DataFrame:
+        with closing(self._connect()) as con:
+            return pd.read_sql_query(
+                "SELECT * FROM trajectories WHERE cell_hash = ? ORDER BY step", con, params=[cell_hash]
+            ).drop(columns=["cell_hash"])
+
+    # --- learning ---
+    def write_learning_curve(self, run_id: str, controller: str, seed: int, curve: pd.DataFrame) -> None:
+        """Replace the stored curve of (run, controller, seed); extra columns are kept as JSON."""
+        extra_cols = [c for c in curve.columns if c not in ("timesteps", "eval_return")]
+        with closing(self._connect()) as con, con:
+            con.execute(
+                "DELETE FROM learning_curves WHERE run_id = ? AND controller = ? AND seed = ?",
+                (run_id, controller, seed),
+            )
+            con.executemany(
+                "INSERT INTO learning_curves VALUES (?, ?, ?, ?, ?, ?)",
+                (
+                    (run_id, controller, seed, int(row["timesteps"]), float(row["eval_return"]),
+                     dumps({c: _sql_value(row[c]) for c in extra_cols}))
+                    for _, row in curve.iterrows()
+                ),
+            )
+
+    def learning_curves(self, run_id: str) -> pd.DataFrame:
+        with closing(self._connect()) as con:
+            frame = pd.read_sql_query(
+                "SELECT controller, seed, timesteps, eval_return, extra FROM learning_curves WHERE run_id = ? "
+                "ORDER BY controller, seed, timesteps",
+                con,
+                params=[run_id],
+            )
+        extra = pd.DataFrame([json.loads(e) for e in frame["extra"]], index=frame.index)
+        return pd.concat([frame.drop(columns=["extra"]), extra], axis=1)
+
+    def write_policy(self, run_id: str, controller: str, seed: int, algo: str, policy: bytes,
+                     meta: Mapping[str, object]) -> None:
+        with closing(self._connect()) as con, con:
+            con.execute(
+                "INSERT OR REPLACE INTO policies VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (run_id, controller, seed, algo, policy, dumps(meta), time.time()),
+            )
+
+    def load_policy(self, run_id: str, controller: str, seed: int) -> tuple[str, bytes, dict] | None:
+        """(algo, policy bytes, meta) of a trained policy, or None."""
+        with closing(self._connect()) as con:
+            row = con.execute(
+                "SELECT algo, policy, meta FROM policies WHERE run_id = ? AND controller = ? AND seed = ?",
+                (run_id, controller, seed),
+            ).fetchone()
+        return (row[0], bytes(row[1]), json.loads(row[2])) if row else None
+
+    def policies(self, run_id: str) -> pd.DataFrame:
+        with closing(self._connect()) as con:
+            return pd.read_sql_query(
+                "SELECT controller, seed, algo, meta, created_at FROM policies WHERE run_id = ? "
+                "ORDER BY controller, seed",
+                con,
+                params=[run_id],
+            )
+
+
+def _sql_value(v: object) -> object:
+    if isinstance(v, np.generic):
+        return v.item()
+    return v

@@ -1,0 +1,25 @@
+"""Shared fixtures: the default plant parameters and its nominal steady state (built once per session)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmark.plant import PlantParameters, PlantState, steady_state
+
+
+@pytest.fixture(scope="session")
+def params() -> PlantParameters:
+    return PlantParameters()
+
+
+@pytest.fixture(scope="session")
+def nominal(params: PlantParameters) -> tuple[PlantState, np.ndarray]:
+    """(state, inputs) of the nominal steady state.
+
+    The arrays are shared by every test of the session, so they are read-only: copy them before modifying.
+    """
+    state, inputs = steady_state(params)
+    for arr in (state.x, state.z, inputs):
+        arr.flags.writeable = False
+    return state, inputs
