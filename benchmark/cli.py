@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import pandas as pd
 
-from benchmark.controller import available_controller_names, controller_names, is_seeded
+from benchmark.controller import TRAINED_CONTROLLERS, available_controller_names, controller_names
 from benchmark.experiment import Experiment, load_experiment
 from benchmark.store import DEFAULT_STORE, Store
 
@@ -107,7 +107,7 @@ def _experiment_from_args(args: argparse.Namespace) -> Experiment:
 def _ensure_policies(experiment: Experiment, store: Store, run_id: str) -> None:
     """Train the run's RL agents that have no stored policy (run --all then works on a fresh clone)."""
     for spec in experiment.controllers:
-        if not is_seeded(spec.name):
+        if spec.name not in TRAINED_CONTROLLERS:
             continue
         for seed in experiment.seeds_for(spec):
             if store.load_policy(run_id, spec.name, seed) is None:

@@ -100,6 +100,10 @@ def is_seeded(name: str) -> bool:
     return name in _SEEDED
 
 
+# Controllers that play a policy trained by `python -m benchmark train` and stored in the run.
+TRAINED_CONTROLLERS = ("direct_rl", "rl_lmpc")
+
+
 def controller_names() -> list[str]:
     return sorted(_REGISTRY)
 
@@ -116,12 +120,21 @@ def available_controller_names() -> list[str]:
     return names
 
 
-def controller_factory(name: str) -> ControllerFactory:
+def controller_target(name: str) -> str:
     if name not in _REGISTRY:
         raise ValueError(f"unknown controller {name!r}; valid names: {', '.join(controller_names())}")
-    module_name, attr = _REGISTRY[name].split(":")
+    return _REGISTRY[name]
+
+
+def load_factory(target: str) -> ControllerFactory:
+    module_name, attr = target.split(":")
     return getattr(importlib.import_module(module_name), attr)
 
 
-def make_controller(config: ControllerConfig) -> Controller:
-    return controller_factory(config.name)(config)
+def controller_factory(name: str) -> ControllerFactory:
+    return load_factory(controller_target(name))
+
+
+def make_controller(config: ControllerConfig, target: str | None = None) -> Controller:
+    """Build a controller by registered name, or from an explicit 'module:attribute' target."""
+    return load_factory(target or controller_target(config.name))(config)

@@ -8,7 +8,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from benchmark.controller import controller_names, is_seeded
+from benchmark.controller import controller_names, is_seeded, register_controller
 from benchmark.scenarios import FORECAST_KINDS
 
 EXPERIMENT_DIR = "experiments"
@@ -76,10 +76,14 @@ class Experiment:
 
 
 def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
-    known = {"name", "scenarios", "seeds", "forecast", "controllers", "training"}
+    known = {"name", "scenarios", "seeds", "forecast", "controllers", "training", "register"}
     unknown = set(data) - known
     if unknown:
         raise ValueError(f"{source}: unknown keys {sorted(unknown)}; valid: {sorted(known)}")
+    # [register] name = "module:attribute" adds a user's own controller; it is treated as seeded so that the
+    # experiment's seeds reach it.
+    for name, target in data.get("register", {}).items():
+        register_controller(name, target, seeded=True)
     specs = []
     for name, options in data.get("controllers", {}).items():
         options = dict(options)

@@ -20,7 +20,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from benchmark.controller import ControllerConfig, make_controller
+from benchmark.controller import ControllerConfig, controller_target, make_controller
 from benchmark.episode import STEPS_PER_DAY, run_episode
 from benchmark.experiment import ControllerSpec, Experiment
 from benchmark.metrics import cell_kpis
@@ -45,6 +45,8 @@ class Cell:
     run_id: str | None
     policy_hash: str | None = None
     reference_cost: float | None = None
+    # Resolved in the parent: a worker process knows only the built-in registry, not run-time registrations.
+    target: str = ""
 
     @property
     def cell_hash(self) -> str:
@@ -80,7 +82,7 @@ def execute_cell(cell: Cell) -> CellRecord:
     )
     started = time.perf_counter()
     try:
-        controller = make_controller(config)
+        controller = make_controller(config, cell.target or None)
     except Exception as err:
         return _record(cell, "failed", f"building controller: {type(err).__name__}: {err}", None, started)
     result = run_episode(controller, cell.scenario, cell.params)
@@ -128,7 +130,7 @@ def expand(experiment: Experiment, params: PlantParameters, store: Store, run_id
             policy_hash = _policy_hash(store, run_id, spec, seed)
             for scenario in scenarios_for(experiment, seed):
                 cells.append(Cell(spec.name, dict(spec.options), scenario, seed, params, str(store.path), run_id,
-                                  policy_hash))
+                                  policy_hash, target=controller_target(spec.name)))
     return cells
 
 
@@ -138,7 +140,8 @@ def _policy_hash(store: Store, run_id: str, spec: ControllerSpec, seed: int) -> 
 
 
 def reference_cell(scenario: Scenario, params: PlantParameters, store: Store) -> Cell:
-    return Cell(REFERENCE_CONTROLLER, {}, scenario, 0, params, str(store.path), None)
+    return Cell(REFERENCE_CONTROLLER, {}, scenario, 0, params, str(store.path), None,
+                target=controller_target(REFERENCE_CONTROLLER))
 
 
 # --- executors --------------------------------------------------------------------------------------------
@@ -277,17 +280,34 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+def _in_flight_limit(executor: Any) -> int:
+    """How many cells to hand out at once: enough to keep every worker busy, few enough to stay resumable."""
+    if isinstance(executor, InlineExecutor):
+        return 1  # it runs a cell at submit time: one at a time, so each is written before the next starts
+    workers = getattr(executor, "_max_workers", None)
+    if workers is None and hasattr(executor, "nthreads"):
+        workers = sum(executor.nthreads().values())
+    return 2 * max(1, workers or 1)
+
+
 def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor: Any, desc: str,
               progress: bool | None = None) -> None:
-    """Submit cells and write each result the moment it arrives."""
+    """Hand cells to the executor and write each result the moment it arrives."""
     if not cells:
         return
-    futures = {executor.submit(execute_cell, c) for c in cells}
+    queue = iter(cells)
+    limit = _in_flight_limit(executor)
+    pending: set = set()
     bar = tqdm(total=len(cells), desc=desc, unit="cell", disable=progress is False if progress is not None
                else None, file=sys.stderr)
     try:
-        pending = futures
-        while pending:
+        while True:
+            for cell in queue:
+                pending.add(executor.submit(execute_cell, cell))
+                if len(pending) >= limit:
+                    break
+            if not pending:
+                break
             done, pending = _wait_any(pending)
             for fut in done:
                 record: CellRecord = fut.result()
@@ -296,7 +316,7 @@ def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor:
                 bar.set_postfix_str(f"{record.controller} {record.scenario} {record.status}")
     finally:
         bar.close()
-        for fut in futures:
+        for fut in pending:
             fut.cancel()
 
 
@@ -308,10 +328,12 @@ def reference_costs(scenarios: Sequence[Scenario], params: PlantParameters, stor
     run_cells([c for c in cells.values() if c.cell_hash not in done], store, None, executor, "reference",
               progress)
     table = store.cells(hashes=[c.cell_hash for c in cells.values()])
-    by_hash = dict(zip(table["cell_hash"], table["cost"], strict=True)) if "cost" in table else {}
-    missing = [s.name for h, s in ((c.cell_hash, c.scenario) for c in cells.values()) if h not in by_hash]
-    if missing:
-        raise RuntimeError(f"steady-state reference failed on {missing[:5]}: see `show` for the error")
+    ok = table[table["status"] == "ok"]
+    by_hash = dict(zip(ok["cell_hash"], ok["cost"], strict=True))
+    failed = table[table["status"] != "ok"]
+    if len(failed) or len(by_hash) < len(cells):
+        detail = f"{failed['scenario'].iloc[0]}: {failed['error'].iloc[0]}" if len(failed) else "not computed"
+        raise RuntimeError(f"the steady-state reference failed on {len(cells) - len(by_hash)} scenario(s); {detail}")
     return {key: float(by_hash[c.cell_hash]) for key, c in cells.items()}
 
 

@@ -281,9 +281,11 @@ def test_same_day_twice_is_bit_identical(params, nominal, day):
 
 # ------------------------------------------------------------------------------------------ linearisation
 
-# Finite-difference half-steps: 1 % of a typical input move, well above the integrator noise of the tight
-# stepper and small enough for the curvature (errors measured ≈1e-7 against a 1e-4 limit).
-FD_INPUT_STEP = np.array([0.01, 1e-4, 3e-5, 2e-3])
+# Central-difference half-steps per input, chosen from a sweep over 1e-4..1e-1 of the input range: smaller
+# steps let the tight stepper's noise grow (error ∝ 1/h), larger steps of xi_top show curvature (3e-4 gives
+# 3e-5 scaled error at 900 s). The drain enters the sump balances linearly, so its step can be large, which
+# keeps the small 60-s drain response above the noise. Errors measured 1e-8..2e-6 against the 1e-4 limit.
+FD_INPUT_STEP = np.array([0.01, 1e-4, 3e-5, 2e-2])
 
 
 def _state_directions(lay: StateLayout) -> dict[str, np.ndarray]:
@@ -342,9 +344,11 @@ def test_discrete_state_response_matches_stepper(params, nominal, linear_model, 
 
 
 def test_discretised_offset_vanishes_at_steady_state(nominal, linear_model):
-    # Production equals demand at the nominal point, so even the tank does not move.
+    # Production equals demand at the nominal point, so even the tank does not move; what is left is the
+    # steady-state solve's residual (Newton abstol 1e-9 on the derivatives).
     model = linear_model.discretise(900.0)
-    assert np.max(np.abs(model.offset) / (np.abs(nominal[0].x) + 1.0)) < 1e-9
+    assert np.max(np.abs(model.offset) / (np.abs(nominal[0].x) + 1.0)) < 1e-7
+    assert model.offset[-1] == pytest.approx(0.0, abs=1e-6)
 
 
 def test_instantaneous_output_response_matches_finite_differences(params, nominal, linear_model):
@@ -369,7 +373,12 @@ def test_output_state_response_matches_finite_differences(params, nominal, linea
     for name, e in _state_directions(layout(params)).items():
         fd = (output_vector(params, PlantState(state.x + e, state.z), u0)
               - output_vector(params, PlantState(state.x - e, state.z), u0)) / 2.0
-        assert relative_error(fd, linear_model.c @ e) <= 1e-4, name
+        predicted = linear_model.c @ e
+        if np.linalg.norm(predicted) == 0.0:
+            # Inner trays act on the outputs only through the dynamics, not instantaneously.
+            assert np.max(np.abs(fd)) <= 1e-6, name
+        else:
+            assert relative_error(fd, predicted) <= 1e-4, name
 
 
 # ------------------------------------------------------------------------------------- input validation

@@ -1,0 +1,117 @@
+"""A trained RL policy as a suite `Controller`: the registered factories `direct_rl` and `rl_lmpc`.
+
+The controller builds the policy's observation from the controller `Observation` with `agents.envs.observe` (the
+function the environment uses), asks the policy for its deterministic action and maps it with the environment's
+own `ActionMap` (for RL-LMPC: a product setpoint tracked by the controller's own LMPC). ``Action.stats`` reports
+``inference_time_s``, the policy forward pass alone.
+
+Where the policy comes from, in this order:
+- ``options["policy_path"]``: an SB3 zip saved by `model.save` (``options["algo"]`` names its algorithm,
+  default DDPG), for use without a result store;
+- the result store ``config.store_path``, run ``config.run_id``: the best checkpoint that training stored for
+  this agent and ``config.seed`` (with its algorithm and, for RL-LMPC, the LMPC options it was trained with).
+Option ``lmpc`` (a table of `LmpcOptions` fields) overrides the stored LMPC options of an RL-LMPC policy.
+
+Torch runs on one thread here: a small MLP gains nothing from more, and on a busy 2-core machine two threads made
+each decision 10-40 times slower (≈0.12 ms vs 1.2-4.7 ms per `predict`). The setting is per process.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from agents.envs import ActionMap, make_action_map, observe
+from agents.training import load_model
+from benchmark.controller import Action, ControllerConfig, Observation
+from benchmark.scenarios import Scenario
+
+POLICY_OPTIONS = ("policy_path", "algo", "lmpc")
+DEFAULT_ALGO = "DDPG"
+
+
+class PolicyController:
+    """Plays a trained SB3 policy through an `ActionMap`."""
+
+    def __init__(self, name: str, model: BaseAlgorithm, action_map: ActionMap) -> None:
+        self.name = name
+        self.model = model
+        self.action_map = action_map
+        n = int(np.prod(model.action_space.shape))
+        if n != action_map.n_actions:
+            raise ValueError(
+                f"the loaded policy has {n} action(s) but {name} needs {action_map.n_actions}: "
+                "was it trained for the other agent?"
+            )
+
+    def reset(self, scenario: Scenario) -> None:
+        self.action_map.reset(scenario)
+
+    def act(self, observation: Observation) -> Action:
+        x = observe(observation)
+        started = time.perf_counter()
+        action, _ = self.model.policy.predict(x, deterministic=True)
+        inference = time.perf_counter() - started
+        mapped = self.action_map(action, observation)
+        stats = {"inference_time_s": inference}
+        stats.update({k: float(v) for k, v in mapped.info.items() if isinstance(v, int | float)})
+        return Action(
+            inputs=mapped.inputs, solver_status=mapped.solver_status, solver_failed=mapped.solver_failed, stats=stats
+        )
+
+
+def _check_options(options: Mapping[str, Any], agent: str) -> None:
+    unknown = sorted(set(options) - set(POLICY_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown {agent} option(s) {unknown}; valid options: {', '.join(POLICY_OPTIONS)}")
+
+
+def load_trained(config: ControllerConfig, agent: str) -> tuple[bytes, str, dict[str, Any]]:
+    """(policy bytes, algorithm name, metadata) for ``agent`` and ``config.seed``; see the module docstring."""
+    path = config.options.get("policy_path")
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{agent} policy_path {str(path)!r} does not exist (expected an SB3 .zip)")
+        return path.read_bytes(), str(config.options.get("algo", DEFAULT_ALGO)), {}
+    if config.store_path is None or config.run_id is None:
+        raise ValueError(
+            f"{agent} needs a trained policy: give options.policy_path, or a result store and run id "
+            f"(run `python -m benchmark train --agent {agent} ...` first)"
+        )
+    from benchmark.store import Store
+
+    stored = Store(config.store_path).load_policy(config.run_id, agent, config.seed)
+    if stored is None:
+        raise LookupError(
+            f"no trained {agent} policy for seed {config.seed} in run {config.run_id!r} of {config.store_path}: "
+            f"run `python -m benchmark train --agent {agent} --run-id {config.run_id} --store {config.store_path}` "
+            "first"
+        )
+    algo, policy, meta = stored
+    return policy, str(config.options.get("algo", algo)), dict(meta)
+
+
+def _make(config: ControllerConfig, agent: str) -> PolicyController:
+    _check_options(config.options, agent)
+    policy, algo, meta = load_trained(config, agent)
+    lmpc = config.options.get("lmpc", meta.get("config", {}).get("lmpc_options"))
+    torch.set_num_threads(1)
+    model = load_model(policy, algo)
+    return PolicyController(agent, model, make_action_map(agent, config.params, lmpc))
+
+
+def direct_rl_controller(config: ControllerConfig) -> PolicyController:
+    """Registered factory "direct_rl": a trained direct-RL policy."""
+    return _make(config, "direct_rl")
+
+
+def rl_lmpc_controller(config: ControllerConfig) -> PolicyController:
+    """Registered factory "rl_lmpc": a trained RL-LMPC policy over its own LMPC."""
+    return _make(config, "rl_lmpc")

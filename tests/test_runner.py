@@ -1,0 +1,207 @@
+"""The closed loop, the scorer, the store and the runner: fairness and bookkeeping."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
+from benchmark.controller import ControllerConfig, register_controller
+from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode
+from benchmark.experiment import ControllerSpec, Experiment, parse_experiment
+from benchmark.metrics import KPI_COLUMNS
+from benchmark.plant import PlantParameters, Stepper
+from benchmark.runner import Cell, execute_cell, run_experiment
+from benchmark.scenarios import get_set
+from benchmark.store import Store
+from benchmark.tables import export_run, kpi_table
+
+ROOT = Path(__file__).resolve().parent.parent
+TIMING_KPIS = {"solve_p50_s", "solve_p95_s", "solve_max_s"}  # wall-clock: never bit-identical
+
+register_controller("overproducer", "fixture_controllers:OverProducer", seeded=True)
+register_controller("raiser", "fixture_controllers:Raiser")
+register_controller("nan", "fixture_controllers:NanController")
+
+
+@pytest.fixture(scope="module")
+def params() -> PlantParameters:
+    return PlantParameters()
+
+
+@pytest.fixture(scope="module")
+def days():
+    return get_set("default")
+
+
+def _cell(name, scenario, params, tmp_path, **options):
+    from benchmark.controller import controller_target
+
+    return Cell(name, options, scenario, 0, params, str(tmp_path / "s.db"), None, target=controller_target(name))
+
+
+def test_steady_state_saves_exactly_nothing_and_violates_nothing(params, days, tmp_path):
+    store = Store(tmp_path / "s.db")
+    experiment = Experiment("t", (ControllerSpec("steady_state"),), scenarios=("default",))
+    summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    assert summary.finished == len(days) == 3
+    table = kpi_table(store, "t")
+    assert (table["savings_pct"] == 0.0).all()
+    for c in PATH_CONSTRAINTS:
+        assert (table[f"viol_{c.name}_integral"] == 0.0).all()
+        assert (table[f"viol_{c.name}_time_s"] == 0.0).all()
+    assert np.allclose(table["terminal_dev_mol"], 0.0, atol=1e-3)
+
+
+def test_overproduction_fills_the_tank_by_the_integrated_surplus(params, days, tmp_path):
+    from fixture_controllers import OVERPRODUCING_INPUTS, OverProducer
+
+    scenario = days[0]
+    result = run_episode(OverProducer(ControllerConfig("overproducer", params)), scenario, params)
+    assert result.status == "ok"
+    traj = result.trajectory
+    surplus = (traj["product_mol_s"] - scenario.demand_mol_s).to_numpy()
+    assert (surplus > 1.0).all()
+    expected = scenario.initial_tank_mol + np.cumsum(surplus * 900.0)
+    assert np.allclose(traj["n_tank_mol"], expected, rtol=1e-9, atol=1e-3)
+
+    # Cost computed independently: replay the same inputs on a fresh stepper, energy from its quadrature.
+    stepper = Stepper(params)
+    state, _ = initial_state(params, scenario.demand_mol_s, scenario.initial_tank_mol)
+    independent = 0.0
+    for k in range(STEPS_PER_DAY):
+        step = stepper.step(state, OVERPRODUCING_INPUTS, scenario.demand_mol_s)
+        independent += scenario.prices[k] * step.integrals["e_net_j"] / 3.6e9
+        state = step.state
+    assert traj["step_cost"].sum() == pytest.approx(independent, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["raiser", "nan"])
+def test_a_failing_controller_fails_only_its_cell(name, params, days, tmp_path):
+    record = execute_cell(_cell(name, days[0], params, tmp_path))
+    assert record.status == "failed"
+    assert "step" in record.error
+    assert ("blew up" in record.error) if name == "raiser" else ("invalid plant inputs" in record.error)
+    if name == "raiser":
+        assert len(record.trajectory) == 3  # the rows before the failure are kept
+
+
+def test_unknown_controller_lists_valid_names():
+    with pytest.raises(ValueError, match="valid names: .*steady_state"):
+        Experiment("t", (ControllerSpec("no_such_thing"),))
+
+
+def test_same_cell_twice_gives_identical_kpis(params, days, tmp_path):
+    cell = _cell("overproducer", days[1], params, tmp_path)
+    a, b = execute_cell(cell), execute_cell(cell)
+    assert a.cell_hash == b.cell_hash
+    np.testing.assert_equal(
+        {k: v for k, v in a.kpis.items() if k not in TIMING_KPIS},
+        {k: v for k, v in b.kpis.items() if k not in TIMING_KPIS},
+    )
+    pd.testing.assert_frame_equal(a.trajectory.drop(columns=["solve_time_s"]),
+                                  b.trajectory.drop(columns=["solve_time_s"]))
+
+
+def test_rerun_with_same_id_skips_finished_cells(params, tmp_path):
+    store = Store(tmp_path / "s.db")
+    experiment = Experiment("t", (ControllerSpec("overproducer"),), scenarios=("default",), seeds=(0,))
+    first = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    assert first.computed == 3
+    again = run_experiment(experiment.with_overrides(seeds=[0, 1]), store, "t", jobs=1, progress=False)
+    assert (again.total, again.finished, again.computed) == (6, 6, 3)
+
+
+def test_export_has_the_contract_columns(params, tmp_path):
+    store = Store(tmp_path / "s.db")
+    experiment = Experiment("t", (ControllerSpec("overproducer"),), scenarios=("default",))
+    run_experiment(experiment, store, "t", jobs=1, progress=False)
+    kpis_path, traj_path, curves_path = export_run(store, "t", tmp_path / "out")
+    kpis = pd.read_csv(kpis_path)
+    assert list(kpis.columns[:4]) == ["controller", "scenario", "seed", "status"]
+    assert list(kpis.columns[4 : 4 + len(KPI_COLUMNS)]) == list(KPI_COLUMNS)
+    assert len(kpis) == 3
+    assert kpis["savings_pct"].lt(0).all()  # over-producing and liquefying costs money
+    traj = pd.read_csv(traj_path)
+    expected = ["controller", "scenario", "seed", "step", "time_s", "price", "n_mac_mol_s", "xi_tur", "xi_top",
+                "f_drain_mol_s", "xi_liq", "impurity_ppm", "dt_irc_k", "n_tank_mol", "f_tank_mol_s",
+                "product_mol_s", "p_comp_w", "p_liq_w", "p_tur_w", "p_net_w", "step_cost", "solve_time_s",
+                "solver_status"]
+    assert set(expected) <= set(traj.columns)
+    assert len(traj) == 3 * STEPS_PER_DAY
+    assert np.allclose(traj["step_cost"], traj["price"] * traj["p_net_w"] * 900 / 3.6e9)
+    assert list(pd.read_csv(curves_path).columns[:4]) == ["controller", "seed", "timesteps", "eval_return"]
+
+
+def _cells_in(db: Path) -> list[tuple[str, float]]:
+    try:
+        with sqlite3.connect(db, timeout=5) as con:
+            return con.execute(
+                "SELECT r.cell_hash, r.created_at FROM results r JOIN run_cells c ON c.cell_hash = r.cell_hash "
+                "WHERE c.run_id = 'killed' ORDER BY r.created_at"
+            ).fetchall()
+    except sqlite3.OperationalError:
+        return []
+
+
+def test_killed_run_resumes_without_recomputing(tmp_path):
+    db = tmp_path / "s.db"
+    exp = tmp_path / "exp.toml"
+    exp.write_text(
+        'name = "killed"\nscenarios = ["monthly"]\nseeds = [0]\n'
+        '[register]\nslow = "fixture_controllers:OverProducer"\n'
+        "[controllers.slow]\ndelay_s = 0.01\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
+    cmd = [sys.executable, "-m", "benchmark", "run", "--experiment", str(exp), "--controller", "slow",
+           "--store", str(db), "--jobs", "1", "--run-id", "killed"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while len(_cells_in(db)) < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = _cells_in(db)
+    assert 3 <= len(before) < 12, "the run should have been killed part-way"
+    out = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "run: killed"
+    after = dict(_cells_in(db))
+    assert len(after) == 12
+    assert all(after[h] == t for h, t in before), "finished cells must not be recomputed"
+
+
+def test_dask_executor_gives_the_same_kpis_as_the_process_pool(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    specs = (ControllerSpec("steady_state"), ControllerSpec("overproducer"))
+    experiment = Experiment("t", specs, scenarios=("default",))
+    pool_store, dask_store = Store(tmp_path / "pool.db"), Store(tmp_path / "dask.db")
+    run_experiment(experiment, pool_store, "t", jobs=2, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        address = cluster.scheduler_address.removeprefix("tcp://")
+        run_experiment(experiment, dask_store, "t", executor_spec=f"dask://{address}", progress=False)
+    a = kpi_table(pool_store, "t").drop(columns=[*TIMING_KPIS, "wall_time_s"])
+    b = kpi_table(dask_store, "t").drop(columns=[*TIMING_KPIS, "wall_time_s"])
+    assert len(a) == 6
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_experiment_file_errors_are_clear():
+    with pytest.raises(ValueError, match="unknown keys"):
+        parse_experiment({"controlers": {}}, "x.toml")
+    with pytest.raises(ValueError, match="unknown forecast kind"):
+        parse_experiment({"forecast": "psychic", "controllers": {"steady_state": {}}}, "x.toml")
+
+
+def test_terminal_target_is_the_seed_value():
+    assert TERMINAL_TANK_MOL == 1_728_000.0
