@@ -39,7 +39,6 @@ from benchmark.plant import (
     LinearModel,
     PlantParameters,
     PlantState,
-    consistent_algebraics,
     evaluate_outputs,
     linearise,
     plant_functions,
@@ -51,14 +50,31 @@ from benchmark.scenarios import Scenario
 CONTROLLED_OUTPUTS = ("product_mol_s", "impurity_ppm", "dt_irc_k", "sump_holdup_mol")
 SOFT_OUTPUTS = CONTROLLED_OUTPUTS[1:]
 _OUTPUT_ROWS = tuple(OUTPUT_NAMES.index(n) for n in CONTROLLED_OUTPUTS)
-# Scales that make the outputs O(1) in the QP: a product error of 1 mol/s, 1000 ppm impurity (≈ nominal to bound),
-# 1 K dT_IRC and 5000 mol sump holdup (nominal to bound) count alike before weighting.
-OUTPUT_SCALES = np.array([1.0, 1000.0, 1.0, 5000.0])
+# The QP models log(impurity): impurity is close to exponential in the reflux fraction, and the log-linear model
+# halves the worst one-step prediction error of a large setpoint step (measured: 420 vs 822 ppm over steps
+# spanning the product range). Impurities are floored at 1 ppm before the log.
+IMPURITY_FLOOR_PPM = 1.0
+# Scales that make the model outputs O(1) in the QP: a product error of 1 mol/s, a factor e in impurity (618 ppm
+# nominal -> 1680 ppm), 1 K dT_IRC and 5000 mol sump holdup (nominal to bound) count alike before weighting.
+OUTPUT_SCALES = np.array([1.0, 1.0, 1.0, 5000.0])
 # Impurity back-off of the product range's upper end: its steady state keeps 10 % below the 1500 ppm bound, room
 # for the transients of a setpoint step and for linearisation error.
 RANGE_IMPURITY_FRACTION = 0.9
 BACKENDS = ("piqp", "cvxpy")
 LINEARISATIONS = ("successive", "fixed")
+
+
+def to_model_outputs(y: np.ndarray) -> np.ndarray:
+    """Physical controlled outputs (..., CONTROLLED_OUTPUTS) -> the QP's outputs (impurity as log ppm)."""
+    m = np.array(y, dtype=float, copy=True)
+    m[..., 1] = np.log(np.maximum(m[..., 1], IMPURITY_FLOOR_PPM))
+    return m
+
+
+def from_model_outputs(m: np.ndarray) -> np.ndarray:
+    y = np.array(m, dtype=float, copy=True)
+    y[..., 1] = np.exp(y[..., 1])
+    return y
 
 
 def output_limits() -> dict[str, tuple[float, float]]:
@@ -103,11 +119,10 @@ class LmpcOptions:
     dt_s: float = 900.0
     linearisation: str = "successive"
     reduced_order: int = 0
-    sqp_iterations: int = 1
     w_product: float = 100.0
     w_impurity: float = 1.0
     w_dt: float = 0.1
-    w_sump: float = 1.0
+    w_sump: float = 10.0
     w_move: tuple[float, float, float, float] = (20.0, 20.0, 20.0, 1.0)
     w_input: float = 0.01
     slack_linear: float = 1.0e4
@@ -327,13 +342,14 @@ class Lmpc:
         self.layout = plant_functions(params).layout
         self.nominal_state, self.nominal_inputs = steady_state(params, demand_mol_s=self.demand_mol_s)
         y_nom = evaluate_outputs(params, self.nominal_state, self.nominal_inputs, self.demand_mol_s)
-        self.targets = np.array([y_nom[n] for n in CONTROLLED_OUTPUTS])  # product entry replaced by the setpoint
+        # Model-space targets; the product entry is replaced by the setpoint.
+        self.targets = to_model_outputs(np.array([y_nom[n] for n in CONTROLLED_OUTPUTS]))
         lower, upper = params.bounds.as_arrays()
         self.input_lower, self.input_upper = lower, upper
         self.input_range = upper - lower
         limits = output_limits()
-        self.soft_lower = np.array([limits[n][0] for n in SOFT_OUTPUTS])
-        self.soft_upper = np.array([limits[n][1] for n in SOFT_OUTPUTS])
+        self.soft_lower = to_model_outputs(np.array([0.0, *(limits[n][0] for n in SOFT_OUTPUTS)]))[1:]
+        self.soft_upper = to_model_outputs(np.array([0.0, *(limits[n][1] for n in SOFT_OUTPUTS)]))[1:]
         self._structure()
         self._nominal_model = self._discrete_model(self.nominal_state, self.nominal_inputs)
         self._basis = self._reduction_basis() if self.options.reduced_order else None
@@ -346,8 +362,10 @@ class Lmpc:
         lin = linearise(self.params, state, inputs, self.demand_mol_s)
         lin = _reduced_linear_model(lin, self.layout.tank)
         rows = list(_OUTPUT_ROWS)
-        lin = LinearModel(a=lin.a, b=lin.b, c=lin.c[rows], d=lin.d[rows], f0=lin.f0, y0=lin.y0[rows],
-                          x0=lin.x0, u0=lin.u0)
+        c, d, y0 = lin.c[rows], lin.d[rows], lin.y0[rows]
+        imp = max(y0[1], IMPURITY_FLOOR_PPM)  # d log(imp) = d imp / imp
+        c[1], d[1], y0[1] = c[1] / imp, d[1] / imp, np.log(imp)
+        lin = LinearModel(a=lin.a, b=lin.b, c=c, d=d, f0=lin.f0, y0=y0, x0=lin.x0, u0=lin.u0)
         return lin.discretise(self.options.dt_s)
 
     def _reduction_basis(self) -> tuple[np.ndarray, np.ndarray]:
@@ -393,19 +411,14 @@ class Lmpc:
         n = self.options.horizon
         return sp[:n] if sp.size >= n else np.concatenate([sp, np.full(n - sp.size, sp[-1])])
 
-    def qp_data(self, state: PlantState, previous_inputs: np.ndarray, product_setpoint: float | np.ndarray,
-                linearisation_inputs: np.ndarray | None = None) -> QpData:
-        """Condensed QP for the current state, previous input and product setpoint (scalar or over the horizon).
-
-        With successive linearisation the model is linearised at the state and ``linearisation_inputs`` (default the
-        previous input; a later SQP iteration passes the last solution, with algebraics made consistent with it).
-        """
+    def qp_data(self, state: PlantState, previous_inputs: np.ndarray, product_setpoint: float | np.ndarray
+                ) -> QpData:
+        """Condensed QP for the current state, previous input and product setpoint (scalar or over the horizon)."""
         o = self.options
         u_prev = np.asarray(previous_inputs, dtype=float)
         x_full = self._state_without_tank(state)
         if o.linearisation == "successive":
-            u_at = u_prev if linearisation_inputs is None else np.asarray(linearisation_inputs, dtype=float)
-            a, b, c, d, offset, x0, y0, u_lin, w = self._project(self._discrete_model(state, u_at))
+            a, b, c, d, offset, x0, y0, u_lin, w = self._project(self._discrete_model(state, u_prev))
             dx0 = np.zeros(a.shape[0])
             bias = np.zeros(4)
         else:
@@ -415,7 +428,7 @@ class Lmpc:
             # Output bias: measured outputs minus the model's, held over the horizon (offset-free tracking).
             y_meas = evaluate_outputs(self.params, state, u_prev, self.demand_mol_s)
             y_model = y0 + c @ dx0 + d @ (u_prev - u_lin)
-            bias = np.array([y_meas[nm] for nm in CONTROLLED_OUTPUTS]) - y_model
+            bias = to_model_outputs(np.array([y_meas[nm] for nm in CONTROLLED_OUTPUTS])) - y_model
         gamma_full, free_full = prediction_matrices(a, b, c, d, offset, dx0, o.horizon)
         gamma_u = gamma_full @ self._blocking  # physical inputs of the nc blocks -> outputs
         scale = np.tile(self.input_range, o.control_horizon)
@@ -538,23 +551,16 @@ class Lmpc:
         """One LMPC decision; a failed or inaccurate QP returns the previous input with failed=True."""
         started = time.perf_counter()
         u_prev = np.clip(np.asarray(previous_inputs, dtype=float), self.input_lower, self.input_upper)
-        qp_time, iterations = 0.0, 0
-        u_lin, lin_state = None, state
-        for _ in range(self.options.sqp_iterations if self.options.linearisation == "successive" else 1):
-            data = self.qp_data(lin_state, u_prev, product_setpoint, u_lin)
-            t_qp = time.perf_counter()
-            result = self.solve_qp(data)
-            qp_time += time.perf_counter() - t_qp
-            iterations += result.iterations
-            if not result.ok:
-                break
-            u_lin = self.inputs_from_v(result.v)
-            lin_state = consistent_algebraics(self.params, state, u_lin, self.demand_mol_s)
+        data = self.qp_data(state, u_prev, product_setpoint)
+        t_qp = time.perf_counter()
+        result = self.solve_qp(data)
+        qp_time = time.perf_counter() - t_qp
+        iterations = result.iterations
         if not result.ok:
             return LmpcSolution(inputs=u_prev.copy(), status=result.status, failed=True,
                                 solve_time_s=time.perf_counter() - started, qp_time_s=qp_time,
                                 iterations=iterations)
-        predicted = (data.free + data.gamma @ result.v).reshape(self.options.horizon, 4)
+        predicted = from_model_outputs((data.free + data.gamma @ result.v).reshape(self.options.horizon, 4))
         return LmpcSolution(inputs=self.inputs_from_v(result.v), status="ok", failed=False,
                             solve_time_s=time.perf_counter() - started, qp_time_s=qp_time,
                             iterations=iterations, predicted_outputs=predicted)

@@ -96,7 +96,7 @@ def test_a_failing_controller_fails_only_its_cell(name, params, days, tmp_path):
 
 
 def test_unknown_controller_lists_valid_names():
-    with pytest.raises(ValueError, match="valid names: .*steady_state"):
+    with pytest.raises(ValueError, match=r"valid names: .*steady_state"):
         Experiment("t", (ControllerSpec("no_such_thing"),))
 
 
