@@ -426,16 +426,25 @@ def _broken_states(params: PlantParameters, state: PlantState) -> dict[str, Plan
             "NaN kettle holdup": PlantState(nan_state, state.z.copy())}
 
 
-@pytest.mark.parametrize("case", ["negative tray holdup", "NaN kettle holdup"])
-def test_integrator_failure_raises_plant_error_with_context(params, nominal, case):
+@pytest.mark.parametrize(("case", "entry"), [("negative tray holdup", "M_tray4"), ("NaN kettle holdup", "M_kettle")])
+def test_impossible_states_are_rejected_by_name(params, nominal, case, entry):
     state, u0 = nominal
-    broken = _broken_states(params, state)[case]
+    with pytest.raises(ValueError, match=entry):
+        Stepper(params).step(_broken_states(params, state)[case], u0)
+
+
+def test_integrator_failure_raises_plant_error_with_context(params, nominal):
+    state, u0 = nominal
+    lay = layout(params)
+    dry = state.x.copy()
+    # Trays emptied to 1 mol but keeping their O2 and Ar: mole fractions above one, no bubble point exists.
+    dry[lay.tray_holdup()] = 1.0
     with pytest.raises(PlantError) as info:
-        Stepper(params).step(broken, u0)
+        Stepper(params).step(PlantState(dry, state.z.copy()), u0)
     message = str(info.value)
     for name, value in zip(INPUT_NAMES, u0, strict=True):
         assert f"{name}={value:.6g}" in message
-    for summary in ("M_sump=", "N_tank=", "M_top=", "P_top="):
+    for summary in ("M_sump=", "N_tank=", "smallest holdup M_tray", "P_top="):
         assert summary in message
 
 

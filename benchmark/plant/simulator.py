@@ -193,6 +193,7 @@ class Stepper:
 
     def step(self, state: PlantState, inputs, demand_mol_s: float | None = None) -> StepResult:
         u = check_inputs(inputs, self.params)
+        self._check_state(state)
         demand = self.params.demand_mol_s if demand_mol_s is None else float(demand_mol_s)
         p = np.concatenate([u, [demand]])
         try:
@@ -212,13 +213,29 @@ class Stepper:
             dt_s=self.dt_s,
         )
 
+    def _check_state(self, state: PlantState) -> None:
+        """Reject states no integrator can start from, naming the offending entry."""
+        lay = self.layout
+        names = lay.state_names()
+        if state.x.shape != (lay.n_x,) or state.z.shape != (lay.n_z,):
+            raise ValueError(f"plant state must have x of shape ({lay.n_x},) and z of shape ({lay.n_z},)")
+        bad = np.flatnonzero(~np.isfinite(state.x))
+        if bad.size:
+            raise ValueError(f"plant state {names[bad[0]]} is not finite: {state.x[bad[0]]}")
+        bad = np.flatnonzero(state.x < 0.0)
+        if bad.size:
+            raise ValueError(f"plant state {names[bad[0]]} is negative: {state.x[bad[0]]:.6g} mol")
+
     def _failure_message(self, state: PlantState, u: np.ndarray, reason: str) -> str:
         lay = self.layout
         inputs = ", ".join(f"{n}={v:.6g}" for n, v in zip(INPUT_NAMES, u, strict=True))
+        holdups = [*range(lay.n_stages), lay.kettle, lay.sump]
+        smallest = min(holdups, key=lambda i: state.x[i])
         return (
             f"plant integration over {self.dt_s:g} s failed ({reason}) at inputs {inputs}; state: "
             f"M_sump={state.x[lay.sump]:.6g} mol, N_tank={state.x[lay.tank]:.6g} mol, "
-            f"M_top={state.x[0]:.6g} mol, P_top={state.z[lay.p_top]:.6g} bar"
+            f"smallest holdup {lay.state_names()[smallest]}={state.x[smallest]:.6g} mol, "
+            f"P_top={state.z[lay.p_top]:.6g} bar"
         )
 
 
