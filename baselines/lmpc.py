@@ -110,7 +110,8 @@ class LmpcOptions:
     slack_linear, slack_quadratic: penalties per scaled unit of soft-constraint violation; the linear one is an
     exact penalty (far above any tracking gradient), so violations happen only when they cannot be avoided.
     backend: "piqp" (dense condensed QP solved by piqp directly) or "cvxpy" (the same QP through cvxpy + PIQP).
-    qp_eps_abs, qp_eps_rel: PIQP tolerances (its defaults); tight enough that both backends agree to 1e-6.
+    qp_eps_abs, qp_eps_rel: PIQP tolerances, 100x tighter than its defaults: with the defaults a QP whose air flow
+    sits on its bound came back 2e-4 (of the input range) off the optimum; these cost ≈1 more iteration.
     qp_max_iter: PIQP iteration limit; hitting it counts as a failed QP.
     """
 
@@ -128,8 +129,8 @@ class LmpcOptions:
     slack_linear: float = 1.0e4
     slack_quadratic: float = 1.0e4
     backend: str = "piqp"
-    qp_eps_abs: float = 1e-8
-    qp_eps_rel: float = 1e-9
+    qp_eps_abs: float = 1e-10
+    qp_eps_rel: float = 1e-12
     qp_max_iter: int = 250
 
     def __post_init__(self) -> None:
@@ -236,7 +237,7 @@ def product_range(params: PlantParameters) -> tuple[float, float]:
         hi_top = lower[2]
     else:
         lo_top = lower[2]  # impurity falls with xi_top: bisect for imp = cap
-        for _ in range(40):
+        for _ in range(30):
             mid = 0.5 * (lo_top + hi_top)
             if outputs(upper[0], lower[1], mid)["impurity_ppm"] > imp_cap:
                 lo_top = mid
@@ -566,51 +567,65 @@ class Lmpc:
                             iterations=iterations, predicted_outputs=predicted)
 
 
+CONTROLLER_OPTIONS = ("setpoint_mol_s", "setpoint_schedule", "preview")
+
+
+def _check_setpoint(value: float, params: PlantParameters) -> None:
+    lo, hi = product_range(params)
+    if not lo - 1e-9 <= value <= hi + 1e-9:
+        raise ValueError(f"product setpoint {value:g} mol/s is outside the feasible range [{lo:.3f}, {hi:.3f}] mol/s")
+
+
 class LmpcController:
     """The LMPC as a suite controller (registered name "lmpc").
 
-    Options: ``setpoint_mol_s`` (constant product setpoint; default the scenario's demand, i.e. "steady state with
-    LMPC") or ``setpoint_schedule`` (96 values, one per interval; the LMPC sees the schedule over its horizon), plus
-    every LmpcOptions field (e.g. ``backend = "cvxpy"``).
+    Options: ``setpoint_mol_s`` (a constant product setpoint; default the scenario's demand, i.e. "steady state with
+    LMPC") or ``setpoint_schedule`` (96 values, one per interval); ``preview`` (default False: the LMPC holds the
+    current interval's setpoint over its horizon; True shows it the schedule ahead, so it moves early); plus every
+    LmpcOptions field (e.g. ``backend = "cvxpy"``).
     """
 
     name = "lmpc"
 
     def __init__(self, config: ControllerConfig) -> None:
         opts = dict(config.options)
+        unknown = sorted(set(opts) - set(option_names()) - set(CONTROLLER_OPTIONS))
+        if unknown:
+            valid = ", ".join((*CONTROLLER_OPTIONS, *option_names()))
+            raise ValueError(f"unknown lmpc controller option(s) {unknown}; valid options: {valid}")
         self.params = config.params
-        self.setpoint = opts.pop("setpoint_mol_s", None)
+        setpoint = opts.pop("setpoint_mol_s", None)
         schedule = opts.pop("setpoint_schedule", None)
-        if self.setpoint is not None and schedule is not None:
+        self.preview = bool(opts.pop("preview", False))
+        if setpoint is not None and schedule is not None:
             raise ValueError("give either setpoint_mol_s or setpoint_schedule, not both")
-        if self.setpoint is not None:
-            self.setpoint = float(self.setpoint)
+        self.setpoint = None if setpoint is None else float(setpoint)
         self.schedule = None if schedule is None else np.asarray(schedule, dtype=float)
         if self.schedule is not None and (self.schedule.shape != (96,) or not np.all(np.isfinite(self.schedule))):
             raise ValueError(f"setpoint_schedule must hold 96 finite values, got shape {self.schedule.shape}")
-        try:
-            self.options = LmpcOptions.from_mapping(opts)
-        except ValueError as err:
-            raise ValueError(f"{err} (and setpoint_mol_s, setpoint_schedule)") from None
-        lo, hi = product_range(self.params)
         for sp in [self.setpoint] if self.schedule is None else self.schedule:
-            if sp is not None and not lo - 1e-9 <= sp <= hi + 1e-9:
-                raise ValueError(f"product setpoint {sp:g} mol/s outside the feasible range [{lo:.3f}, {hi:.3f}]")
+            if sp is not None:
+                _check_setpoint(sp, self.params)
+        self.options = LmpcOptions.from_mapping(opts)
         self._lmpc: Lmpc | None = None
         self._demand: float | None = None
 
     def reset(self, scenario: Scenario) -> None:
+        if self.setpoint is None and self.schedule is None:
+            _check_setpoint(scenario.demand_mol_s, self.params)
         if self._lmpc is None or self._demand != scenario.demand_mol_s:
             self._lmpc = Lmpc(self.params, self.options, scenario.demand_mol_s)
             self._demand = scenario.demand_mol_s
 
-    def act(self, observation: Observation) -> Action:
-        if self._lmpc is None or self._demand is None:
-            raise RuntimeError("LmpcController.act called before reset")
+    def setpoint_at(self, step: int) -> float | np.ndarray:
         if self.schedule is not None:
-            sp: float | np.ndarray = self.schedule[min(observation.step, 95):]
-        else:
-            sp = self._demand if self.setpoint is None else self.setpoint
-        sol = self._lmpc.solve(observation.state, observation.previous_inputs, sp)
+            k = min(step, len(self.schedule) - 1)
+            return self.schedule[k:] if self.preview else float(self.schedule[k])
+        return float(self._demand if self.setpoint is None else self.setpoint)
+
+    def act(self, observation: Observation) -> Action:
+        if self._lmpc is None:
+            raise RuntimeError("LmpcController.act called before reset")
+        sol = self._lmpc.solve(observation.state, observation.previous_inputs, self.setpoint_at(observation.step))
         return Action(inputs=sol.inputs, solver_status=sol.status, solver_failed=sol.failed,
                       stats={"qp_time_s": sol.qp_time_s, "qp_iterations": float(sol.iterations)})
