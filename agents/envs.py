@@ -98,10 +98,15 @@ def scale_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np
 
 @dataclass(frozen=True)
 class MappedAction:
-    """Plant inputs for one interval and what the map wants recorded (solver health for RL-LMPC)."""
+    """Plant inputs for one interval and what the map wants recorded (solver health for RL-LMPC).
+
+    ``info`` goes into the env's step info, so it must be reproducible; wall times go into ``stats`` only
+    (the controller reports them).
+    """
 
     inputs: np.ndarray
     info: Mapping[str, Any] = field(default_factory=dict)
+    stats: Mapping[str, float] = field(default_factory=dict)
     solver_status: str = "ok"
     solver_failed: bool = False
 
@@ -161,9 +166,6 @@ class LmpcActionMap:
         if key not in self._lmpcs:
             self._lmpcs[key] = Lmpc(self.params, self.options, demand_mol_s=key)
         self._lmpc = self._lmpcs[key]
-        reset = getattr(self._lmpc, "reset", None)  # warm starts must not carry over from another day
-        if callable(reset):
-            reset()
 
     def reset(self, scenario: Scenario) -> None:
         self.reset_demand(scenario.demand_mol_s)
@@ -180,7 +182,8 @@ class LmpcActionMap:
             # Hold the last inputs rather than crash: the failure is recorded, not hidden.
             inputs, failed = np.asarray(observation.previous_inputs, dtype=float).copy(), True
         info = {"product_setpoint_mol_s": setpoint, "lmpc_status": str(solution.status), "lmpc_failed": failed}
-        return MappedAction(inputs=inputs, info=info, solver_status=str(solution.status), solver_failed=failed)
+        stats = {"lmpc_solve_time_s": float(solution.solve_time_s)}
+        return MappedAction(inputs, info, stats, solver_status=str(solution.status), solver_failed=failed)
 
 
 class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -233,7 +236,9 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
             raise RuntimeError("the episode has ended (or never started): call reset() first")
         obs, scenario, k = self._observation, self.scenario, self._observation.step
         mapped = self.action_map(action, obs)
-        info: dict[str, Any] = {"step": k, "inputs": mapped.inputs.copy(), **mapped.info}
+        info: dict[str, Any] = {
+            "step": k, "inputs": mapped.inputs.copy(), "solver_failed": mapped.solver_failed, **mapped.info
+        }
         try:
             result = self.stepper.step(obs.state, mapped.inputs, scenario.demand_mol_s)
         except PlantError as err:

@@ -61,6 +61,7 @@ class PolicyController:
         mapped = self.action_map(action, observation)
         stats = {"inference_time_s": inference}
         stats.update({k: float(v) for k, v in mapped.info.items() if isinstance(v, int | float)})
+        stats.update(mapped.stats)
         return Action(
             inputs=mapped.inputs, solver_status=mapped.solver_status, solver_failed=mapped.solver_failed, stats=stats
         )

@@ -33,9 +33,11 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint, path_constraint
 from benchmark.episode import step_cost
+from benchmark.plant import CONTROL_INTERVAL_S
 
 TANK_CONSTRAINT = path_constraint("tank")
 _CONSTRAINT_NAMES = tuple(c.name for c in PATH_CONSTRAINTS)
@@ -137,6 +139,19 @@ def step_reward(
     terminal = terminal_penalty(outputs["n_tank_mol"], time_end_h, config)
     total = config.reward_scale * (economic - sum(path.values()) - terminal)
     return RewardTerms(economic=economic, path=path, terminal=terminal, total=float(total))
+
+
+def trajectory_return(trajectory: pd.DataFrame, config: RewardConfig, dt_s: float = CONTROL_INTERVAL_S) -> float:
+    """The scaled return an episode trajectory (`benchmark.episode` columns) would have earned in the env.
+
+    Gives any controller (e.g. the eNMPC) a return on the agents' scale, the reference of `sample_efficiency`.
+    """
+    total = 0.0
+    for row in trajectory.to_dict("records"):
+        powers = {"comp": row["p_comp_w"], "liq": row["p_liq_w"], "tur": row["p_tur_w"]}
+        time_end_h = (row["time_s"] + dt_s) / 3600.0
+        total += step_reward(row["price"], powers, row, time_end_h, dt_s, config).total
+    return total
 
 
 def failure_reward(intervals_left: int, config: RewardConfig) -> float:

@@ -95,7 +95,8 @@ class Evaluation:
     eval_cost: float  # electricity cost per day [currency]
     eval_violation: float  # Σ over path constraints of ∫ g/range dt [range·h] per day
     eval_terminal_dev_mol: float  # |N_tank(24 h) - target| per day
-    eval_plant_failures: int  # days that ended in a plant failure (sum)
+    eval_plant_failures: int  # days that ended in a plant failure (sum over days)
+    eval_solver_failures: int  # intervals whose action map (the LMPC) reported a failed solve (sum over days)
     per_constraint_h: Mapping[str, float] = field(default_factory=dict)  # ∫ g dt [unit·h] per day
 
     def row(self) -> dict[str, float]:
@@ -105,6 +106,7 @@ class Evaluation:
             "eval_violation": self.eval_violation,
             "eval_terminal_dev_mol": self.eval_terminal_dev_mol,
             "eval_plant_failures": self.eval_plant_failures,
+            "eval_solver_failures": self.eval_solver_failures,
         }
         row.update({f"eval_viol_{k}": v for k, v in self.per_constraint_h.items()})
         return row
@@ -115,7 +117,7 @@ Predict = Callable[[np.ndarray], np.ndarray]
 
 def evaluate(predict: Predict, env: AsuEnv, scenarios: Sequence[Scenario]) -> Evaluation:
     """Play ``predict`` (observation -> action) once on each scenario."""
-    returns, costs, violations, terminal_devs, failures = [], [], [], [], 0
+    returns, costs, violations, terminal_devs, failures, solver_failures = [], [], [], [], 0, 0
     per_constraint = {c.name: 0.0 for c in PATH_CONSTRAINTS}
     for scenario in scenarios:
         obs, _ = env.reset(options={"scenario": scenario})
@@ -126,6 +128,7 @@ def evaluate(predict: Predict, env: AsuEnv, scenarios: Sequence[Scenario]) -> Ev
             obs, reward, done, truncated, info = env.step(predict(obs))
             done = done or truncated
             total += reward
+            solver_failures += int(info["solver_failed"])
             if info["plant_failed"]:
                 failures += 1
                 continue
@@ -146,6 +149,7 @@ def evaluate(predict: Predict, env: AsuEnv, scenarios: Sequence[Scenario]) -> Ev
         eval_violation=float(np.mean(violations)),
         eval_terminal_dev_mol=float(np.mean(terminal_devs)),
         eval_plant_failures=failures,
+        eval_solver_failures=solver_failures,
         per_constraint_h=per_constraint,
     )
 
@@ -168,6 +172,7 @@ class TrainingResult:
     timesteps: int  # steps actually taken (fewer when interrupted)
     curve: pd.DataFrame  # one row per evaluation: timesteps, eval_return, extras (see Evaluation), wall times
     best_policy: bytes  # SB3 zip of the best checkpoint by eval_return
+    final_policy: bytes  # SB3 zip of the policy when training stopped
     best_timesteps: int
     best_return: float
     interrupted: bool
@@ -301,6 +306,7 @@ def train(
         timesteps=int(model.num_timesteps),
         curve=pd.DataFrame(callback.rows),
         best_policy=callback.best_policy,
+        final_policy=model_bytes(model),
         best_timesteps=callback.best_timesteps,
         best_return=float(callback.best_return),
         interrupted=interrupted,

@@ -72,6 +72,10 @@ class EnmpcOptions:
     # Input-move regularisation [currency per squared move in units of the input range]: breaks ties on days when
     # prices hardly differ (calm or near-zero prices) without moving the economics (≪ 0.01 % of a day's cost).
     move_weight: float = 0.01
+    # The NLP objective is objective_scale · Σ (price_k / mean|price|) · E_k [MWh] + regularisation: normalising by
+    # the mean price makes Ipopt's path independent of the price level; 1000 per MWh puts the gradient in the
+    # scaled inputs at O(10), where Ipopt needed fewest iterations (measured: see the module's tests/benchmarks).
+    objective_scale: float = 1000.0
     # Build the NLP as one SX graph (expand=True): cheaper function evaluations than the MX call graph.
     expand: bool = True
     # Warm-start Ipopt's multipliers from the shifted previous solution as well as its primal point.
@@ -91,6 +95,8 @@ class EnmpcOptions:
             raise ValueError(f"tol must be positive, got {self.tol}")
         if self.terminal not in ("hard", "soft"):
             raise ValueError(f"terminal must be 'hard' or 'soft', got {self.terminal!r}")
+        if not self.objective_scale > 0:
+            raise ValueError(f"objective_scale must be positive, got {self.objective_scale}")
         if self.terminal_weight < 0 or self.move_weight < 0:
             raise ValueError("terminal_weight and move_weight must be non-negative")
 
@@ -271,6 +277,7 @@ class EnmpcProblem:
         u_prev = ca.MX.sym("u_prev", nu)
         demand = ca.MX.sym("demand")
         target = ca.MX.sym("target")
+        weight = ca.MX.sym("weight")  # objective_scale / mean|price| [1/currency]
         blocks = ca.reshape(w[: n * self.block], self.block, n)
         mapped = self._interval.map(n)
         # x_start of interval k is x_end of interval k - 1: Radau's end point is the last collocation state.
@@ -287,8 +294,8 @@ class EnmpcProblem:
             slack = w[-1] * 1e3  # mol, scaled by 1e3 so the slack variable is O(1)-O(100)
             objective += o.terminal_weight * slack
             g += [(tank_end - target + slack) / 1e3, (target + slack - tank_end) / 1e3]
-        p = ca.vertcat(x0, prices, u_prev, demand, target)
-        nlp = {"x": w, "p": p, "f": objective, "g": ca.vertcat(*g)}
+        p = ca.vertcat(x0, prices, u_prev, demand, target, weight)
+        nlp = {"x": w, "p": p, "f": weight * objective, "g": ca.vertcat(*g)}
         opts = {
             "expand": o.expand,
             "print_time": False,
@@ -299,6 +306,9 @@ class EnmpcProblem:
                 "sb": "yes",
                 "linear_solver": "mumps",
                 "hessian_approximation": "exact",
+                # The cold start is a steady state, feasible: a small initial barrier keeps Ipopt from first
+                # pushing every input to the middle of its box (measured: 51 vs 162 iterations for a full day).
+                "mu_init": 1e-3,
                 **dict(o.ipopt_options),
             },
         }
@@ -356,7 +366,8 @@ class EnmpcProblem:
         demand = self.params.demand_mol_s if demand_mol_s is None else float(demand_mol_s)
         u_prev = np.asarray(self.u_lo + self.u_hi, dtype=float) / 2 if u_prev is None else np.asarray(u_prev, float)
         u_prev_s = (u_prev - self.u_lo) / (self.u_hi - self.u_lo)
-        p = np.concatenate([x0 / self.x_scale, prices, u_prev_s, [demand, target_tank_mol]])
+        weight = self.options.objective_scale / max(float(np.mean(np.abs(prices))), 1.0)
+        p = np.concatenate([x0 / self.x_scale, prices, u_prev_s, [demand, target_tank_mol, weight]])
         lbx, ubx, lbg, ubg = self._bounds
         if self.options.terminal == "hard":
             lbx, ubx = lbx.copy(), ubx.copy()
@@ -376,7 +387,7 @@ class EnmpcProblem:
         res = solver(**args)
         elapsed = time.perf_counter() - started
         stats = solver.stats()
-        return self._solution(res, stats, elapsed, x0, prices, demand, p)
+        return self._solution(res, stats, elapsed, x0, prices, demand, p, weight)
 
     def _warm_solver(self):
         if not hasattr(self, "_warm"):
@@ -400,7 +411,7 @@ class EnmpcProblem:
         solver, _ = clone._build()
         return solver
 
-    def _solution(self, res, stats, elapsed, x0, prices, demand, p) -> EnmpcSolution:
+    def _solution(self, res, stats, elapsed, x0, prices, demand, p, weight) -> EnmpcSolution:
         n, nu, nx, nz, m = self.n, self.nu, self.nx, self.nz, self.m
         w = np.asarray(res["x"]).ravel()
         blocks = w[: n * self.block].reshape(n, self.block)
@@ -421,7 +432,7 @@ class EnmpcProblem:
             energies_j=np.asarray(energy).T,
             prices=prices,
             predicted_cost=float(cost),
-            objective=float(res["f"]),
+            objective=float(res["f"]) / weight,
             status=status,
             iterations=int(stats.get("iter_count", -1)),
             solve_time_s=elapsed,

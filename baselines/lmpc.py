@@ -1,21 +1,23 @@
-"""Linear MPC that tracks a product-flow setpoint on the shared plant (the top-down layer's tracking controller).
+"""Linear MPC tracking a product-flow setpoint on the shared plant (the top-down layer's tracking controller).
 
-Model: the exact linearisation of the plant DAE (``linearise``, algebraics eliminated), discretised with a zero-order
-hold at the LMPC sample time. By default it is re-linearised at the current state and previous input before every
-solve (successive linearisation): the model is then exact to first order where the plant is, which matters because
-impurity is strongly nonlinear in xi_top and the product flow is bilinear in the inputs. The product tank is dropped
-from the QP model: its dynamics are exactly production - demand, which the scheduler, not the LMPC, looks after. The
-sump holdup (an integrator) stays in the model and is tracked through the drain.
+Model: the exact linearisation of the plant DAE (``linearise``, algebraics eliminated), discretised with a
+zero-order hold at the LMPC sample time. By default it is re-linearised at the current state and previous
+input before every solve (successive linearisation): the model is then exact to first order where the plant
+is, which matters because impurity is strongly nonlinear in xi_top and the product flow is bilinear in the
+inputs. The product tank is dropped from the QP model: its dynamics are exactly production - demand, which the
+scheduler, not the LMPC, looks after. The sump holdup (an integrator) stays in the model and is tracked
+through the drain.
 
 State information: the LMPC uses the simulator state from the observation (perfect state information, the same
 for every controller in the suite), projected onto the reduced coordinates when a reduced model is chosen.
 
 QP (condensed: the predicted outputs are an affine function of the inputs, so only inputs and slacks are
-variables): tracking of product, impurity, dT_IRC and sump holdup towards the setpoint and the nominal steady-state
-values, input-move and small input-regularisation costs, hard input bounds, and the Table-1 output constraints
-(impurity, dT_IRC, sump) as soft constraints with one slack per output and step, penalised linearly (exact penalty)
-and quadratically. Outputs are predicted at the end of each interval, where the episode scores them. The same matrices
-are solved either by PIQP directly (dense, the default) or through a DPP-parametrised cvxpy problem with PIQP.
+variables): tracking of product, impurity, dT_IRC and sump holdup towards the setpoint and the nominal
+steady-state values, input-move and small input-regularisation costs, hard input bounds, and the Table-1
+output constraints (impurity, dT_IRC, sump) as soft constraints with one slack per output and step, penalised
+linearly (exact penalty) and quadratically. Outputs are predicted at the end of each interval, where the
+episode scores them. The same matrices are solved either by PIQP directly (dense, the default) or through a
+DPP-parametrised cvxpy problem with PIQP.
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ import scipy.linalg
 from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.controller import Action, ControllerConfig, Observation
 from benchmark.plant import (
-    NOMINAL_INPUTS,
     OUTPUT_NAMES,
     LinearModel,
     PlantParameters,
@@ -50,15 +51,16 @@ from benchmark.scenarios import Scenario
 CONTROLLED_OUTPUTS = ("product_mol_s", "impurity_ppm", "dt_irc_k", "sump_holdup_mol")
 SOFT_OUTPUTS = CONTROLLED_OUTPUTS[1:]
 _OUTPUT_ROWS = tuple(OUTPUT_NAMES.index(n) for n in CONTROLLED_OUTPUTS)
-# The QP models log(impurity): impurity is close to exponential in the reflux fraction, and the log-linear model
-# halves the worst one-step prediction error of a large setpoint step (measured: 420 vs 822 ppm over steps
-# spanning the product range). Impurities are floored at 1 ppm before the log.
+# The QP models log(impurity): impurity is close to exponential in the reflux fraction, and the log-linear
+# model cuts the worst one-step impurity prediction error over setpoint steps spanning the product range from
+# 385 to 150 ppm (measured in closed loop). Impurities are floored at 1 ppm before the log.
 IMPURITY_FLOOR_PPM = 1.0
-# Scales that make the model outputs O(1) in the QP: a product error of 1 mol/s, a factor e in impurity (618 ppm
-# nominal -> 1680 ppm), 1 K dT_IRC and 5000 mol sump holdup (nominal to bound) count alike before weighting.
+# Scales that make the model outputs O(1) in the QP: a product error of 1 mol/s, a factor e in impurity (618
+# ppm nominal -> 1680 ppm), 1 K dT_IRC and 5000 mol sump holdup (nominal to bound) count alike before
+# weighting.
 OUTPUT_SCALES = np.array([1.0, 1.0, 1.0, 5000.0])
-# Impurity back-off of the product range's upper end: its steady state keeps 10 % below the 1500 ppm bound, room
-# for the transients of a setpoint step and for linearisation error.
+# Impurity back-off of the product range's upper end: its steady state keeps 10 % below the 1500 ppm bound,
+# room for the transients of a setpoint step and for linearisation error.
 RANGE_IMPURITY_FRACTION = 0.9
 BACKENDS = ("piqp", "cvxpy")
 LINEARISATIONS = ("successive", "fixed")
@@ -90,28 +92,34 @@ def output_limits() -> dict[str, tuple[float, float]]:
 class LmpcOptions:
     """LMPC configuration; every default with its reason.
 
-    horizon: 16 intervals (4 h). The slowest stable mode is ≈685 s, so 4 h sees every transient settle, and the
-    sump integrator drifts visibly within it; longer horizons change the first move very little.
+    horizon: 16 intervals (4 h). The slowest stable mode is ≈685 s, so 4 h sees every transient settle, and
+    the sump integrator drifts visibly within it; horizons of 8 or 24 gave the same closed loop (measured on
+    steps across the range: same settling, impurity peak within 1 ppm, sump within 12 mol).
     control_horizon: 4 free input moves, then the last input is held (move blocking): keeps the QP to 16 input
-    variables, which is what makes a sub-millisecond solve possible; the plant settles within ≈2 intervals anyway.
+    variables, which is what makes a sub-millisecond QP possible; the plant settles within 2 intervals anyway.
     dt_s: 900 s, the control interval of the suite.
-    linearisation: "successive" re-linearises at the current state and previous input each solve (≈0.8 ms),
-    which tracks far better at the ends of the product range than "fixed" (the nominal model plus an output-bias
-    correction); see the measurements in tests/test_lmpc.py.
-    reduced_order: 0 keeps the full 60-state model (tank dropped). The condensed QP's size does not depend on the
-    state dimension, so truncation buys little time; an order >= 2 projects the model on a balanced basis computed
-    once at the nominal point (the sump integrator and slow modes are kept exactly, the stable part truncated).
+    linearisation: "successive" re-linearises at the current state and previous input each solve (≈1-2 ms
+    with the discretisation). It predicts impurity far better than "fixed" (the nominal model plus an
+    output-bias correction): worst one-step impurity error 155 vs 542 ppm, median 0.02 vs 4.6 ppm, over steps
+    spanning the range (tests/test_lmpc.py checks this); product tracking is alike with both.
+    reduced_order: 0 keeps the full 60-state model (tank dropped). The condensed QP's size does not depend on
+    the state dimension, so truncation buys little time; an order >= 2 projects the model on a balanced basis
+    computed once at the nominal point (the sump integrator, |λ| >= 0.999, kept exactly, the stable part
+    balanced-truncated). Off the nominal point order 8 keeps the step responses within 3.5 % and order 6 is
+    off by 22 % (measured), hence no truncation by default.
     w_product, w_impurity, w_dt, w_sump: tracking weights on the scaled outputs (OUTPUT_SCALES). The product
     dominates (it is the setpoint); impurity is held more firmly than dT_IRC, which must rise with the load.
     w_move: weights of the scaled input moves (move / input range)², ordered like INPUT_NAMES; they set the
-    closed-loop speed (a product step settles in about 2-4 intervals, a realistic MAC ramp).
-    w_input: small regularisation of the scaled inputs towards the nominal steady state; it removes the redundancy
-    between air flow and turbine split, which both only set the column vapour flow.
-    slack_linear, slack_quadratic: penalties per scaled unit of soft-constraint violation; the linear one is an
-    exact penalty (far above any tracking gradient), so violations happen only when they cannot be avoided.
-    backend: "piqp" (dense condensed QP solved by piqp directly) or "cvxpy" (the same QP through cvxpy + PIQP).
-    qp_eps_abs, qp_eps_rel: PIQP tolerances, 100x tighter than its defaults: with the defaults a QP whose air flow
-    sits on its bound came back 2e-4 (of the input range) off the optimum; these cost ≈1 more iteration.
+    closed-loop speed: a product step settles in 1-2 intervals (measured), as fast as the column itself
+    (composition modes ≤ 685 s) allows at a 15-min sample time; 10x larger weights only add an interval.
+    w_input: small regularisation of the scaled inputs towards the nominal steady state; it removes the
+    redundancy between air flow and turbine split, which both only set the column vapour flow.
+    slack_linear, slack_quadratic: penalties per scaled unit of soft-constraint violation; the linear one is
+    an exact penalty (far above any tracking gradient), so violations happen only when they cannot be avoided.
+    backend: "piqp" (dense condensed QP solved by piqp directly) or "cvxpy" (the same QP through cvxpy +
+    PIQP).
+    qp_eps_abs, qp_eps_rel: PIQP tolerances, 100x tighter than its defaults: with the defaults a QP whose air
+    flow sits on its bound came back 2e-4 (of the input range) off the optimum; these cost ≈1 more iteration.
     qp_max_iter: PIQP iteration limit; hitting it counts as a failed QP.
     """
 
@@ -138,21 +146,26 @@ class LmpcOptions:
             raise ValueError(f"LMPC horizon must be an integer >= 1, got {self.horizon!r}")
         if not (isinstance(self.control_horizon, int) and 1 <= self.control_horizon <= self.horizon):
             raise ValueError(
-                f"LMPC control_horizon must be an integer in [1, horizon={self.horizon}], got {self.control_horizon!r}"
+                f"LMPC control_horizon must be an integer in [1, horizon={self.horizon}], "
+                f"got {self.control_horizon!r}"
             )
         if not (np.isfinite(self.dt_s) and self.dt_s > 0):
             raise ValueError(f"LMPC dt_s must be positive, got {self.dt_s!r}")
         if self.linearisation not in LINEARISATIONS:
-            raise ValueError(f"LMPC linearisation must be one of {LINEARISATIONS}, got {self.linearisation!r}")
+            raise ValueError(f"LMPC linearisation must be in {LINEARISATIONS}, got {self.linearisation!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"LMPC backend must be one of {BACKENDS}, got {self.backend!r}")
         if not (isinstance(self.reduced_order, int) and (self.reduced_order == 0 or self.reduced_order >= 2)):
-            raise ValueError(f"LMPC reduced_order must be 0 (full model) or an integer >= 2, got {self.reduced_order!r}")
+            raise ValueError(
+                f"LMPC reduced_order must be 0 (full model) or an integer >= 2, got {self.reduced_order!r}"
+            )
         if len(self.w_move) != 4:
             raise ValueError(f"LMPC w_move needs 4 weights (one per input), got {self.w_move!r}")
         weights = (self.w_product, self.w_impurity, self.w_dt, self.w_sump, self.w_input, *self.w_move)
         if not all(np.isfinite(w) and w >= 0 for w in weights) or min(self.w_move) <= 0:
-            raise ValueError("LMPC weights must be finite and >= 0, and every w_move > 0 (keeps the QP strictly convex)")
+            raise ValueError(
+                "LMPC weights must be finite and >= 0, and every w_move > 0 (keeps the QP strictly convex)"
+            )
         if not (self.slack_linear >= 0 and self.slack_quadratic > 0):
             raise ValueError("LMPC slack_linear must be >= 0 and slack_quadratic > 0")
         if not (self.qp_eps_abs > 0 and self.qp_eps_rel >= 0 and self.qp_max_iter >= 1):
@@ -160,7 +173,7 @@ class LmpcOptions:
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any]) -> LmpcOptions:
-        """Build from an options dict (e.g. a TOML table); unknown names raise ValueError listing the valid ones."""
+        """Build from an options dict (e.g. a TOML table); unknown names raise ValueError naming the valid."""
         valid = option_names()
         unknown = sorted(set(options) - set(valid))
         if unknown:
@@ -190,7 +203,7 @@ class LmpcSolution:
 
 @dataclass(frozen=True)
 class QpData:
-    """One condensed QP in scaled inputs v = (u - u_nom) / input range, slacks s >= 0 per soft output and step.
+    """One condensed QP in scaled inputs v = (u - u_nom) / input range; slacks s >= 0 per soft output, step.
 
     min ‖G_track v + f_track‖² + ‖W_move (M v - e ⊗ v_prev)‖² + w_input ‖v‖² + ρ2 ‖s‖² + ρ1 Σ s
     s.t. soft_lo <= G_soft v + s,  G_soft v - s <= soft_hi,  v_lo <= v <= v_hi,  s >= 0.
@@ -219,9 +232,9 @@ class _QpResult:
 def product_range(params: PlantParameters) -> tuple[float, float]:
     """Product flow [mol/s] the setpoint may span: steady states at the corners of the input box.
 
-    Low end: least air, most turbine flow, most reflux (30 mol/s, 0.1, 0.54). High end: most air, no turbine flow
-    and the smallest reflux fraction whose steady-state impurity stays at RANGE_IMPURITY_FRACTION of the bound
-    (xi_top = 0.51 alone would exceed 1500 ppm). Both ends are checked against the Table-1 dT_IRC band.
+    Low end: least air, most turbine flow, most reflux (30 mol/s, 0.1, 0.54). High end: most air, no turbine
+    flow and the smallest reflux fraction whose steady-state impurity stays at RANGE_IMPURITY_FRACTION of the
+    bound (xi_top = 0.51 alone would exceed 1500 ppm). Both ends are checked against the Table-1 dT_IRC band.
     """
     lower, upper = params.bounds.as_arrays()
     limits = output_limits()
@@ -249,8 +262,8 @@ def product_range(params: PlantParameters) -> tuple[float, float]:
         if not (dt_lo <= y["dt_irc_k"] <= dt_hi and y["impurity_ppm"] <= limits["impurity_ppm"][1]):
             raise ValueError(
                 f"the {name} end of the product range violates Table 1 at steady state (dT_IRC "
-                f"{y['dt_irc_k']:.3f} K, impurity {y['impurity_ppm']:.0f} ppm): these plant parameters need a "
-                "narrower input box"
+                f"{y['dt_irc_k']:.3f} K, impurity {y['impurity_ppm']:.0f} ppm): these plant parameters "
+                "need a narrower input box"
             )
     return float(lo_y["product_mol_s"]), float(hi_y["product_mol_s"])
 
@@ -268,9 +281,9 @@ def balanced_basis(a: np.ndarray, b: np.ndarray, c: np.ndarray, order: int, slow
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Projection (V, W), W V = I, of a discrete model onto ``order`` states.
 
-    Eigenvalues with |λ| >= ``slow`` (the sump integrator) are split off by an ordered Schur form and a Sylvester
-    decoupling and kept exactly; the stable remainder is balanced-truncated (square-root method). ``b`` and ``c``
-    should be scaled so that inputs and outputs are comparable.
+    Eigenvalues with |λ| >= ``slow`` (the sump integrator) are split off by an ordered Schur form and a
+    Sylvester decoupling and kept exactly; the stable remainder is balanced-truncated (square-root method).
+    ``b`` and ``c`` should be scaled so that inputs and outputs are comparable.
     """
     t, z, n_slow = scipy.linalg.schur(a, output="real", sort=lambda re, im: np.hypot(re, im) >= slow)
     n = a.shape[0]
@@ -310,8 +323,8 @@ def _psd_factor(m: np.ndarray) -> np.ndarray:
 def prediction_matrices(a, b, c, d, offset, dx0, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """End-of-interval output predictions y_j - y0 = Γ[j] Δu + free[j], j = 0..horizon-1, with Δu = u - u_lin.
 
-    x_{j+1} = A x_j + B Δu_j + offset;  y_j = C x_{j+1} + D Δu_j (the output the episode records for interval j).
-    Returns Γ (horizon·ny × horizon·nu, block lower triangular) and free (horizon·ny).
+    x_{j+1} = A x_j + B Δu_j + offset;  y_j = C x_{j+1} + D Δu_j (the output the episode records for interval
+    j). Returns Γ (horizon·ny × horizon·nu, block lower triangular) and free (horizon·ny).
     """
     ny, nu = c.shape[0], b.shape[1]
     markov = []  # C A^m B
@@ -335,8 +348,9 @@ def prediction_matrices(a, b, c, d, offset, dx0, horizon: int) -> tuple[np.ndarr
 class Lmpc:
     """Setpoint-tracking linear MPC on the shared plant; see the module docstring for the formulation."""
 
-    def __init__(self, params: PlantParameters, options: LmpcOptions | None = None, demand_mol_s: float = 18.24
-                 ) -> None:
+    def __init__(
+        self, params: PlantParameters, options: LmpcOptions | None = None, demand_mol_s: float = 18.24
+    ) -> None:
         self.params = params
         self.options = options or LmpcOptions()
         self.demand_mol_s = float(demand_mol_s)
@@ -408,13 +422,13 @@ class Lmpc:
     def _setpoint_vector(self, product_setpoint: float | np.ndarray) -> np.ndarray:
         sp = np.atleast_1d(np.asarray(product_setpoint, dtype=float))
         if sp.ndim != 1 or sp.size == 0 or not np.all(np.isfinite(sp)):
-            raise ValueError(f"product setpoint must be a finite scalar or 1-D array, got {product_setpoint!r}")
+            raise ValueError(f"product setpoint must be a finite scalar or 1-D array: {product_setpoint!r}")
         n = self.options.horizon
         return sp[:n] if sp.size >= n else np.concatenate([sp, np.full(n - sp.size, sp[-1])])
 
     def qp_data(self, state: PlantState, previous_inputs: np.ndarray, product_setpoint: float | np.ndarray
                 ) -> QpData:
-        """Condensed QP for the current state, previous input and product setpoint (scalar or over the horizon)."""
+        """Condensed QP for the state, previous input and product setpoint (scalar or over the horizon)."""
         o = self.options
         u_prev = np.asarray(previous_inputs, dtype=float)
         x_full = self._state_without_tank(state)
@@ -451,7 +465,7 @@ class Lmpc:
 
     # ----- backends --------------------------------------------------------------------------------------
     def _dense_qp(self, data: QpData) -> tuple[np.ndarray, ...]:
-        """(P, c, G, h_l, h_u, x_l, x_u) of the QP in z = [v; s], objective ½ zᵀPz + cᵀz (constant dropped)."""
+        """(P, c, G, h_l, h_u, x_l, x_u) of the QP in z = [v; s]: objective ½ zᵀPz + cᵀz + constant."""
         o = self.options
         nv, ns = self._n_v, self._n_s
         wm = self._w_move[:, None] * self._move
@@ -474,12 +488,14 @@ class Lmpc:
         p, c, g, h_l, h_u, x_l, x_u = self._dense_qp(data)
         solver = piqp.DenseSolver()
         s = solver.settings
-        s.eps_abs, s.eps_rel, s.max_iter = self.options.qp_eps_abs, self.options.qp_eps_rel, self.options.qp_max_iter
+        o = self.options
+        s.eps_abs, s.eps_rel, s.max_iter, s.num_threads = o.qp_eps_abs, o.qp_eps_rel, o.qp_max_iter, 1
         solver.setup(np.asfortranarray(p), c, G=np.asfortranarray(g), h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
         status = solver.solve()
         ok = status == piqp.PIQP_SOLVED
         z = np.asarray(solver.result.x)
-        return _QpResult(v=z[: self._n_v], status=str(status).split(".")[-1], ok=ok and bool(np.all(np.isfinite(z))),
+        ok = ok and bool(np.all(np.isfinite(z)))
+        return _QpResult(v=z[: self._n_v], status=str(status).split(".")[-1], ok=ok,
                          iterations=int(solver.result.info.iter))
 
     def cvxpy_problem(self) -> tuple[cp.Problem, dict[str, cp.Parameter], cp.Variable]:
@@ -528,10 +544,12 @@ class Lmpc:
             problem.solve(solver=cp.PIQP, eps_abs=self.options.qp_eps_abs, eps_rel=self.options.qp_eps_rel,
                           max_iter=self.options.qp_max_iter)
         except cp.error.SolverError as err:
-            return _QpResult(v=np.full(self._n_v, np.nan), status=f"solver_error: {err}", ok=False, iterations=0)
+            nan = np.full(self._n_v, np.nan)
+            return _QpResult(v=nan, status=f"solver_error: {err}", ok=False, iterations=0)
         value = v.value
         ok = problem.status == cp.OPTIMAL and value is not None and bool(np.all(np.isfinite(value)))
-        iters = problem.solver_stats.num_iters if problem.solver_stats and problem.solver_stats.num_iters else 0
+        stats = problem.solver_stats
+        iters = stats.num_iters if stats is not None and stats.num_iters else 0
         return _QpResult(v=np.asarray(value) if value is not None else np.full(self._n_v, np.nan),
                          status=str(problem.status), ok=ok, iterations=int(iters))
 
@@ -542,7 +560,7 @@ class Lmpc:
         return self._solve_piqp(data) if backend == "piqp" else self._solve_cvxpy(data)
 
     def inputs_from_v(self, v: np.ndarray) -> np.ndarray:
-        """First block of the scaled solution as physical plant inputs, clipped onto the box (round-off only)."""
+        """First block of the scaled solution as physical plant inputs, clipped onto the box (round-off)."""
         u = self.nominal_inputs + v[:4] * self.input_range
         return np.clip(u, self.input_lower, self.input_upper)
 
@@ -573,16 +591,18 @@ CONTROLLER_OPTIONS = ("setpoint_mol_s", "setpoint_schedule", "preview")
 def _check_setpoint(value: float, params: PlantParameters) -> None:
     lo, hi = product_range(params)
     if not lo - 1e-9 <= value <= hi + 1e-9:
-        raise ValueError(f"product setpoint {value:g} mol/s is outside the feasible range [{lo:.3f}, {hi:.3f}] mol/s")
+        raise ValueError(
+            f"product setpoint {value:g} mol/s is outside the feasible range [{lo:.3f}, {hi:.3f}] mol/s"
+        )
 
 
 class LmpcController:
     """The LMPC as a suite controller (registered name "lmpc").
 
-    Options: ``setpoint_mol_s`` (a constant product setpoint; default the scenario's demand, i.e. "steady state with
-    LMPC") or ``setpoint_schedule`` (96 values, one per interval); ``preview`` (default False: the LMPC holds the
-    current interval's setpoint over its horizon; True shows it the schedule ahead, so it moves early); plus every
-    LmpcOptions field (e.g. ``backend = "cvxpy"``).
+    Options: ``setpoint_mol_s`` (a constant product setpoint; default the scenario's demand, i.e. "steady
+    state with LMPC") or ``setpoint_schedule`` (96 values, one per interval); ``preview`` (default False: the
+    LMPC holds the current interval's setpoint over its horizon; True shows it the schedule ahead, so it moves
+    early); plus every LmpcOptions field (e.g. ``backend = "cvxpy"``).
     """
 
     name = "lmpc"
@@ -601,7 +621,8 @@ class LmpcController:
             raise ValueError("give either setpoint_mol_s or setpoint_schedule, not both")
         self.setpoint = None if setpoint is None else float(setpoint)
         self.schedule = None if schedule is None else np.asarray(schedule, dtype=float)
-        if self.schedule is not None and (self.schedule.shape != (96,) or not np.all(np.isfinite(self.schedule))):
+        sched = self.schedule
+        if sched is not None and (sched.shape != (96,) or not np.isfinite(sched).all()):
             raise ValueError(f"setpoint_schedule must hold 96 finite values, got shape {self.schedule.shape}")
         for sp in [self.setpoint] if self.schedule is None else self.schedule:
             if sp is not None:
@@ -626,6 +647,7 @@ class LmpcController:
     def act(self, observation: Observation) -> Action:
         if self._lmpc is None:
             raise RuntimeError("LmpcController.act called before reset")
-        sol = self._lmpc.solve(observation.state, observation.previous_inputs, self.setpoint_at(observation.step))
+        setpoint = self.setpoint_at(observation.step)
+        sol = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
         return Action(inputs=sol.inputs, solver_status=sol.status, solver_failed=sol.failed,
                       stats={"qp_time_s": sol.qp_time_s, "qp_iterations": float(sol.iterations)})

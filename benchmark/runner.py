@@ -74,8 +74,18 @@ def code_version() -> str:
     return digest.hexdigest()[:16]
 
 
+@cache
+def _single_threaded_blas() -> object:
+    """Cells run in parallel processes; a multithreaded BLAS in each fights over the cores (measured: an LMPC
+    decision takes 16 ms instead of 2.2 ms on 2 loaded cores), so each worker uses one BLAS thread."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def execute_cell(cell: Cell) -> CellRecord:
     """Build the controller, play the day, score it. Runs in a worker; never raises for a controller error."""
+    _single_threaded_blas()
     config = ControllerConfig(
         name=cell.controller, params=cell.params, options=cell.options, seed=cell.seed,
         store_path=cell.store_path, run_id=cell.run_id,

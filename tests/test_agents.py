@@ -29,6 +29,7 @@ from agents.rewards import (
     path_penalties,
     step_reward,
     terminal_penalty,
+    trajectory_return,
 )
 from agents.training import (
     iqm,
@@ -185,16 +186,18 @@ def test_env_day_equals_the_benchmark_episode(params, day):
     traj = run_episode(Constant(), day, params).trajectory
     env = DirectRlEnv(params, [day])
     env.reset(options={"scenario": day})
-    costs, tanks, terminal, done = [], [], [], False
+    costs, tanks, terminal, rewards, done = [], [], [], [], False
     while not done:
         _, reward, done, _, info = env.step(action)
         costs.append(info["cost"])
         tanks.append(info["outputs"]["n_tank_mol"])
         terminal.append(info["terminal_penalty"])
+        rewards.append(reward)
         assert info["cost"] == pytest.approx(step_cost(day.prices[info["step"]], info["p_net_w"], 900.0))
         penalty = sum(info["path_penalties"].values()) + info["terminal_penalty"]
         assert reward == pytest.approx(0.1 * (-info["cost"] - penalty), rel=1e-12)
     assert len(costs) == 96
+    assert trajectory_return(traj, env.reward_config) == pytest.approx(sum(rewards), rel=1e-9)
     assert np.allclose(costs, traj["step_cost"], rtol=1e-9)
     assert np.allclose(tanks, traj["n_tank_mol"], rtol=1e-12)
     # More air than nominal fills the tank, so the terminal penalty applies after 20 h, and only then.
@@ -264,6 +267,10 @@ def test_short_rl_lmpc_training_and_its_policy_as_a_controller(params, day, tmp_
     episode = run_episode(controller, day, params)
     assert episode.status == "ok", episode.error
     assert len(episode.trajectory) == 96 and not episode.trajectory["solver_failed"].any()
+    stats = controller.act(_observation_of(params, day)).stats
+    lo, hi = product_range(params)
+    assert stats["inference_time_s"] > 0 and stats["lmpc_solve_time_s"] > 0
+    assert lo <= stats["product_setpoint_mol_s"] <= hi
 
 
 def test_direct_policy_controller_plays_a_day_like_the_env(params, direct_run, day, tmp_path):

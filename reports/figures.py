@@ -1,0 +1,1008 @@
+"""Figures and tables of a run's report, read from the result store.
+
+The builders are pure: they take the frames the store returns and give back a matplotlib `Figure`, a
+`DataFrame` or ``None`` when their data does not exist. The ``*_section`` functions combine them into the
+items one notebook cell shows (markdown text, tables, named figures), and `show` displays those items, saving
+each figure as ``fig_<name>.png`` in the report directory. The notebooks only call these functions, so
+everything a report shows can be tested without a kernel.
+
+Conventions: time of day in hours; powers in kW; prices in the market's currency per MWh; per-step outputs are
+the plant's state at the END of each 15-minute interval (plotted there), powers and prices are interval
+averages (plotted as steps over the interval).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are rendered to PNG, never shown in a window
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+import scipy.stats
+import seaborn as sns
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import FuncFormatter
+
+from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint
+from benchmark.controller import TRAINED_CONTROLLERS
+from benchmark.metrics import aggregate
+from benchmark.store import Store
+from benchmark.tables import kpi_table
+
+REFERENCE_CONTROLLER = "enmpc"
+# Columns a learning curve may carry with the eNMPC return on the same validation days (written by training).
+REFERENCE_RETURN_COLUMNS = ("enmpc_return", "reference_return")
+# Plot order: the baselines from simplest to the perfect-information bound, then the RL agents, then the rest.
+CONTROLLER_ORDER = ("steady_state", "lmpc", "sbm", "enmpc", "direct_rl", "rl_lmpc")
+FIGURE_DPI = 110  # sharp enough for a README, small enough to keep the HTML light (≈100 kB a figure)
+MIN_TIME_S = 1e-7  # floor for log-scale time plots: a trivial controller's act() can measure as 0
+CONFIDENCE = 0.95
+BOOTSTRAP_RESAMPLES = 2000
+
+sns.set_theme(style="whitegrid", context="notebook")
+
+
+# --------------------------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True)
+class ReportData:
+    """Everything a report reads from the store, loaded once."""
+
+    store_path: str
+    run_id: str
+    manifest: dict
+    table: pd.DataFrame  # kpi_table: one row per cell
+    trajectories: pd.DataFrame  # one row per step of every cell of the run
+    curves: pd.DataFrame  # learning curves
+    policies: pd.DataFrame  # trained policies (meta as a JSON string)
+    out_dir: str | None = None  # where `show` saves the figures' PNGs
+
+
+def load_run(store_path: str | Path, run_id: str, out_dir: str | Path | None = None) -> ReportData:
+    path = Path(store_path)
+    if not path.exists():
+        raise FileNotFoundError(f"no result store at {path}: run `python -m benchmark run` first")
+    store = Store(path)
+    return ReportData(
+        store_path=str(path),
+        run_id=run_id,
+        manifest=store.manifest(run_id),
+        table=kpi_table(store, run_id),
+        trajectories=store.trajectories(run_id),
+        curves=store.learning_curves(run_id),
+        policies=store.policies(run_id),
+        out_dir=str(out_dir) if out_dir is not None else None,
+    )
+
+
+def ordered_controllers(names: Iterable[str]) -> list[str]:
+    unique = set(names)
+    known = [c for c in CONTROLLER_ORDER if c in unique]
+    return known + sorted(unique - set(known))
+
+
+def controller_palette(names: Iterable[str]) -> dict[str, tuple[float, float, float]]:
+    """A fixed colour per controller, so a controller looks the same in every figure."""
+    ordered = ordered_controllers(names)
+    colours = sns.color_palette("tab10", n_colors=max(10, len(ordered)))
+    fixed = {name: colours[i] for i, name in enumerate(CONTROLLER_ORDER)}
+    spare = iter(colours[len(CONTROLLER_ORDER) :] + colours)
+    return {name: fixed[name] if name in fixed else next(spare) for name in ordered}
+
+
+def price_spreads(trajectories: pd.DataFrame) -> pd.Series:
+    """Daily price spread (max - min) of every scenario of the run, largest first."""
+    if trajectories.empty:
+        return pd.Series(dtype=float)
+    prices = trajectories.groupby("scenario")["price"]
+    spread = (prices.max() - prices.min()).rename("spread")
+    return spread.sort_values(ascending=False, kind="stable")
+
+
+def default_day(trajectories: pd.DataFrame) -> str | None:
+    """The most volatile scenario of the run: the largest daily price spread (ties: the first by name)."""
+    spreads = price_spreads(trajectories)
+    if spreads.empty:
+        return None
+    best = spreads.max()
+    return sorted(spreads[spreads == best].index)[0]
+
+
+def resolve_day(
+    scenarios: Iterable[str], day: str | None, trajectories: pd.DataFrame | None = None
+) -> str | None:
+    """The scenario a report shows: ``day`` (a scenario name or its unique date suffix) or the default."""
+    names = sorted(set(scenarios))
+    if day is None:
+        return default_day(trajectories) if trajectories is not None else (names[0] if names else None)
+    if day in names:
+        return day
+    matches = [n for n in names if n.rsplit("/", 1)[-1] == day]
+    if len(matches) == 1:
+        return matches[0]
+    listed = ", ".join(names) or "none"
+    why = "is ambiguous" if matches else "is not a scenario of this run"
+    raise ValueError(f"day {day!r} {why}; the run's scenarios: {listed}")
+
+
+def currency_of(scenarios: Iterable[str]) -> str:
+    """The price currency of the run's scenarios (from their market), or a neutral word when they differ."""
+    from benchmark.scenarios import get_market
+
+    currencies = set()
+    for name in set(scenarios):
+        try:
+            currencies.add(get_market(name.split("/", 1)[0]).currency)
+        except ValueError:
+            currencies.add("?")
+    return currencies.pop() if len(currencies) == 1 and "?" not in currencies else "currency"
+
+
+def _meta(policies: pd.DataFrame) -> pd.DataFrame:
+    """Policy meta as columns (scalar entries only: nested config dicts are kept out of tables)."""
+    rows = []
+    for _, row in policies.iterrows():
+        try:
+            meta = json.loads(row["meta"]) if isinstance(row["meta"], str) else dict(row["meta"] or {})
+        except (TypeError, ValueError):
+            meta = {}
+        scalars = {k: v for k, v in meta.items() if isinstance(v, str | int | float | bool) or v is None}
+        rows.append({"controller": row["controller"], "seed": row["seed"], "algo": row["algo"], **scalars})
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------- statistics
+
+
+def iqm_with_ci(
+    values: Sequence[float],
+    confidence: float = CONFIDENCE,
+    n_resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """(IQM, low, high) across seeds: a percentile bootstrap of the interquartile mean.
+
+    The same estimator as `benchmark.metrics.iqm`, vectorised because a learning curve needs one interval per
+    evaluation point. Fewer than two values give NaN bounds (no spread to resample).
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    centre = float(scipy.stats.trim_mean(v, 0.25))
+    if v.size < 2:
+        return centre, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    draws = rng.choice(v, size=(n_resamples, v.size), replace=True)
+    stats = scipy.stats.trim_mean(draws, 0.25, axis=1)
+    tail = 100.0 * (1.0 - confidence) / 2.0
+    low, high = np.percentile(stats, [tail, 100.0 - tail])
+    return centre, float(low), float(high)
+
+
+def curve_band(curves: pd.DataFrame, column: str = "eval_return") -> pd.DataFrame:
+    """Per controller and timestep: IQM across seeds, its 95 % bootstrap band and the number of seeds."""
+    rows = []
+    for (controller, steps), group in curves.groupby(["controller", "timesteps"], sort=True):
+        centre, low, high = iqm_with_ci(group[column].to_numpy(dtype=float))
+        rows.append(
+            {
+                "controller": controller,
+                "timesteps": steps,
+                "iqm": centre,
+                "low": low,
+                "high": high,
+                "seeds": int(group["seed"].nunique()),
+            }
+        )
+    return pd.DataFrame(rows, columns=["controller", "timesteps", "iqm", "low", "high", "seeds"])
+
+
+def enmpc_cost_on(table: pd.DataFrame, scenarios: Sequence[str]) -> float | None:
+    """eNMPC's mean daily cost on exactly these scenarios, if the run has an ok eNMPC cell on each of them."""
+    ok = table[(table["controller"] == REFERENCE_CONTROLLER) & (table["status"] == "ok")]
+    costs = ok.groupby("scenario")["cost"].mean()
+    if not scenarios or any(s not in costs.index for s in scenarios):
+        return None
+    return float(costs.loc[list(scenarios)].mean())
+
+
+def validation_days(policies: pd.DataFrame, controller: str) -> list[str]:
+    """The validation days training evaluated on (policy meta), if every seed of the agent used the same."""
+    days: set[tuple[str, ...]] = set()
+    for _, row in policies[policies["controller"] == controller].iterrows():
+        try:
+            meta = json.loads(row["meta"]) if isinstance(row["meta"], str) else {}
+        except ValueError:
+            meta = {}
+        if isinstance(meta.get("validation_days"), list):
+            days.add(tuple(str(d) for d in meta["validation_days"]))
+    return list(days.pop()) if len(days) == 1 else []
+
+
+# --------------------------------------------------------------------------------------------- figure 1
+
+
+def learning_curve_figure(
+    curves: pd.DataFrame, table: pd.DataFrame | None = None, policies: pd.DataFrame | None = None
+) -> tuple[Figure, list[str]] | None:
+    """Evaluation return (and, when recorded, evaluation cost) against training steps, one column per agent.
+
+    Thin lines: single seeds; thick: IQM across seeds with its 95 % bootstrap band. Reference lines only where
+    they are comparable: an eNMPC return recorded with the curve (``enmpc_return``/``reference_return``), and
+    for the cost panel eNMPC's mean cost on the very validation days training used, when the run has them.
+    Returns the figure and the notes on which references were drawn or left out.
+    """
+    if curves.empty:
+        return None
+    agents = ordered_controllers(curves["controller"])
+    palette = controller_palette(agents)
+    panels = [("eval_return", "evaluation return per day\n(scaled reward)")]
+    if "eval_cost" in curves and curves["eval_cost"].notna().any():
+        days = [d for a in agents for d in (validation_days(policies, a) if policies is not None else [])]
+        panels.append(
+            ("eval_cost", f"evaluation cost per day\n[{currency_of(days) if days else 'currency'}]")
+        )
+    # Shared y per row: the agents are compared on the same scale.
+    fig, axes = plt.subplots(
+        len(panels),
+        len(agents),
+        figsize=(5.2 * len(agents) + 1.5, 3.4 * len(panels)),
+        squeeze=False,
+        sharex="col",
+        sharey="row",
+        layout="constrained",
+    )
+    notes: list[str] = []
+    for j, agent in enumerate(agents):
+        data = curves[curves["controller"] == agent]
+        colour = palette[agent]
+        for i, (column, ylabel) in enumerate(panels):
+            ax = axes[i, j]
+            for _, seed_curve in data.groupby("seed"):
+                ax.plot(seed_curve["timesteps"], seed_curve[column], color=colour, alpha=0.35, lw=0.9)
+            band = curve_band(data, column)
+            ax.plot(band["timesteps"], band["iqm"], color=colour, lw=2.2)
+            ax.fill_between(band["timesteps"], band["low"], band["high"], color=colour, alpha=0.25, lw=0)
+            ref = _curve_reference(data, column, agent, table, policies)
+            if ref is not None:
+                ax.axhline(ref[0], color="black", ls="--", lw=1.3)
+            if i == 0:
+                n_seeds = data["seed"].nunique()
+                ax.set_title(f"{agent} ({n_seeds} seed{'s' if n_seeds != 1 else ''})")
+            if j == 0:
+                ax.set_ylabel(ylabel)
+            if i == len(panels) - 1:
+                ax.set_xlabel("training steps [15-min plant steps]")
+            ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
+            note = ref[1] if ref is not None else _missing_reference_note(column, agent)
+            notes.append(note)
+    handles = [
+        Line2D([], [], color="grey", alpha=0.5, lw=0.9, label="single seed"),
+        Line2D([], [], color="grey", lw=2.2, label="IQM across seeds"),
+        plt.Rectangle((0, 0), 1, 1, color="grey", alpha=0.25, label="95 % bootstrap CI"),
+    ]
+    if any(line.get_linestyle() == "--" for ax in axes.flat for line in ax.get_lines()):
+        handles.append(Line2D([], [], color="black", ls="--", lw=1.3, label="eNMPC reference"))
+    fig.legend(handles=handles, loc="outside right upper", frameon=False)
+    return fig, list(dict.fromkeys(notes))
+
+
+def _thousands(value: float, _pos: object = None) -> str:
+    return f"{value / 1000:g}k" if abs(value) >= 1000 else f"{value:g}"
+
+
+def _curve_reference(
+    data: pd.DataFrame, column: str, agent: str, table: pd.DataFrame | None, policies: pd.DataFrame | None
+) -> tuple[float, str] | None:
+    if column == "eval_return":
+        for ref_col in REFERENCE_RETURN_COLUMNS:
+            if ref_col in data and data[ref_col].notna().any():
+                value = float(data[ref_col].dropna().median())
+                return value, f"{agent}: the dashed line is the `{ref_col}` recorded with the learning curve."
+        return None
+    if column == "eval_cost" and table is not None and policies is not None:
+        days = validation_days(policies, agent)
+        value = enmpc_cost_on(table, days) if days else None
+        if value is not None:
+            return value, (
+                f"{agent}: the dashed line in the cost panel is eNMPC's mean cost on the same "
+                f"validation days ({', '.join(days)}), from this run."
+            )
+    return None
+
+
+def _missing_reference_note(column: str, agent: str) -> str:
+    if column == "eval_return":
+        return (
+            f"{agent}: no eNMPC return reference is drawn: the curve records none (`enmpc_return`), and "
+            "the returns (scaled rewards with penalties, on validation days) are not comparable with the "
+            "costs of this run's days."
+        )
+    return (
+        f"{agent}: no eNMPC reference in the cost panel: the run has no eNMPC cell on each of the agent's "
+        "validation days."
+    )
+
+
+# --------------------------------------------------------------------------------------------- day figures
+
+
+def day_trajectories(trajectories: pd.DataFrame, day: str) -> tuple[pd.DataFrame, dict[str, int]]:
+    """The rows of one scenario, one cell per controller (its lowest seed), and which seed was taken."""
+    rows = trajectories[trajectories["scenario"] == day]
+    seeds = rows.groupby("controller")["seed"].min().to_dict()
+    keep = rows[[seeds[c] == s for c, s in zip(rows["controller"], rows["seed"], strict=True)]]
+    return keep.sort_values(["controller", "step"]), seeds
+
+
+def _interval_hours(traj: pd.DataFrame) -> tuple[np.ndarray, float]:
+    t = traj["time_s"].to_numpy(dtype=float)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 900.0
+    return t / 3600.0, dt / 3600.0
+
+
+def _step_xy(traj: pd.DataFrame, column: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """An interval-average quantity as a step line over [t_k, t_k + dt]."""
+    start, dt_h = _interval_hours(traj)
+    values = traj[column].to_numpy(dtype=float) * scale
+    if values.size == 0:
+        return start, values
+    return np.append(start, start[-1] + dt_h), np.append(values, values[-1])
+
+
+def _end_xy(traj: pd.DataFrame, column: str, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A sampled output at the end of each interval."""
+    start, dt_h = _interval_hours(traj)
+    return start + dt_h, traj[column].to_numpy(dtype=float) * scale
+
+
+def _line_style(order: int) -> dict[str, float]:
+    """Earlier controllers drawn thicker and underneath, so identical trajectories stay visible."""
+    return {"lw": max(1.1, 3.2 - 0.45 * order), "zorder": 2.0 + 0.1 * order, "alpha": 0.9}
+
+
+def _hour_axis(ax: plt.Axes) -> None:
+    ax.set_xlim(0, 24)
+    ax.set_xticks(range(0, 25, 3))
+
+
+def _controller_legend(
+    fig: Figure,
+    controllers: Sequence[str],
+    palette: Mapping[str, object],
+    labels: Mapping[str, str] | None = None,
+    extra: Sequence[Line2D] = (),
+) -> None:
+    handles = [
+        Line2D([], [], color=palette[c], label=(labels or {}).get(c, c), **{**_line_style(i), "lw": 2.0})
+        for i, c in enumerate(controllers)
+    ]
+    fig.legend(handles=[*handles, *extra], loc="outside right upper", frameon=False, title="controller")
+
+
+def _labels(day_rows: pd.DataFrame, seeds: Mapping[str, int], table: pd.DataFrame | None, day: str) -> dict:
+    """Legend labels: the seed when a controller has several, and a failure mark for an unfinished day."""
+    labels = {}
+    multi = table is not None and table.groupby("controller")["seed"].nunique().gt(1)
+    for controller, rows in day_rows.groupby("controller"):
+        label = controller
+        if table is not None and bool(multi.get(controller, False)):
+            label += f" (seed {seeds[controller]})"
+        if len(rows) and rows["step"].max() < 95:
+            label += f" (stopped at step {int(rows['step'].max()) + 1})"
+        labels[controller] = label
+    return labels
+
+
+def day_power_figure(
+    trajectories: pd.DataFrame, day: str, currency: str = "currency", table: pd.DataFrame | None = None
+) -> Figure | None:
+    """Price, net power and production rate of every controller on one day (shared time axis)."""
+    rows, seeds = day_trajectories(trajectories, day)
+    if rows.empty:
+        return None
+    controllers = ordered_controllers(rows["controller"])
+    palette = controller_palette(controllers)
+    fig, (ax_p, ax_w, ax_n) = plt.subplots(
+        3,
+        1,
+        figsize=(11, 8.2),
+        sharex=True,
+        layout="constrained",
+        gridspec_kw={"height_ratios": [1, 1.4, 1.2]},
+    )
+    # The price is the same for every controller: draw it from the longest cell.
+    longest = max((rows[rows["controller"] == c] for c in controllers), key=len)
+    ax_p.plot(*_step_xy(longest, "price"), color="black", lw=1.4, drawstyle="steps-post")
+    ax_p.axhline(0.0, color="grey", lw=0.8)
+    ax_p.set_ylabel(f"price\n[{currency}/MWh]")
+    ax_p.set_title(f"{day}: price, net power and production")
+    for i, c in enumerate(controllers):
+        traj = rows[rows["controller"] == c]
+        style = _line_style(i)
+        ax_w.plot(*_step_xy(traj, "p_net_w", 1e-3), color=palette[c], drawstyle="steps-post", **style)
+        ax_n.plot(*_end_xy(traj, "product_mol_s"), color=palette[c], **style)
+    ax_w.set_ylabel("net power\n[kW] (interval mean)")
+    ax_n.set_ylabel("product rate\n[mol/s]")
+    ax_n.set_xlabel("time of day [h]")
+    for ax in (ax_p, ax_w, ax_n):
+        _hour_axis(ax)
+    _controller_legend(fig, controllers, palette, _labels(rows, seeds, table, day))
+    return fig
+
+
+def _panel_limits(values: np.ndarray, constraint: PathConstraint) -> tuple[float, float]:
+    """Y range that shows the data and both bounds, with a margin."""
+    finite = values[np.isfinite(values)]
+    low = min(constraint.lower, finite.min()) if finite.size else constraint.lower
+    high = max(constraint.upper, finite.max()) if finite.size else constraint.upper
+    pad = 0.06 * (high - low or 1.0)
+    return low - pad, high + pad
+
+
+_SCALES = {"mol": (1e-6, "10⁶ mol")}  # the tank holds millions of mol: plotted in 10⁶ mol
+
+
+_PANEL_ORDER = ("tank", "impurity", "dt_irc")  # the seed's Table 1 order; other constraints follow
+_PANEL_TITLES = {
+    "tank": "product tank holdup",
+    "impurity": "product impurity",
+    "dt_irc": "ΔT at the IRC",
+    "sump": "sump holdup",
+}
+ZOOM_BELOW = 0.25  # add a zoomed tank panel when the tank moves over less than this share of its bound range
+
+
+def day_constraints_figure(
+    trajectories: pd.DataFrame,
+    day: str,
+    table: pd.DataFrame | None = None,
+    constraints: Sequence[PathConstraint] = PATH_CONSTRAINTS,
+    terminal_tank_mol: float = TERMINAL_TANK_MOL,
+) -> Figure | None:
+    """Every path-constrained output of every controller on one day, with the bounds as dashed lines.
+
+    The tank's bounds are far apart compared with what a day of load shifting moves it, so when its
+    trajectories span less than `ZOOM_BELOW` of the bound range a second, zoomed tank panel shows them around
+    the terminal target.
+    """
+    rows, seeds = day_trajectories(trajectories, day)
+    if rows.empty:
+        return None
+    controllers = ordered_controllers(rows["controller"])
+    palette = controller_palette(controllers)
+    ordered = sorted(constraints, key=lambda c: _PANEL_ORDER.index(c.name) if c.name in _PANEL_ORDER else 99)
+    panels: list[tuple[PathConstraint, bool]] = []
+    for c in ordered:
+        panels.append((c, False))
+        if c.output == "n_tank_mol":
+            span = float(np.ptp(rows[c.output].to_numpy(dtype=float))) if len(rows) else 0.0
+            if span < ZOOM_BELOW * (c.upper - c.lower):
+                panels.append((c, True))
+    fig, axes = plt.subplots(
+        len(panels),
+        1,
+        figsize=(11, 2.1 * len(panels) + 1.0),
+        sharex=True,
+        layout="constrained",
+        squeeze=False,
+    )
+    for ax, (c, zoom) in zip(axes[:, 0], panels, strict=True):
+        is_tank = c.output == "n_tank_mol"
+        scale, unit = _SCALES[c.unit] if is_tank else (1.0, c.unit)
+        values = []
+        for i, ctrl in enumerate(controllers):
+            x, y = _end_xy(rows[rows["controller"] == ctrl], c.output, scale)
+            ax.plot(x, y, color=palette[ctrl], **_line_style(i))
+            values.append(y)
+        data = np.concatenate(values) if values else np.array([])
+        if is_tank:
+            ax.plot(
+                [24.0],
+                [terminal_tank_mol * scale],
+                marker="D",
+                color="firebrick",
+                ms=7,
+                ls="none",
+                clip_on=False,
+                zorder=5,
+            )
+        if zoom:
+            ax.axhline(terminal_tank_mol * scale, color="firebrick", ls=":", lw=1.2)
+            finite = np.append(data[np.isfinite(data)], terminal_tank_mol * scale)
+            pad = 0.08 * (np.ptp(finite) or abs(finite.mean()) * 1e-3 or 1.0)
+            ax.set_ylim(finite.min() - pad, finite.max() + pad)
+            ax.set_ylabel(f"tank holdup, zoom\n[{unit}]")
+            continue
+        for bound in (c.lower, c.upper):
+            ax.axhline(bound * scale, color="firebrick", ls="--", lw=1.2)
+        bounds = PathConstraint(c.name, c.output, c.lower * scale, c.upper * scale, unit, c.source)
+        ax.set_ylim(*_panel_limits(data, bounds))
+        ax.set_ylabel(f"{_PANEL_TITLES.get(c.name, c.output)}\n[{unit}]")
+    for ax in axes[:, 0]:
+        _hour_axis(ax)
+    axes[0, 0].set_title(f"{day}: constrained outputs (end of each 15-min interval)")
+    axes[-1, 0].set_xlabel("time of day [h]")
+    extra = [
+        Line2D([], [], color="firebrick", ls="--", lw=1.2, label="path bounds"),
+        Line2D([], [], color="firebrick", marker="D", ls=":", lw=1.2, label="terminal tank target"),
+    ]
+    _controller_legend(fig, controllers, palette, _labels(rows, seeds, table, day), extra)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------- KPI tables
+
+
+def _ci_text(value: float, low: float, high: float, digits: int) -> str:
+    if not math.isfinite(value):
+        return "–"
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return f"{value:.{digits}f}"
+    return f"{value:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def kpi_summary(table: pd.DataFrame, currency: str = "currency") -> pd.DataFrame:
+    """Per controller across the run's days and seeds: IQM [95 % CI] of cost, savings and gap, and the
+    per-day means of the violation integrals, terminal deviation, solver failures, and on how many days the
+    controller beat eNMPC (which flags the day suspicious)."""
+    ok = table[table["status"] == "ok"]
+    if ok.empty:
+        return pd.DataFrame()
+    stats = aggregate(table).set_index("controller")
+    has_reference = (ok["controller"] == REFERENCE_CONTROLLER).any()
+    gap_name = "gap to eNMPC [%]" if has_reference else "gap to best controller [%]"
+    # Per controller, the days on which some seed of it beat eNMPC (those days are flagged suspicious).
+    beaten = suspicious_days(table)
+    beaters = beaten.groupby("controller")["day"].nunique() if len(beaten) else pd.Series(dtype=int)
+    rows = []
+    for controller in ordered_controllers(stats.index):
+        s = stats.loc[controller]
+        cells = ok[ok["controller"] == controller]
+        row: dict[str, object] = {
+            "controller": controller,
+            "ok cells": f"{len(cells)} / {int((table['controller'] == controller).sum())}",
+            "days × seeds": f"{int(s['days'])} × {int(s['seeds'])}",
+            f"cost [{currency}/day]": _ci_text(s["cost_iqm"], s["cost_ci_low"], s["cost_ci_high"], 1),
+            "savings vs steady state [%]": _ci_text(
+                s["savings_pct_iqm"], s["savings_pct_ci_low"], s["savings_pct_ci_high"], 2
+            ),
+            gap_name: _ci_text(s["gap_pct_iqm"], s["gap_pct_ci_low"], s["gap_pct_ci_high"], 2),
+        }
+        for c in PATH_CONSTRAINTS:
+            col = f"viol_{c.name}_integral"
+            row[f"{c.name} violation [{c.unit}·h/day]"] = float(cells[col].mean()) / 3600.0
+        row["|terminal dev| [%]"] = float(cells["terminal_dev_pct"].abs().mean())
+        row["solver failures [steps]"] = int(cells["solver_failures"].sum())
+        row["days beating eNMPC"] = int(beaters.get(controller, 0)) if has_reference else "–"
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("controller")
+
+
+def savings_pivot(table: pd.DataFrame) -> pd.DataFrame:
+    """Savings vs steady state [%] per day (rows) and controller (columns), mean over seeds."""
+    ok = table[table["status"] == "ok"]
+    if ok.empty:
+        return pd.DataFrame()
+    pivot = ok.pivot_table(index="scenario", columns="controller", values="savings_pct", aggfunc="mean")
+    pivot = pivot.loc[:, ordered_controllers(pivot.columns)]
+    flagged = set(ok.loc[ok["suspicious"].astype(bool), "scenario"])
+    pivot.insert(len(pivot.columns), "suspicious", [s in flagged for s in pivot.index])
+    pivot.columns.name = None
+    return pivot
+
+
+def suspicious_days(table: pd.DataFrame) -> pd.DataFrame:
+    """Days on which a controller beat eNMPC (the perfect-information bound): who beat it, by how much."""
+    ok = table[(table["status"] == "ok") & table["suspicious"].astype(bool)]
+    rows = []
+    for day, cells in ok.groupby("scenario"):
+        ref = cells.loc[cells["controller"] == REFERENCE_CONTROLLER, "cost"].min()
+        beaters = cells[(cells["controller"] != REFERENCE_CONTROLLER) & (cells["cost"] < ref)]
+        for _, b in beaters.iterrows():
+            rows.append(
+                {
+                    "day": day,
+                    "controller": b["controller"],
+                    "seed": b["seed"],
+                    "cost": b["cost"],
+                    "eNMPC cost": ref,
+                    "gap [%]": b["gap_pct"],
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def _styled(frame: pd.DataFrame, caption: str, precision: int = 3, highlight: str | None = None):
+    styler = frame.style.format(precision=precision, na_rep="–", thousands=None).set_caption(caption)
+    flags = [c for c in frame.columns if frame[c].dtype == bool]
+    if flags:
+        styler = styler.format(lambda v: "yes" if v else "", subset=flags)
+    if highlight is not None and highlight in frame:
+
+        def mark(row: pd.Series) -> list[str]:
+            return ["background-color: #fde2e1" if bool(row[highlight]) else "" for _ in row]
+
+        styler = styler.apply(mark, axis=1)
+    return styler.set_table_styles(
+        [
+            {"selector": "caption", "props": "caption-side: top; font-weight: bold; text-align: left;"},
+            {"selector": "th, td", "props": "padding: 2px 8px; text-align: right;"},
+        ]
+    )
+
+
+# --------------------------------------------------------------------------------------------- compute
+
+
+def decision_times(trajectories: pd.DataFrame) -> pd.DataFrame:
+    """Per controller: the per-decision wall time of act() (for RL agents: policy inference, plus the tracking
+    LMPC for rl_lmpc), in ms."""
+    if trajectories.empty:
+        return pd.DataFrame()
+    rows = []
+    for controller in ordered_controllers(trajectories["controller"]):
+        t = trajectories.loc[trajectories["controller"] == controller, "solve_time_s"].to_numpy(dtype=float)
+        t = t[np.isfinite(t)]
+        if t.size == 0:
+            continue
+        rows.append(
+            {
+                "controller": controller,
+                "decisions": t.size,
+                "median [ms]": 1e3 * np.median(t),
+                "p95 [ms]": 1e3 * np.percentile(t, 95),
+                "max [ms]": 1e3 * t.max(),
+                "per day [s]": float(t.sum())
+                / max(
+                    1,
+                    trajectories.loc[trajectories["controller"] == controller, ["scenario", "seed"]]
+                    .drop_duplicates()
+                    .shape[0],
+                ),
+                "kind": "policy inference" if controller in TRAINED_CONTROLLERS else "optimisation / rule",
+            }
+        )
+    return pd.DataFrame(rows).set_index("controller")
+
+
+def training_costs(policies: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame:
+    """Training cost of each RL agent and seed: the policy meta's record, else the curve's last wall time."""
+    meta = _meta(policies) if not policies.empty else pd.DataFrame(columns=["controller", "seed"])
+    rows = meta.to_dict("records")
+    seen = {(r["controller"], r["seed"]) for r in rows}
+    if not curves.empty and "wall_time_s" in curves:
+        for (controller, seed), curve in curves.groupby(["controller", "seed"]):
+            last = curve.sort_values("timesteps").iloc[-1]
+            if (controller, seed) in seen:
+                row = next(r for r in rows if (r["controller"], r["seed"]) == (controller, seed))
+                row.setdefault("wall_time_s", last["wall_time_s"])
+                if pd.isna(row.get("wall_time_s")):
+                    row["wall_time_s"] = last["wall_time_s"]
+            else:
+                extra = {"train_time_s": last["train_time_s"]} if "train_time_s" in curve else {}
+                rows.append(
+                    {
+                        "controller": controller,
+                        "seed": seed,
+                        "timesteps": int(last["timesteps"]),
+                        "wall_time_s": float(last["wall_time_s"]),
+                        **extra,
+                        "source": "learning curve",
+                    }
+                )
+    if not rows:
+        return pd.DataFrame()
+    frame = pd.DataFrame(rows)
+    if "source" not in frame:
+        frame["source"] = "policy meta"
+    frame["source"] = frame["source"].fillna("policy meta")
+    front = [
+        c
+        for c in (
+            "controller",
+            "seed",
+            "algo",
+            "timesteps",
+            "best_timesteps",
+            "wall_time_s",
+            "eval_time_s",
+            "train_time_s",
+            "interrupted",
+            "source",
+        )
+        if c in frame
+    ]
+    return frame.loc[:, [*front, *[c for c in frame if c not in front]]].sort_values(["controller", "seed"])
+
+
+def _time_unit(seconds: float) -> tuple[float, str]:
+    """A readable unit for a duration: s below 2 min, min below 2 h, else h."""
+    if seconds < 120.0:
+        return 1.0, "s"
+    return (60.0, "min") if seconds < 7200.0 else (3600.0, "h")
+
+
+def compute_figure(trajectories: pd.DataFrame, training: pd.DataFrame | None = None) -> Figure | None:
+    """Left: per-decision time of every controller (box + points, log scale). Right: RL training wall time."""
+    if trajectories.empty:
+        return None
+    controllers = ordered_controllers(trajectories["controller"])
+    palette = controller_palette(controllers)
+    has_training = training is not None and not training.empty and "wall_time_s" in training
+    ncols = 2 if has_training else 1
+    height = max(3.2, 0.55 * len(controllers) + 1.6)
+    fig, axes = plt.subplots(
+        1,
+        ncols,
+        figsize=(12.5 if has_training else 9, height),
+        layout="constrained",
+        squeeze=False,
+        gridspec_kw={"width_ratios": [2.2, 1] if has_training else [1]},
+    )
+    ax = axes[0, 0]
+    data = trajectories[["controller", "solve_time_s"]].copy()
+    data["decision time [s]"] = data["solve_time_s"].clip(lower=MIN_TIME_S)
+    sns.boxplot(
+        data=data,
+        y="controller",
+        x="decision time [s]",
+        hue="controller",
+        order=controllers,
+        hue_order=controllers,
+        palette=palette,
+        showfliers=False,
+        ax=ax,
+        legend=False,
+        width=0.6,
+        boxprops={"alpha": 0.55},
+    )
+    # A readable cloud: at most 600 points a controller (the box shows the full distribution).
+    sample = pd.concat([g.sample(min(len(g), 600), random_state=0) for _, g in data.groupby("controller")])
+    sns.stripplot(
+        data=sample,
+        y="controller",
+        x="decision time [s]",
+        hue="controller",
+        order=controllers,
+        hue_order=controllers,
+        palette=palette,
+        size=2.2,
+        alpha=0.45,
+        jitter=0.25,
+        ax=ax,
+        legend=False,
+    )
+    ax.set_xscale("log")
+    ax.set_xlabel("wall time of one decision, act() [s] (log scale)")
+    ax.set_ylabel("")
+    rl = [c for c in controllers if c in TRAINED_CONTROLLERS]
+    ax.set_title("decision time per 15-min step" + ("\n(RL agents: policy inference)" if rl else ""))
+    if has_training:
+        ax_t = axes[0, 1]
+        t = training.dropna(subset=["wall_time_s"])
+        agents = ordered_controllers(t["controller"])
+        t_palette = controller_palette(set(controllers) | set(agents))
+        means = t.groupby("controller")["wall_time_s"].mean().reindex(agents)
+        divisor, unit = _time_unit(float(t["wall_time_s"].max()))
+        ax_t.barh(
+            agents, means.to_numpy() / divisor, color=[t_palette[a] for a in agents], alpha=0.6, height=0.6
+        )
+        for i, a in enumerate(agents):
+            points = t.loc[t["controller"] == a, "wall_time_s"].to_numpy() / divisor
+            ax_t.plot(points, np.full(points.size, i), "o", color="black", ms=4)
+        ax_t.set_xlabel(f"training wall time [{unit}]\n(bar: mean, dots: seeds)")
+        ax_t.set_title("training cost of the RL agents")
+        ax_t.invert_yaxis()
+    return fig
+
+
+# --------------------------------------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True)
+class NamedFigure:
+    """A figure and the file stem it is saved under (``fig_<name>.png``)."""
+
+    name: str
+    figure: Figure
+
+
+Item = str | pd.DataFrame | NamedFigure | object  # str = markdown; Styler and others are shown as they are
+
+
+def _fmt_time(epoch: object) -> str:
+    try:
+        return datetime.fromtimestamp(float(epoch), tz=UTC).strftime("%Y-%m-%d %H:%M UTC")
+    except (TypeError, ValueError, OverflowError):
+        return "unknown"
+
+
+def header_section(data: ReportData) -> list[Item]:
+    m, table = data.manifest, data.table
+    exp = m.get("experiment", {}) if isinstance(m.get("experiment"), dict) else {}
+    controllers = exp.get("controllers", [])
+    names = [c.get("name", "?") if isinstance(c, dict) else str(c) for c in controllers]
+    machine = m.get("machine", {}) or {}
+    n_ok = int((table["status"] == "ok").sum()) if len(table) else 0
+    lines = [
+        f"**Run** `{data.run_id}` in `{data.store_path}`, started {_fmt_time(m.get('started_at'))}.",
+        "",
+        f"- experiment: `{exp.get('name', '?')}`; controllers: {', '.join(f'`{n}`' for n in names) or '?'}; "
+        f"scenario sets: {', '.join(map(str, exp.get('scenarios', []))) or '?'}; "
+        f"seeds: {exp.get('seeds', '?')}; forecast: {exp.get('forecast', '?')}",
+        f"- cells: **{len(table)}** ({n_ok} ok, {len(table) - n_ok} failed) on "
+        f"{table['scenario'].nunique() if len(table) else 0} days",
+        f"- code version `{m.get('code_version', '?')}`, git revision `{m.get('git') or 'unknown'}`",
+        f"- machine: {machine.get('platform', '?')}, {machine.get('cpus', '?')} CPUs, "
+        f"Python {machine.get('python', '?')}; "
+        f"executor `{m.get('executor', '?')}` with {m.get('jobs', '?')} job(s)",
+        f"- solvers: {', '.join(f'{k}: {v}' for k, v in (m.get('solvers') or {}).items()) or '?'}",
+        f"- this report was executed by Python {sys.version.split()[0]} at `{sys.executable}`",
+    ]
+    items: list[Item] = ["\n".join(lines)]
+    versions = m.get("versions") or {}
+    if versions:
+        frame = pd.DataFrame([versions], index=["version"]).fillna("–")
+        items.append(frame.style.set_caption("Package versions of the run"))
+    failed = table[table["status"] != "ok"] if len(table) else table
+    if len(failed):
+        errors = failed.loc[:, ["controller", "scenario", "seed", "status", "error"]].reset_index(drop=True)
+        errors["error"] = errors["error"].fillna("").str.slice(0, 300)
+        items.append(
+            errors.style.set_caption(f"Failed cells ({len(failed)})")
+            .hide(axis="index")
+            .set_properties(subset=["error"], **{"text-align": "left"})
+        )
+    else:
+        items.append("No failed cells.")
+    return items
+
+
+def learning_curves_section(data: ReportData) -> list[Item]:
+    result = learning_curve_figure(data.curves, data.table, data.policies)
+    if result is None:
+        return [
+            f"No RL learning curves in this run: run `python -m benchmark train --agent direct_rl "
+            f"--run-id {data.run_id}` (or `--agent rl_lmpc`) to train agents and store their curves."
+        ]
+    fig, notes = result
+    return [NamedFigure("learning_curves", fig), "\n".join(f"- {n}" for n in notes)]
+
+
+def _no_day(data: ReportData) -> str:
+    return (
+        f"No trajectories in run `{data.run_id}`, so there is no day to show: run "
+        f"`python -m benchmark run --run-id {data.run_id} --controller ...` first."
+    )
+
+
+def day_power_section(data: ReportData, day: str | None) -> list[Item]:
+    if day is None:
+        return [_no_day(data)]
+    spread = price_spreads(data.trajectories).get(day, math.nan)
+    fig = day_power_figure(data.trajectories, day, currency_of(data.trajectories["scenario"]), data.table)
+    if fig is None:
+        return [f"No trajectories for day `{day}` in this run."]
+    return [
+        f"Day **{day}** (daily price spread {spread:.1f} {currency_of([day])}/MWh).",
+        NamedFigure("day_power", fig),
+    ]
+
+
+def day_constraints_section(data: ReportData, day: str | None) -> list[Item]:
+    if day is None:
+        return [_no_day(data)]
+    fig = day_constraints_figure(data.trajectories, day, data.table)
+    if fig is None:
+        return [f"No trajectories for day `{day}` in this run."]
+    return [NamedFigure("day_constraints", fig)]
+
+
+def kpi_section(data: ReportData) -> list[Item]:
+    currency = currency_of(data.table["scenario"]) if len(data.table) else "currency"
+    summary = kpi_summary(data.table, currency)
+    if summary.empty:
+        return ["No finished (ok) cells in this run, so there are no KPIs to show."]
+    items: list[Item] = [
+        _styled(
+            summary,
+            "KPIs per controller across the run's days: IQM [95 % CI]; "
+            "violations, terminal deviation: mean per day",
+            precision=3,
+        )
+    ]
+    pivot = savings_pivot(data.table)
+    items.append(
+        _styled(
+            pivot,
+            "Savings vs steady state [%] per day (mean over seeds); red rows: suspicious "
+            "days (a controller beat eNMPC)",
+            precision=2,
+            highlight="suspicious",
+        )
+    )
+    beaten = suspicious_days(data.table)
+    if beaten.empty:
+        has_ref = ((data.table["controller"] == REFERENCE_CONTROLLER) & (data.table["status"] == "ok")).any()
+        items.append(
+            "No suspicious days: no controller beat eNMPC."
+            if has_ref
+            else "No eNMPC cells in this run: gaps are to the cheapest controller of each day, and "
+            "suspicious days (beating the perfect-information bound) cannot be checked."
+        )
+    else:
+        items.append(
+            _styled(
+                beaten,
+                "Suspicious days: these cells beat eNMPC (a poor local optimum of the NLP, "
+                "or a model/plant difference was exploited)",
+                precision=2,
+            ).hide(axis="index")
+        )
+    return items
+
+
+def compute_section(data: ReportData) -> list[Item]:
+    times = decision_times(data.trajectories)
+    if times.empty:
+        return ["No trajectories in this run, so there are no decision times to show."]
+    training = training_costs(data.policies, data.curves)
+    items: list[Item] = [
+        NamedFigure("compute", compute_figure(data.trajectories, training)),
+        _styled(times, "Decision time per controller (wall time of act())", precision=3),
+    ]
+    if training.empty:
+        items.append(
+            "No RL training records in this run (no stored policies or learning curves with "
+            "`wall_time_s`), so there is no training cost to show."
+        )
+    else:
+        items.append(
+            _styled(training.reset_index(drop=True), "Training cost of the RL agents [s]", precision=1).hide(
+                axis="index"
+            )
+        )
+    return items
+
+
+# --------------------------------------------------------------------------------------------- display
+
+
+def figure_png(fig: Figure) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=FIGURE_DPI, bbox_inches="tight")
+    return buffer.getvalue()
+
+
+def show(items: Iterable[Item], out_dir: str | Path | None = None) -> None:
+    """Display items in a notebook: markdown, HTML tables and PNG figures (saved as ``fig_<name>.png``)."""
+    from IPython.display import HTML, Image, Markdown, display
+
+    for item in items:
+        if isinstance(item, NamedFigure):
+            png = figure_png(item.figure)
+            plt.close(item.figure)
+            if out_dir is not None:
+                (Path(out_dir) / f"fig_{item.name}.png").write_bytes(png)
+            display(Image(data=png, format="png"))
+        elif isinstance(item, str):
+            display(Markdown(item))
+        elif isinstance(item, pd.DataFrame) or hasattr(item, "to_html"):
+            display(HTML(item.to_html()))
+        else:
+            display(item)

@@ -1,0 +1,282 @@
+"""The LMPC as a specification: DPP form, backend agreement, tracking on the real plant, failure handling."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from baselines.lmpc import (
+    CONTROLLED_OUTPUTS,
+    Lmpc,
+    LmpcController,
+    LmpcOptions,
+    balanced_basis,
+    product_range,
+)
+from benchmark.constraints import PATH_CONSTRAINTS
+from benchmark.controller import ControllerConfig, make_controller
+from benchmark.episode import run_episode
+from benchmark.plant import PlantParameters, Stepper, evaluate_outputs, steady_state
+from benchmark.scenarios import get_set
+
+PARAMS = PlantParameters()
+# Setpoint steps used by several tests: across the range, including both of its ends.
+STEPS = (15.0, 22.0, 16.0)
+SEGMENT = 12  # intervals per setpoint (3 h)
+# A setpoint step has settled once the product stays within 2 % of the step size (at least 0.05 mol/s).
+SETTLE_FRACTION, SETTLE_FLOOR_MOL_S = 0.02, 0.05
+SETTLE_BOUND_INTERVALS = 3  # measured: 1-2 intervals with the default weights
+
+
+@pytest.fixture(scope="module")
+def stepper() -> Stepper:
+    return Stepper(PARAMS)
+
+
+@pytest.fixture(scope="module")
+def lmpc() -> Lmpc:
+    return Lmpc(PARAMS, LmpcOptions())
+
+
+def closed_loop(lmpc: Lmpc, stepper: Stepper, setpoints, on_step=None) -> dict[str, np.ndarray]:
+    """Plant + LMPC from the nominal steady state with the setpoint held per interval (no preview)."""
+    state, inputs = steady_state(PARAMS)
+    outputs, solutions = [], []
+    for sp in setpoints:
+        if on_step is not None:
+            on_step(state, inputs, sp)
+        sol = lmpc.solve(state, inputs, sp)
+        inputs = sol.inputs
+        result = stepper.step(state, inputs)
+        state = result.state
+        outputs.append([result.outputs[n] for n in CONTROLLED_OUTPUTS])
+        solutions.append(sol)
+    y = np.array(outputs)
+    return {"y": y, "solutions": solutions, **{n: y[:, i] for i, n in enumerate(CONTROLLED_OUTPUTS)}}
+
+
+def settling_intervals(product: np.ndarray, setpoints: np.ndarray, start_value: float) -> list[int]:
+    """Intervals after each setpoint step until the product stays within the settling band."""
+    edges = [0, *(k for k in range(1, len(setpoints)) if setpoints[k] != setpoints[k - 1]), len(setpoints)]
+    result, previous = [], start_value
+    for a, b in itertools.pairwise(edges):
+        sp = setpoints[a]
+        band = max(SETTLE_FRACTION * abs(sp - previous), SETTLE_FLOOR_MOL_S)
+        inside = np.abs(product[a:b] - sp) <= band
+        settled = next((i + 1 for i in range(b - a) if inside[i:].all()), b - a + 1)
+        result.append(settled)
+        previous = sp
+    return result
+
+
+def table1_violations(trajectory) -> dict[str, int]:
+    return {
+        c.name: int(((trajectory[c.output] < c.lower) | (trajectory[c.output] > c.upper)).sum())
+        for c in PATH_CONSTRAINTS
+    }
+
+
+def test_product_range_ends_are_feasible_steady_states():
+    lo, hi = product_range(PARAMS)
+    assert 12.3 < lo < 12.5 and 24.2 < hi < 24.5
+    # The high end keeps the steady-state impurity 10 % inside the bound (xi_top = 0.51 would give > 1500
+    # ppm).
+    for n_mac, xi_tur, product in ((30.0, 0.1, lo), (50.0, 0.0, hi)):
+        xi_top = 1.0 - product / ((1.0 - xi_tur) * n_mac)
+        state, u = steady_state(PARAMS, n_mac, xi_tur, xi_top)
+        y = evaluate_outputs(PARAMS, state, u)
+        assert y["impurity_ppm"] <= 1350.0 + 1e-6
+        assert 2.0 <= y["dt_irc_k"] <= 5.0
+
+
+def test_cvxpy_problem_is_dpp(lmpc):
+    problem, params, _ = lmpc.cvxpy_problem()
+    assert problem.is_dpp()
+    assert set(params) == {"g_track", "f_track", "g_soft", "soft_lo", "soft_hi", "v_prev"}
+
+
+def test_backends_agree_on_every_qp_of_a_day(lmpc, stepper):
+    """Direct PIQP and cvxpy+PIQP solve the same QP: inputs agree to 1e-6 of the input range on all 96 QPs."""
+    setpoints = np.repeat([18.24, 15.0, 22.0, 16.0, product_range(PARAMS)[1], 13.0], 16)
+    worst = []
+
+    def compare(state, inputs, sp):
+        data = lmpc.qp_data(state, inputs, sp)
+        direct, via_cvxpy = lmpc.solve_qp(data, "piqp"), lmpc.solve_qp(data, "cvxpy")
+        assert direct.ok and via_cvxpy.ok, (direct.status, via_cvxpy.status)
+        diff = np.abs(lmpc.inputs_from_v(direct.v) - lmpc.inputs_from_v(via_cvxpy.v)) / lmpc.input_range
+        worst.append(diff.max())
+
+    closed_loop(lmpc, stepper, setpoints, on_step=compare)
+    assert len(worst) == 96
+    assert max(worst) <= 1e-6, f"worst relative input difference {max(worst):.2e}"
+
+
+def test_holds_demand_for_a_day_without_violations():
+    scenario = get_set("default")[0]
+    controller = make_controller(ControllerConfig(name="lmpc", params=PARAMS))
+    result = run_episode(controller, scenario, PARAMS)
+    traj = result.trajectory
+    assert result.status == "ok", result.error
+    assert len(traj) == 96 and not traj["solver_failed"].any()
+    assert table1_violations(traj) == {c.name: 0 for c in PATH_CONSTRAINTS}
+    np.testing.assert_allclose(traj["product_mol_s"], scenario.demand_mol_s, atol=1e-3)
+    assert abs(traj["n_tank_mol"].iloc[-1] - scenario.initial_tank_mol) < 100.0
+
+
+def test_tracks_setpoint_steps_on_the_real_plant():
+    """15 -> 22 -> 16 mol/s through the registered controller and run_episode: settles fast, no violations."""
+    schedule = np.concatenate([np.repeat(STEPS, SEGMENT), np.full(96 - SEGMENT * len(STEPS), 18.24)])
+    controller = make_controller(
+        ControllerConfig(name="lmpc", params=PARAMS, options={"setpoint_schedule": schedule.tolist()})
+    )
+    result = run_episode(controller, get_set("default")[0], PARAMS)
+    traj = result.trajectory
+    assert result.status == "ok", result.error
+    settle = settling_intervals(traj["product_mol_s"].to_numpy(), schedule, 18.24)
+    assert max(settle) <= SETTLE_BOUND_INTERVALS, settle
+    assert table1_violations(traj) == {c.name: 0 for c in PATH_CONSTRAINTS}
+    assert not traj["solver_failed"].any()
+    # Between steps the other outputs return near their nominal values (impurity, sump held; dT follows the
+    # load).
+    tail = traj.iloc[SEGMENT * len(STEPS) + 8:]
+    assert np.all(np.abs(tail["impurity_ppm"] - 618.3) < 60.0)
+    assert np.all(np.abs(tail["sump_holdup_mol"] - 10_000.0) < 500.0)
+
+
+def test_tracks_the_ends_of_the_product_range(lmpc, stepper):
+    lo, hi = product_range(PARAMS)
+    setpoints = np.repeat([hi, lo, hi], SEGMENT)
+    run = closed_loop(lmpc, stepper, setpoints)
+    settle = settling_intervals(run["product_mol_s"], setpoints, 18.24)
+    assert max(settle) <= SETTLE_BOUND_INTERVALS + 1, settle
+    assert run["impurity_ppm"].max() < 1500.0
+    assert run["dt_irc_k"].min() > 2.0 and run["dt_irc_k"].max() < 5.0
+    assert run["sump_holdup_mol"].min() > 5_000.0 and run["sump_holdup_mol"].max() < 15_000.0
+    assert not any(s.failed for s in run["solutions"])
+
+
+def test_successive_linearisation_predicts_better_than_fixed(stepper):
+    """The design choice, measured: one-step impurity prediction errors over steps across the range."""
+    lo, hi = product_range(PARAMS)
+    setpoints = np.repeat([15.0, 22.0, hi, lo, 18.24], 6)
+    worst = {}
+    for mode in ("successive", "fixed"):
+        run = closed_loop(Lmpc(PARAMS, LmpcOptions(linearisation=mode)), stepper, setpoints)
+        predicted = np.array([s.predicted_outputs[0] for s in run["solutions"]])
+        worst[mode] = np.abs(predicted - run["y"]).max(axis=0)
+    i_imp, i_sump = CONTROLLED_OUTPUTS.index("impurity_ppm"), CONTROLLED_OUTPUTS.index("sump_holdup_mol")
+    assert worst["successive"][i_imp] < 0.5 * worst["fixed"][i_imp], worst
+    assert worst["successive"][i_imp] < 250.0, worst
+    assert worst["successive"][i_sump] < 100.0, worst
+
+
+def test_reduced_model_keeps_predictions(lmpc, stepper):
+    """Balanced truncation to 8 states (sump integrator kept, basis from the nominal point), off nominal.
+
+    Measured at four operating points across the range: order 8 keeps every output's step-response matrix
+    within 3.5 % and the free response within 60 mol sump / 0.03 K; order 6 is off by 22 % and 1800 mol, hence
+    the default of no truncation (the condensed QP's size does not depend on the state dimension).
+    """
+    reduced = Lmpc(PARAMS, LmpcOptions(reduced_order=8))
+    v, w = reduced._basis
+    np.testing.assert_allclose(w @ v, np.eye(8), atol=1e-8)
+    inputs = np.array([45.0, 0.03, 0.515, 1.3])
+    state, _ = steady_state(PARAMS)
+    for _ in range(3):
+        state = stepper.step(state, inputs).state
+    full_data, red_data = lmpc.qp_data(state, inputs, 21.0), reduced.qp_data(state, inputs, 21.0)
+    n = lmpc.options.horizon
+    g_full, g_red = full_data.gamma.reshape(n, 4, -1), red_data.gamma.reshape(n, 4, -1)
+    for i in range(4):
+        scale = np.abs(g_full[:, i]).max()
+        assert np.abs(g_full[:, i] - g_red[:, i]).max() <= 0.05 * scale, CONTROLLED_OUTPUTS[i]
+    free_err = np.abs(full_data.free - red_data.free).reshape(n, 4).max(axis=0)
+    assert free_err[0] < 1e-9 and free_err[1] < 0.05 and free_err[2] < 0.05 and free_err[3] < 100.0, free_err
+
+
+def test_balanced_basis_needs_more_states_than_integrators():
+    a = np.diag([1.0, 0.5, 0.1])
+    b = np.ones((3, 1))
+    c = np.ones((1, 3))
+    with pytest.raises(ValueError, match="integrating"):
+        balanced_basis(a, b, c, order=1)
+
+
+def test_failed_qp_applies_previous_input_and_is_counted(lmpc, stepper):
+    """A real PIQP failure (iteration limit 1) returns the previous input, flagged; the episode goes on."""
+    state, _ = steady_state(PARAMS)
+    starved = Lmpc(PARAMS, LmpcOptions(qp_max_iter=1))
+    previous = np.array([41.0, 0.05, 0.52, 1.0])
+    sol = starved.solve(state, previous, 22.0)
+    assert sol.failed and "MAX_ITER" in sol.status
+    np.testing.assert_array_equal(sol.inputs, previous)
+
+    controller = make_controller(ControllerConfig(name="lmpc", params=PARAMS, options={"qp_max_iter": 1}))
+    result = run_episode(controller, get_set("default")[0], PARAMS, steps=4)
+    assert result.status == "ok" and len(result.trajectory) == 4
+    assert result.trajectory["solver_failed"].all()
+    assert (result.trajectory["solver_status"] != "ok").all()
+
+
+def test_cvxpy_solver_error_is_counted(lmpc, monkeypatch):
+    import cvxpy as cp
+
+    problem, _, _ = lmpc.cvxpy_problem()
+
+    def broken(*args, **kwargs):
+        raise cp.error.SolverError("forced")
+
+    monkeypatch.setattr(problem, "solve", broken)
+    state, inputs = steady_state(PARAMS)
+    data = lmpc.qp_data(state, inputs, 20.0)
+    result = lmpc.solve_qp(data, "cvxpy")
+    assert not result.ok and "forced" in result.status
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"horizn": 10}, "valid options"),
+        ({"backend": "osqp"}, "backend"),
+        ({"horizon": 4, "control_horizon": 6}, "control_horizon"),
+        ({"reduced_order": 1}, "reduced_order"),
+        ({"w_move": [1.0, 1.0]}, "w_move"),
+        ({"w_product": -1.0}, "weights"),
+        ({"linearisation": "exact"}, "linearisation"),
+    ],
+)
+def test_bad_options_raise(options, message):
+    with pytest.raises(ValueError, match=message):
+        LmpcOptions.from_mapping(options)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"setpoint_mol_s": 30.0}, "outside the feasible range"),
+        ({"setpoint_schedule": [18.0] * 10}, "96 finite values"),
+        ({"setpoint_mol_s": 18.0, "setpoint_schedule": [18.0] * 96}, "either"),
+        ({"setpoint": 18.0}, "setpoint_mol_s"),
+    ],
+)
+def test_bad_controller_options_raise(options, message):
+    with pytest.raises(ValueError, match=message):
+        LmpcController(ControllerConfig(name="lmpc", params=PARAMS, options=options))
+
+
+def test_preview_moves_before_a_scheduled_step():
+    schedule = np.concatenate([np.full(10, 18.24), np.full(86, 22.0)])
+    products = {}
+    for preview in (False, True):
+        options = {"setpoint_schedule": schedule.tolist(), "preview": preview}
+        controller = make_controller(ControllerConfig(name="lmpc", params=PARAMS, options=options))
+        traj = run_episode(controller, get_set("default")[0], PARAMS, steps=11).trajectory
+        products[preview] = traj["product_mol_s"].to_numpy()
+    assert abs(products[False][9] - 18.24) < 1e-3  # without preview nothing moves before the step
+    # With it the LMPC anticipates the step a little (the product responds at once, so early moves only
+    # spread the move cost): measured +0.009 mol/s one interval ahead.
+    assert products[True][9] > 18.24 + 0.004
+    assert abs(products[False][10] - 22.0) < 0.1
