@@ -298,6 +298,7 @@ class EnmpcProblem:
         nlp = {"x": w, "p": p, "f": weight * objective, "g": ca.vertcat(*g)}
         opts = {
             "expand": o.expand,
+            "postpone_expand": True,
             "print_time": False,
             "ipopt": {
                 "tol": o.tol,

@@ -6,7 +6,7 @@ plant did (the BOPTEST principle).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -142,19 +142,22 @@ def iqm(values: Sequence[float]) -> float:
     return float(scipy.stats.trim_mean(v, 0.25)) if v.size else float("nan")
 
 
+def _iqm_along(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    return scipy.stats.trim_mean(values, 0.25, axis=axis)
+
+
 def bootstrap_ci(
     values_by_day: Mapping[object, Sequence[float]],
-    statistic: Callable[[np.ndarray], float] = iqm,
     confidence: float = 0.95,
     n_resamples: int = 2000,
     seed: int = 0,
 ) -> tuple[float, float]:
-    """Two-stage bootstrap confidence interval over days and seeds.
+    """Two-stage bootstrap confidence interval of the IQM over days and seeds.
 
     Days are resampled with replacement (a day's seeds stay together: they share the day's prices, so they are not
     independent), and within each drawn day its seeds are resampled (stratified by day). Deterministic
     controllers have one value a day and reduce to an ordinary bootstrap over days. Percentile intervals via
-    ``scipy.stats.bootstrap``.
+    ``scipy.stats.bootstrap``, vectorised over resamples.
     """
     groups = [np.asarray(v, dtype=float) for v in values_by_day.values()]
     groups = [g[np.isfinite(g)] for g in groups]
@@ -162,25 +165,28 @@ def bootstrap_ci(
     if not groups:
         return float("nan"), float("nan")
     pooled = np.concatenate(groups)
-    if (len(groups) == 1 and groups[0].size == 1) or np.ptp(pooled) == 0.0:
-        value = float(statistic(pooled))
+    if pooled.size == 1 or np.ptp(pooled) == 0.0:
+        value = iqm(pooled)
         return value, value
     rng = np.random.default_rng(seed)
+    # Days with fewer seeds (a failed cell) are padded by resampling their own values, so every day weighs the same.
+    width = max(g.size for g in groups)
+    table = np.stack([g if g.size == width else rng.choice(g, size=width) for g in groups])
+    sizes = np.array([g.size for g in groups])
 
-    def resampled_statistic(day_indices: np.ndarray) -> float:
-        draws = [rng.choice(groups[int(i)], size=groups[int(i)].size) for i in day_indices]
-        return float(statistic(np.concatenate(draws)))
+    def statistic(day_indices: np.ndarray, axis: int = -1) -> np.ndarray:
+        idx = np.asarray(day_indices, dtype=int)
+        seed_draws = (rng.random((*idx.shape, width)) * sizes[idx][..., None]).astype(int)
+        values = table[idx[..., None], seed_draws]
+        return _iqm_along(values.reshape(*idx.shape[:-1], -1))
 
+    data = np.arange(len(groups)) if len(groups) > 1 else np.zeros(1, dtype=int)
     if len(groups) == 1:  # one day: only the seeds vary
-        res = scipy.stats.bootstrap(
-            (groups[0],), statistic, n_resamples=n_resamples, confidence_level=confidence,
-            method="percentile", random_state=rng, vectorized=False,
-        )
+        res = scipy.stats.bootstrap((groups[0],), _iqm_along, n_resamples=n_resamples, confidence_level=confidence,
+                                    method="percentile", random_state=rng, vectorized=True)
     else:
-        res = scipy.stats.bootstrap(
-            (np.arange(len(groups)),), resampled_statistic, n_resamples=n_resamples,
-            confidence_level=confidence, method="percentile", random_state=rng, vectorized=False,
-        )
+        res = scipy.stats.bootstrap((data,), statistic, n_resamples=n_resamples, confidence_level=confidence,
+                                    method="percentile", random_state=rng, vectorized=True)
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 

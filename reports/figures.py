@@ -37,6 +37,7 @@ from matplotlib.ticker import FuncFormatter
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint
 from benchmark.controller import TRAINED_CONTROLLERS
+from benchmark.episode import STEPS_PER_DAY
 from benchmark.metrics import aggregate
 from benchmark.store import Store
 from benchmark.tables import kpi_table
@@ -375,6 +376,16 @@ def _line_style(order: int) -> dict[str, float]:
     return {"lw": max(1.1, 3.2 - 0.45 * order), "zorder": 2.0 + 0.1 * order, "alpha": 0.9}
 
 
+def _mark_stop(
+    ax: plt.Axes, traj: pd.DataFrame, column: str, colour: object, scale: float = 1.0, interval: bool = False
+) -> None:
+    """An X where an unfinished cell's trajectory ends (the controller or the plant failed there)."""
+    if traj.empty or int(traj["step"].max()) >= STEPS_PER_DAY - 1:
+        return
+    x, y = (_step_xy if interval else _end_xy)(traj, column, scale)
+    ax.plot([x[-1]], [y[-1]], marker="X", ms=9, color=colour, mec="black", ls="none", zorder=6)
+
+
 def _hour_axis(ax: plt.Axes) -> None:
     ax.set_xlim(0, 24)
     ax.set_xticks(range(0, 25, 3))
@@ -391,6 +402,11 @@ def _controller_legend(
         Line2D([], [], color=palette[c], label=(labels or {}).get(c, c), **{**_line_style(i), "lw": 2.0})
         for i, c in enumerate(controllers)
     ]
+    if any("(stopped at step" in label for label in (labels or {}).values()):
+        stop = Line2D(
+            [], [], marker="X", ms=8, color="grey", mec="black", ls="none", label="cell failed here"
+        )
+        extra = [*extra, stop]
     fig.legend(handles=[*handles, *extra], loc="outside right upper", frameon=False, title="controller")
 
 
@@ -402,7 +418,7 @@ def _labels(day_rows: pd.DataFrame, seeds: Mapping[str, int], table: pd.DataFram
         label = controller
         if table is not None and bool(multi.get(controller, False)):
             label += f" (seed {seeds[controller]})"
-        if len(rows) and rows["step"].max() < 95:
+        if len(rows) and rows["step"].max() < STEPS_PER_DAY - 1:
             label += f" (stopped at step {int(rows['step'].max()) + 1})"
         labels[controller] = label
     return labels
@@ -436,6 +452,8 @@ def day_power_figure(
         style = _line_style(i)
         ax_w.plot(*_step_xy(traj, "p_net_w", 1e-3), color=palette[c], drawstyle="steps-post", **style)
         ax_n.plot(*_end_xy(traj, "product_mol_s"), color=palette[c], **style)
+        _mark_stop(ax_w, traj, "p_net_w", palette[c], 1e-3, interval=True)
+        _mark_stop(ax_n, traj, "product_mol_s", palette[c])
     ax_w.set_ylabel("net power\n[kW] (interval mean)")
     ax_n.set_ylabel("product rate\n[mol/s]")
     ax_n.set_xlabel("time of day [h]")
@@ -508,6 +526,7 @@ def day_constraints_figure(
         for i, ctrl in enumerate(controllers):
             x, y = _end_xy(rows[rows["controller"] == ctrl], c.output, scale)
             ax.plot(x, y, color=palette[ctrl], **_line_style(i))
+            _mark_stop(ax, rows[rows["controller"] == ctrl], c.output, palette[ctrl], scale)
             values.append(y)
         data = np.concatenate(values) if values else np.array([])
         if is_tank:
@@ -654,12 +673,15 @@ def decision_times(trajectories: pd.DataFrame) -> pd.DataFrame:
     LMPC for rl_lmpc), in ms."""
     if trajectories.empty:
         return pd.DataFrame()
+    kinds = {"direct_rl": "policy inference", "rl_lmpc": "policy inference + tracking LMPC"}
     rows = []
     for controller in ordered_controllers(trajectories["controller"]):
-        t = trajectories.loc[trajectories["controller"] == controller, "solve_time_s"].to_numpy(dtype=float)
+        cells = trajectories[trajectories["controller"] == controller]
+        t = cells["solve_time_s"].to_numpy(dtype=float)
         t = t[np.isfinite(t)]
         if t.size == 0:
             continue
+        n_days = max(1, len(cells[["scenario", "seed"]].drop_duplicates()))
         rows.append(
             {
                 "controller": controller,
@@ -667,14 +689,8 @@ def decision_times(trajectories: pd.DataFrame) -> pd.DataFrame:
                 "median [ms]": 1e3 * np.median(t),
                 "p95 [ms]": 1e3 * np.percentile(t, 95),
                 "max [ms]": 1e3 * t.max(),
-                "per day [s]": float(t.sum())
-                / max(
-                    1,
-                    trajectories.loc[trajectories["controller"] == controller, ["scenario", "seed"]]
-                    .drop_duplicates()
-                    .shape[0],
-                ),
-                "kind": "policy inference" if controller in TRAINED_CONTROLLERS else "optimisation / rule",
+                "per day [s]": float(t.sum()) / n_days,
+                "kind": kinds.get(controller, "optimisation / rule"),
             }
         )
     return pd.DataFrame(rows).set_index("controller")
