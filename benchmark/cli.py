@@ -7,6 +7,7 @@ import importlib
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import pandas as pd
 
@@ -17,6 +18,7 @@ from benchmark.store import DEFAULT_STORE, Store
 # Commands that live in packages `benchmark` must not import statically (dependencies point one way).
 _TRAIN = "agents.training:train_and_store"
 _REPORT = "reports.build:build_report"
+_README = "reports.readme:update_readme"
 
 
 def _hook(target: str):
@@ -85,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     report = sub.add_parser("report", help="generate the HTML report of a run")
     report.add_argument("run", nargs="?", help="run id (default: the latest)")
     report.add_argument("--out", help="output directory (default reports/out/<run>)")
+    report.add_argument("--readme", action="store_true", help="also rewrite README.md's headline table and figure")
     store_arg(report)
     return parser
 
@@ -218,6 +221,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     store = Store(args.store)
     run_id = _run_or_latest(store, args.run)
     path = _hook(_REPORT)(store_path=str(store.path), run_id=run_id, out_dir=args.out)
+    if args.readme:
+        root = Path(__file__).resolve().parent.parent
+        _hook(_README)(str(store.path), run_id, Path(path).parent, root / "README.md", root / "docs")
     print(path)
     return 0
 
