@@ -92,8 +92,8 @@ def load_trained(config: ControllerConfig, agent: str) -> tuple[bytes, str, dict
     if stored is None:
         raise LookupError(
             f"no trained {agent} policy for seed {config.seed} in run {config.run_id!r} of {config.store_path}: "
-            f"run `python -m benchmark train --agent {agent} --run-id {config.run_id} --store {config.store_path}` "
-            "first"
+            f"run `python -m benchmark train --agent {agent} --seeds {config.seed + 1} --run-id {config.run_id} "
+            f"--store {config.store_path}` first"
         )
     algo, policy, meta = stored
     return policy, str(config.options.get("algo", algo)), dict(meta)

@@ -183,7 +183,12 @@ class TrainingResult:
 
 
 class _EvalCallback(BaseCallback):
-    """Evaluates every ``eval_every`` steps and keeps the best checkpoint; drives the progress bar."""
+    """Evaluates every ``eval_every`` steps and keeps the best checkpoint; drives the progress bar.
+
+    Evaluations run at the start of a rollout, after the gradient steps of the steps collected so far, so the
+    policy evaluated at T steps is the one a stop at T would return. (On-policy algorithms evaluate at the first
+    rollout boundary at or after each multiple of ``eval_every``.)
+    """
 
     def __init__(self, eval_env: AsuEnv, scenarios: Sequence[Scenario], eval_every: int, bar: tqdm) -> None:
         super().__init__()
@@ -193,12 +198,14 @@ class _EvalCallback(BaseCallback):
         self.best_return = -np.inf
         self.best_timesteps = 0
         self.eval_time_s = 0.0
+        self._next_eval = 0
         self._started = time.perf_counter()
 
     def evaluate_now(self) -> None:
         t0 = time.perf_counter()
         result = evaluate(deterministic_predict(self.model), self.eval_env, self.scenarios)
         self.eval_time_s += time.perf_counter() - t0
+        self._next_eval = (self.model.num_timesteps // self.eval_every + 1) * self.eval_every
         row = {"timesteps": int(self.model.num_timesteps), **result.row()}
         row["wall_time_s"] = time.perf_counter() - self._started
         row["train_time_s"] = row["wall_time_s"] - self.eval_time_s
@@ -214,10 +221,12 @@ class _EvalCallback(BaseCallback):
         if not self.rows:
             self.evaluate_now()  # the untrained policy: the start of the curve
 
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps >= self._next_eval:
+            self.evaluate_now()
+
     def _on_step(self) -> bool:
         self.bar.update(1)
-        if self.model.num_timesteps % self.eval_every == 0:
-            self.evaluate_now()
         return True
 
 
@@ -275,7 +284,7 @@ def train(
             try:
                 model.learn(total_timesteps=steps, callback=callback)
                 if callback.rows[-1]["timesteps"] != model.num_timesteps:
-                    callback.evaluate_now()  # the final policy is always on the curve
+                    callback.evaluate_now()  # the final policy (after its last gradient step) ends the curve
             except KeyboardInterrupt:
                 interrupted = True
         if callback.best_policy is None:  # interrupted before the first evaluation finished

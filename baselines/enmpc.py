@@ -10,12 +10,17 @@ NLP layout. The decision vector is one block per control interval, ``[u (4), X (
 m = degree · elements collocation points, followed by the global variables (the terminal slack when the terminal
 constraint is soft). The constraints are one block per interval, ``[collocation (m·(n_x + n_z)), path outputs
 (m·n_out)]``, followed by the global ones. Shifting a solution by k intervals is therefore slicing off k blocks.
-All variables are scaled by the nominal steady state (inputs to [0, 1] of their range), the ODE residuals by the
-same state scale, the path outputs by their bound magnitude.
+Variables are scaled by the nominal steady state (inputs to [0, 1] of their range), ODE residuals by the same state
+scale, path outputs by their bound magnitude.
 
-Path constraints (``benchmark.constraints.PATH_CONSTRAINTS``) are imposed at every collocation point; Radau's last
-point of every element is its end, so every interval end is included. Bounds on plain states (tank, sump) are
-variable bounds, the others (impurity, ΔT_IRC) nonlinear constraints.
+Path constraints (``benchmark.constraints.PATH_CONSTRAINTS``) hold at every collocation point; Radau's last point of
+every element is its end, so every interval end is included. Bounds on plain states (tank, sump) are variable
+bounds, the others (impurity, ΔT_IRC) nonlinear constraints.
+
+Derivatives ("structured", the default): every interval is the same SX function of (x_start, block), so its
+Jacobian and Lagrangian Hessian are generated once as small SX functions, mapped over the horizon and assembled
+with a constant selection matrix. This builds in about a second for any horizon, where letting CasADi expand the
+whole NLP to SX and differentiate it takes 10–15 s per horizon length, at the same evaluation speed.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
+from benchmark.controller import Action, ControllerConfig, Observation
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     INPUT_NAMES,
@@ -39,13 +45,18 @@ from benchmark.plant import (
     plant_functions,
     steady_state,
 )
+from benchmark.scenarios import Scenario
 
 STEPS_PER_DAY = 96
 J_PER_MWH = 3.6e9
-# Ipopt statuses whose point is accepted as a plan (the second is a converged point at the acceptable tolerance).
+ENERGY_NAMES = ("e_comp_j", "e_liq_j", "e_tur_j", "e_net_j")
+# Ipopt statuses whose point is accepted as a plan.
 ACCEPTED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+DERIVATIVE_MODES = ("structured", "expand", "mx")
 # Plain states whose path bounds become variable bounds: output name -> layout attribute.
 _STATE_OUTPUTS = {"n_tank_mol": "tank", "sump_holdup_mol": "sump"}
+_SLACK_SCALE_MOL = 1e3  # the soft-terminal slack variable is in 1000 mol
+_INT_OPTIONS = ("resolve_every", "degree", "elements_per_interval", "max_iter")
 
 
 @dataclass(frozen=True)
@@ -53,15 +64,15 @@ class EnmpcOptions:
     """Options of the eNMPC; every default is stated with why."""
 
     # Last interval (exclusive, counted from the start of the day) the shrinking horizon plans to; None = end of
-    # day (96). A shorter value makes a short "day" for tests: the terminal constraint then applies there.
+    # day (96). A shorter value makes a short "day", e.g. for tests; the terminal constraint then applies there.
     horizon: int | None = None
-    # Re-solve hourly: prices are hourly-constant in the day-ahead data, and a re-solve costs seconds.
+    # Re-solve hourly: day-ahead prices are hourly, and a re-solve costs seconds.
     resolve_every: int = 4
-    # Radau degree 3 (order 5) on one element per 900-s interval reproduces the plant's interval energy to
-    # well under 0.1 % (tested); the fast tray modes (≈1 s) are damped by Radau's stiff accuracy.
+    # Radau degree 3 (order 5) on one element per 900-s interval reproduces the plant's interval energy and the
+    # impurity at interval ends to ≈1e-6 and ≈0.5 ppm; degree 2 is twice as fast but misses the impurity by ≈8 ppm.
     degree: int = 3
     elements_per_interval: int = 1
-    # Ipopt tolerance on the scaled problem; 1e-6 is Ipopt's own choice between accuracy and iterations.
+    # Ipopt tolerance on the scaled problem; 1e-6 leaves the economics unchanged to ≈1e-7 relative.
     tol: float = 1e-6
     max_iter: int = 500
     # Terminal tank constraint: "hard" (equality, the seed's formulation) or "soft" (exact L1 penalty).
@@ -70,14 +81,16 @@ class EnmpcOptions:
     # (≈36 kJ/mol at ≈1000 currency/MWh ≈ 0.01 currency/mol), so the penalty is exact when the target is reachable.
     terminal_weight: float = 1.0
     # Input-move regularisation [currency per squared move in units of the input range]: breaks ties on days when
-    # prices hardly differ (calm or near-zero prices) without moving the economics (≪ 0.01 % of a day's cost).
+    # prices hardly differ without moving the economics (a full-range move costs 0.01, ≪ 0.1 % of a day's cost).
     move_weight: float = 0.01
-    # The NLP objective is objective_scale · Σ (price_k / mean|price|) · E_k [MWh] + regularisation: normalising by
-    # the mean price makes Ipopt's path independent of the price level; 1000 per MWh puts the gradient in the
-    # scaled inputs at O(10), where Ipopt needed fewest iterations (measured: see the module's tests/benchmarks).
+    # The NLP objective is objective_scale · Σ (price_k / mean|price|) · E_k [MWh] + the same-scaled terms:
+    # normalising by the mean price makes Ipopt's path independent of the price level; 1000 per MWh puts the
+    # gradient in the scaled inputs at O(10) (measured on a full day: 46 iterations, 52 at 300).
     objective_scale: float = 1000.0
-    # Build the NLP as one SX graph (expand=True): cheaper function evaluations than the MX call graph.
-    expand: bool = True
+    # "structured": mapped per-interval SX derivatives (fast build, fast evaluation); "expand": CasADi expands the
+    # NLP to SX and differentiates it (same evaluation speed, 10-15 s build); "mx": CasADi's MX derivatives
+    # (fast build, 4x slower evaluation). Kept selectable so the speed comparison can be rerun.
+    derivatives: str = "structured"
     # Warm-start Ipopt's multipliers from the shifted previous solution as well as its primal point.
     warm_start_duals: bool = True
     # Extra Ipopt options passed through unchanged (e.g. {"print_level": 5, "print_timing_statistics": "yes"}).
@@ -86,7 +99,7 @@ class EnmpcOptions:
     def __post_init__(self) -> None:
         if self.horizon is not None and not 1 <= self.horizon <= STEPS_PER_DAY:
             raise ValueError(f"horizon must be in 1..{STEPS_PER_DAY} intervals or None, got {self.horizon}")
-        for name in ("resolve_every", "degree", "elements_per_interval", "max_iter"):
+        for name in _INT_OPTIONS:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
         if self.degree > 9:
@@ -95,10 +108,12 @@ class EnmpcOptions:
             raise ValueError(f"tol must be positive, got {self.tol}")
         if self.terminal not in ("hard", "soft"):
             raise ValueError(f"terminal must be 'hard' or 'soft', got {self.terminal!r}")
-        if not self.objective_scale > 0:
-            raise ValueError(f"objective_scale must be positive, got {self.objective_scale}")
         if self.terminal_weight < 0 or self.move_weight < 0:
             raise ValueError("terminal_weight and move_weight must be non-negative")
+        if not self.objective_scale > 0:
+            raise ValueError(f"objective_scale must be positive, got {self.objective_scale}")
+        if self.derivatives not in DERIVATIVE_MODES:
+            raise ValueError(f"derivatives must be one of {DERIVATIVE_MODES}, got {self.derivatives!r}")
 
     @property
     def day_end(self) -> int:
@@ -118,10 +133,9 @@ class EnmpcOptions:
         kwargs = dict(options)
         if "ipopt_options" in kwargs:
             passthrough = kwargs["ipopt_options"]
-            if isinstance(passthrough, Mapping):
-                passthrough = passthrough.items()
-            kwargs["ipopt_options"] = tuple(sorted((str(k), v) for k, v in passthrough))
-        for name in ("resolve_every", "degree", "elements_per_interval", "max_iter"):
+            items = passthrough.items() if isinstance(passthrough, Mapping) else passthrough
+            kwargs["ipopt_options"] = tuple(sorted((str(k), v) for k, v in items))
+        for name in _INT_OPTIONS:
             if name in kwargs:
                 kwargs[name] = int(kwargs[name])
         if kwargs.get("horizon") is not None:
@@ -131,11 +145,28 @@ class EnmpcOptions:
 
 @dataclass(frozen=True)
 class WarmStart:
-    """Primal (and optionally dual) point of the scaled NLP."""
+    """Primal (and optionally dual) point of the scaled NLP, with the block sizes needed to shift it."""
 
     w: np.ndarray
-    lam_x: np.ndarray | None = None
-    lam_g: np.ndarray | None = None
+    lam_x: np.ndarray | None
+    lam_g: np.ndarray | None
+    n_intervals: int
+    w_block: int
+    g_block: int
+
+    def shifted(self, k: int, with_duals: bool = True) -> WarmStart:
+        """The point for the problem k intervals later: the first k interval blocks dropped."""
+        if not 0 <= k < self.n_intervals:
+            raise ValueError(f"cannot shift a {self.n_intervals}-interval solution by {k} intervals")
+        keep_duals = with_duals and self.lam_x is not None and self.lam_g is not None
+        return WarmStart(
+            w=self.w[k * self.w_block :],
+            lam_x=self.lam_x[k * self.w_block :] if keep_duals else None,
+            lam_g=self.lam_g[k * self.g_block :] if keep_duals else None,
+            n_intervals=self.n_intervals - k,
+            w_block=self.w_block,
+            g_block=self.g_block,
+        )
 
 
 @dataclass(frozen=True)
@@ -146,10 +177,10 @@ class EnmpcSolution:
     states: np.ndarray  # (n + 1, n_x) at the interval boundaries
     algebraics: np.ndarray  # (n, n_z) at the interval ends
     outputs: np.ndarray  # (n, len(OUTPUT_NAMES)) at the interval ends
-    energies_j: np.ndarray  # (n, 4) e_comp, e_liq, e_tur, e_net over each interval (collocation quadrature)
+    energies_j: np.ndarray  # (n, 4) ordered as ENERGY_NAMES, by the collocation quadrature
     prices: np.ndarray  # (n,)
     predicted_cost: float  # Σ price · E_net [currency], without regularisation or penalty
-    objective: float  # the NLP objective [currency]
+    objective: float  # the NLP objective in currency (cost + regularisation + penalty)
     status: str
     iterations: int
     solve_time_s: float
@@ -163,13 +194,9 @@ class EnmpcSolution:
     def output(self, name: str) -> np.ndarray:
         return self.outputs[:, OUTPUT_NAMES.index(name)]
 
-    def shifted(self, k: int, with_duals: bool = True) -> WarmStart:
-        """Warm start for the problem k intervals later: drop the first k interval blocks."""
-        return _shift(self.warm_start, k, self.n_intervals, with_duals)
-
 
 def _collocation(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Radau IIA collocation: C[r, j] = dℓ_r/dτ at τ_j (r over τ0 = 0 and the d points), D[r] = ℓ_r(1), B[j]."""
+    """Radau IIA: C[r, j] = dℓ_r/dτ at τ_j (r over τ0 = 0 and the d points), D[r] = ℓ_r(1), quadrature B[j]."""
     tau = np.append(0.0, ca.collocation_points(degree, "radau"))
     c = np.zeros((degree + 1, degree + 1))
     d = np.zeros(degree + 1)
@@ -180,15 +207,14 @@ def _collocation(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             if s != r:
                 poly *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
         d[r] = poly(1.0)
-        dpoly = np.polyder(poly)
-        c[r] = [dpoly(t) for t in tau]
+        c[r] = [np.polyder(poly)(t) for t in tau]
         b[r] = np.polyint(poly)(1.0)
     return c[:, 1:], d, b[1:]
 
 
 @cache
 def _scales(params: PlantParameters) -> tuple[np.ndarray, np.ndarray]:
-    """Variable scales from the nominal steady state (holdups in their own magnitude, tank ≈ 1e6 mol)."""
+    """Variable scales from the nominal steady state (each holdup in its own magnitude, the tank ≈ 1.7e6 mol)."""
     state, _ = steady_state(params)
     return np.maximum(np.abs(state.x), 1e-3), np.maximum(np.abs(state.z), 1e-3)
 
@@ -200,36 +226,48 @@ def _path_rows() -> tuple[list[tuple[int, float, float, float]], list[tuple[str,
         if c.output in _STATE_OUTPUTS:
             states.append((_STATE_OUTPUTS[c.output], c.lower, c.upper))
         else:
-            scale = max(abs(c.lower), abs(c.upper), 1.0)
-            rows.append((OUTPUT_NAMES.index(c.output), c.lower, c.upper, scale))
+            rows.append((OUTPUT_NAMES.index(c.output), c.lower, c.upper, max(abs(c.lower), abs(c.upper), 1.0)))
     return rows, states
 
 
 class EnmpcProblem:
     """The economic NLP over ``n_intervals`` control intervals, built once and solved for any (x0, prices).
 
-    ``solve(x0, z0, prices, u_prev=None, warm_start=None)``: x0 is the differential state at the start, z0 the
-    algebraic state (initial guess only), u_prev the inputs applied before (reference of the first move penalty).
+    ``solve(x0, z0, prices, u_prev, warm_start)``: x0 is the differential state at the start, z0 the algebraic
+    state (initial guess only), u_prev the inputs applied before (reference of the first move penalty).
     """
 
     def __init__(self, params: PlantParameters, options: EnmpcOptions, n_intervals: int,
                  dt_s: float = CONTROL_INTERVAL_S) -> None:
         if n_intervals < 1:
             raise ValueError(f"n_intervals must be at least 1, got {n_intervals}")
-        self.params, self.options, self.n = params, options, int(n_intervals)
-        self.dt_s = float(dt_s)
+        self.params, self.options, self.n, self.dt_s = params, options, int(n_intervals), float(dt_s)
         fn = plant_functions(params)
-        self.layout = lay = fn.layout
-        self.nx, self.nz, self.nu, self.m = lay.n_x, lay.n_z, len(INPUT_NAMES), options.points
-        self.block = self.nu + self.m * (self.nx + self.nz)
+        self.layout = fn.layout
+        self.nx, self.nz, self.nu, self.m = fn.layout.n_x, fn.layout.n_z, len(INPUT_NAMES), options.points
+        self.w_block = self.nu + self.m * (self.nx + self.nz)
         self.x_scale, self.z_scale = _scales(params)
         self.u_lo, self.u_hi = params.bounds.as_arrays()
         self.path_rows, self.state_bounds = _path_rows()
         self.n_global = 1 if options.terminal == "soft" else 0
+        self._x_end_offset = self.nu + (self.m - 1) * self.nx  # Radau: the last point is the interval end
         started = time.perf_counter()
         self._interval = self._interval_function(fn)
-        self._solver, self._bounds = self._build()
+        self.g_block = self._interval.size1_out(0)
+        self._nlp, self._derivatives = self._formulate()
+        self._solvers: dict[str, ca.Function] = {}
+        self._solver("cold")
+        self._bounds = self._static_bounds()
         self.build_time_s = time.perf_counter() - started
+
+    @property
+    def n_w(self) -> int:
+        return self.n * self.w_block + self.n_global
+
+    @property
+    def tank_end_index(self) -> int:
+        """Index in w of the tank state at the end of the horizon."""
+        return (self.n - 1) * self.w_block + self._x_end_offset + self.layout.tank
 
     # ----------------------------------------------------------------------------------------- construction
 
@@ -238,22 +276,20 @@ class EnmpcProblem:
         o, nx, nz, nu = self.options, self.nx, self.nz, self.nu
         c, d_end, b = _collocation(o.degree)
         h = self.dt_s / o.elements_per_interval
-        xs_s = ca.SX.sym("x_start", nx)
-        blk = ca.SX.sym("block", self.block)
+        xs = ca.SX.sym("x_start", nx)
+        blk = ca.SX.sym("block", self.w_block)
         dem = ca.SX.sym("demand")
         xsc, zsc = ca.DM(self.x_scale), ca.DM(self.z_scale)
         u = ca.DM(self.u_lo) + ca.DM(self.u_hi - self.u_lo) * blk[:nu]
-        xs_all = ca.reshape(blk[nu : nu + self.m * nx], nx, self.m)
-        zs_all = ca.reshape(blk[nu + self.m * nx :], nz, self.m)
-        q_idx = [QUADRATURE_NAMES.index(n) for n in ("e_comp_j", "e_liq_j", "e_tur_j", "e_net_j")]
-        coll, paths, energy = [], [], ca.SX.zeros(4)
-        x_prev = xs_s
+        xcol = ca.reshape(blk[nu : nu + self.m * nx], nx, self.m)
+        zcol = ca.reshape(blk[nu + self.m * nx :], nz, self.m)
+        q_idx = [QUADRATURE_NAMES.index(name) for name in ENERGY_NAMES]
+        coll, paths, energy = [], [], ca.SX.zeros(len(ENERGY_NAMES))
+        x_prev = xs
         for e in range(o.elements_per_interval):
-            pts = [x_prev] + [xs_all[:, e * o.degree + j] for j in range(o.degree)]
+            pts = [x_prev] + [xcol[:, e * o.degree + j] for j in range(o.degree)]
             for j in range(o.degree):
-                col = e * o.degree + j
-                x_j = xsc * xs_all[:, col]
-                z_j = zsc * zs_all[:, col]
+                x_j, z_j = xsc * pts[j + 1], zsc * zcol[:, e * o.degree + j]
                 ode, alg = fn.dae(x_j, z_j, u, dem)
                 slope = sum(c[r, j] * pts[r] for r in range(o.degree + 1))
                 coll += [slope - h * ode / xsc, alg]
@@ -261,90 +297,131 @@ class EnmpcProblem:
                 paths += [y[i] / scale for i, _, _, scale in self.path_rows]
                 q = fn.quadrature(x_j, z_j, u, dem)
                 energy += h * b[j] * ca.vertcat(*[q[i] for i in q_idx])
-            # Radau: the last collocation point is the element end (d_end = e_d), kept for clarity.
-            x_prev = sum(d_end[r] * pts[r] for r in range(o.degree + 1))
-        residual = ca.vertcat(*coll, *paths)
-        return ca.Function("enmpc_interval", [xs_s, blk, dem], [residual, x_prev, energy],
+            x_prev = sum(d_end[r] * pts[r] for r in range(o.degree + 1))  # = last point for Radau
+        return ca.Function("enmpc_interval", [xs, blk, dem], [ca.vertcat(*coll, *paths), x_prev, energy],
                            ["x_start", "block", "demand"], ["residual", "x_end", "energy"])
 
-    def _build(self):
-        o, n, nu = self.options, self.n, self.nu
-        nw = n * self.block + self.n_global
-        w = ca.MX.sym("w", nw)
-        # Parameters: scaled x0, prices, previous inputs (scaled to [0, 1]), demand, terminal target.
-        x0 = ca.MX.sym("x0", self.nx)
-        prices = ca.MX.sym("prices", n)
-        u_prev = ca.MX.sym("u_prev", nu)
-        demand = ca.MX.sym("demand")
-        target = ca.MX.sym("target")
-        weight = ca.MX.sym("weight")  # objective_scale / mean|price| [1/currency]
-        blocks = ca.reshape(w[: n * self.block], self.block, n)
-        mapped = self._interval.map(n)
-        # x_start of interval k is x_end of interval k - 1: Radau's end point is the last collocation state.
-        x_ends = blocks[nu + (self.m - 1) * self.nx : nu + self.m * self.nx, :]
-        starts = ca.horzcat(x0, x_ends[:, : n - 1]) if n > 1 else x0
-        residual, _, energy = mapped(starts, blocks, ca.repmat(demand, 1, n))
-        g = [ca.vec(residual)]
-        cost = ca.dot(prices, energy[3, :].T) / J_PER_MWH
-        us = ca.horzcat(u_prev, blocks[:nu, :])
-        moves = us[:, 1:] - us[:, :-1]
-        objective = cost + o.move_weight * ca.sumsqr(moves)
-        tank_end = x_ends[self.layout.tank, n - 1] * self.x_scale[self.layout.tank]
+    def _formulate(self):
+        o, n, nu, nx, bw = self.options, self.n, self.nu, self.nx, self.w_block
+        w = ca.MX.sym("w", self.n_w)
+        # Parameters: scaled x0, prices, previous inputs (scaled to [0, 1]), demand, terminal target, weight.
+        p = ca.MX.sym("p", nx + n + nu + 3)
+        x0, prices, u_prev = p[:nx], p[nx : nx + n], p[nx + n : nx + n + nu]
+        demand, target, weight = p[nx + n + nu], p[nx + n + nu + 1], p[nx + n + nu + 2]
+        blocks = ca.reshape(w[: n * bw], bw, n)
+        x_ends = blocks[self._x_end_offset : self._x_end_offset + nx, :]
+        starts = ca.horzcat(x0, x_ends[:, : n - 1])  # x_start of interval k is x_end of interval k - 1
+        residual, _, energy = self._interval.map(n)(starts, blocks, demand)
+        coef = weight * prices / J_PER_MWH  # objective weight of each interval's net energy [1/J]
+        f_energy = ca.dot(coef, energy[3, :].T)
+        moves = ca.horzcat(u_prev, blocks[:nu, :])
+        f_rest = weight * o.move_weight * ca.sumsqr(moves[:, 1:] - moves[:, :-1])
+        g_rest = []
         if o.terminal == "soft":
-            slack = w[-1] * 1e3  # mol, scaled by 1e3 so the slack variable is O(1)-O(100)
-            objective += o.terminal_weight * slack
-            g += [(tank_end - target + slack) / 1e3, (target + slack - tank_end) / 1e3]
-        p = ca.vertcat(x0, prices, u_prev, demand, target, weight)
-        nlp = {"x": w, "p": p, "f": weight * objective, "g": ca.vertcat(*g)}
-        opts = {
-            "expand": o.expand,
-            "postpone_expand": True,
-            "print_time": False,
-            "ipopt": {
-                "tol": o.tol,
-                "max_iter": o.max_iter,
-                "print_level": 0,
-                "sb": "yes",
-                "linear_solver": "mumps",
-                "hessian_approximation": "exact",
-                # The cold start is a steady state, feasible: a small initial barrier keeps Ipopt from first
-                # pushing every input to the middle of its box (measured: 51 vs 162 iterations for a full day).
-                "mu_init": 1e-3,
-                **dict(o.ipopt_options),
-            },
-        }
-        solver = ca.nlpsol("enmpc", "ipopt", nlp, opts)
-        self._cost_fn = ca.Function("enmpc_cost", [w, p], [cost, ca.reshape(energy, 4, n)])
-        return solver, self._static_bounds()
+            tank_end = x_ends[self.layout.tank, n - 1] * self.x_scale[self.layout.tank]
+            slack = w[-1]
+            f_rest += weight * o.terminal_weight * _SLACK_SCALE_MOL * slack
+            g_rest = [(tank_end - target) / _SLACK_SCALE_MOL + slack, (target - tank_end) / _SLACK_SCALE_MOL + slack]
+        g_rest = ca.vertcat(*g_rest)
+        nlp = {"x": w, "p": p, "f": f_energy + f_rest, "g": ca.vertcat(ca.vec(residual), g_rest)}
+        self._cost_fn = ca.Function("enmpc_cost", [w, p], [f_energy / weight, energy])
+        if o.derivatives != "structured":
+            return nlp, {}
+        return nlp, self._structured_derivatives(nlp, starts, blocks, demand, coef, f_rest, g_rest)
 
-    def _static_bounds(self):
-        o, n = self.options, self.n
-        lbx_blk = np.full(self.block, -np.inf)
-        ubx_blk = np.full(self.block, np.inf)
+    def _structured_derivatives(self, nlp, starts, blocks, demand, coef, f_rest, g_rest) -> dict[str, ca.Function]:
+        """Jacobian, gradient and Hessian of the NLP assembled from per-interval SX derivatives.
+
+        With v_k = (x_start_k, block_k) and the constant selection v = P w, the collocation Jacobian is
+        blockdiag(∂R_k/∂v_k) P, the energy gradient Pᵀ (c_k ∇E_k) and the Hessian Pᵀ blockdiag(∇²L_k) P.
+        """
+        n, nx, bw, nr = self.n, self.nx, self.w_block, self.g_block
+        w, p, g = nlp["x"], nlp["p"], nlp["g"]
+        xs, blk, dem = ca.SX.sym("xs", nx), ca.SX.sym("blk", bw), ca.SX.sym("dem")
+        sigma, lam = ca.SX.sym("sigma"), ca.SX.sym("lam", nr)
+        v = ca.vertcat(xs, blk)
+        r, _, e = self._interval(xs, blk, dem)
+        jac = ca.Function("interval_jac", [xs, blk, dem], [ca.jacobian(r, v)])
+        grad = ca.Function("interval_grad", [xs, blk, dem], [ca.gradient(e[3], v)])
+        lag = sigma * e[3] + ca.dot(lam, r)
+        hess = ca.Function("interval_hess", [xs, blk, dem, sigma, lam], [ca.hessian(lag, v)[0]])
+        nv = nx + bw
+        rows, cols = [], []
+        for k in range(n):
+            if k > 0:  # interval 0 starts at the parameter x0
+                rows += range(k * nv, k * nv + nx)
+                cols += range((k - 1) * bw + self._x_end_offset, (k - 1) * bw + self._x_end_offset + nx)
+            rows += range(k * nv + nx, (k + 1) * nv)
+            cols += range(k * bw, (k + 1) * bw)
+        sel = ca.DM(ca.Sparsity.triplet(n * nv, self.n_w, rows, cols), 1.0)
+        splits = list(range(0, n * nv + 1, nv))
+
+        def blockdiag(mapped: ca.MX) -> ca.MX:
+            return ca.diagcat(*ca.horzsplit(mapped, splits))
+
+        jac_g = ca.vertcat(ca.mtimes(blockdiag(jac.map(n)(starts, blocks, demand)), sel), ca.jacobian(g_rest, w))
+        grad_e = ca.vec(grad.map(n)(starts, blocks, demand) * ca.repmat(coef.T, nv, 1))
+        grad_f = ca.mtimes(sel.T, grad_e) + ca.gradient(f_rest, w)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+        lam_r = ca.reshape(lam_g[: n * nr], nr, n)
+        h_blocks = blockdiag(hess.map(n)(starts, blocks, demand, lam_f * coef.T, lam_r))
+        lagrangian_rest = lam_f * f_rest + ca.dot(lam_g[n * nr :], g_rest)
+        hess_l = ca.mtimes([sel.T, h_blocks, sel]) + ca.hessian(lagrangian_rest, w)[0]
+        return {
+            "grad_f": ca.Function("nlp_grad_f", [w, p], [nlp["f"], grad_f], ["x", "p"], ["f", "grad_f_x"]),
+            "jac_g": ca.Function("nlp_jac_g", [w, p], [g, jac_g], ["x", "p"], ["g", "jac_g_x"]),
+            "hess_lag": ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [ca.triu(hess_l)],
+                                    ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+        }
+
+    def _solver(self, kind: str) -> ca.Function:
+        """Ipopt on the NLP; "warm" differs only in Ipopt's initialisation (it takes the given multipliers)."""
+        if kind in self._solvers:
+            return self._solvers[kind]
+        o = self.options
+        ipopt = {
+            "tol": o.tol,
+            "max_iter": o.max_iter,
+            "print_level": 0,
+            "sb": "yes",
+            "linear_solver": "mumps",
+            "hessian_approximation": "exact",
+            # The cold start is a steady state, hence feasible: a small initial barrier keeps Ipopt from first
+            # pushing every input to the middle of its box (measured on a full day: 51 vs 162 iterations).
+            "mu_init": 1e-3,
+        }
+        if kind == "warm":
+            ipopt.update(warm_start_init_point="yes", warm_start_bound_push=1e-9, warm_start_mult_bound_push=1e-9,
+                         warm_start_slack_bound_push=1e-9, mu_init=1e-6)
+        ipopt.update(dict(o.ipopt_options))
+        opts: dict[str, Any] = {"print_time": False, "ipopt": ipopt, **self._derivatives}
+        if o.derivatives == "expand":
+            opts["expand"] = True
+        self._solvers[kind] = ca.nlpsol(f"enmpc_{kind}", "ipopt", self._nlp, opts)
+        return self._solvers[kind]
+
+    def _static_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        n, m = self.n, self.m
+        lbx_blk = np.full(self.w_block, -np.inf)
+        ubx_blk = np.full(self.w_block, np.inf)
         lbx_blk[: self.nu], ubx_blk[: self.nu] = 0.0, 1.0
+        # Holdups and temperatures are positive; the bound keeps Ipopt out of the log/power domain errors.
+        lbx_blk[self.nu :] = 0.0
         for attr, lo, hi in self.state_bounds:
             idx = getattr(self.layout, attr)
-            for j in range(self.m):
-                lbx_blk[self.nu + j * self.nx + idx] = lo / self.x_scale[idx]
-                ubx_blk[self.nu + j * self.nx + idx] = hi / self.x_scale[idx]
-        # Holdups and temperatures stay positive; the bound keeps Ipopt out of log/power domain errors.
-        lbx_blk[self.nu :] = np.maximum(lbx_blk[self.nu :], 0.0)
-        lbx = np.tile(lbx_blk, n)
-        ubx = np.tile(ubx_blk, n)
-        if self.n_global:
-            lbx, ubx = np.append(lbx, 0.0), np.append(ubx, np.inf)
-        n_coll = self.m * (self.nx + self.nz)
-        lbg_blk = np.concatenate([np.zeros(n_coll), np.tile([lo / s for _, lo, _, s in self.path_rows], self.m)])
-        ubg_blk = np.concatenate([np.zeros(n_coll), np.tile([hi / s for _, _, hi, s in self.path_rows], self.m)])
-        lbg, ubg = np.tile(lbg_blk, n), np.tile(ubg_blk, n)
-        if self.n_global:
-            lbg, ubg = np.append(lbg, [0.0, 0.0]), np.append(ubg, [np.inf, np.inf])
+            cols = self.nu + np.arange(m) * self.nx + idx
+            lbx_blk[cols], ubx_blk[cols] = lo / self.x_scale[idx], hi / self.x_scale[idx]
+        lbx = np.append(np.tile(lbx_blk, n), np.zeros(self.n_global))
+        ubx = np.append(np.tile(ubx_blk, n), np.full(self.n_global, np.inf))
+        n_coll = m * (self.nx + self.nz)
+        path_lo = np.tile([lo / s for _, lo, _, s in self.path_rows], m)
+        path_hi = np.tile([hi / s for _, _, hi, s in self.path_rows], m)
+        lbg_blk = np.concatenate([np.zeros(n_coll), path_lo])
+        ubg_blk = np.concatenate([np.zeros(n_coll), path_hi])
+        n_rest = 2 * self.n_global
+        lbg = np.append(np.tile(lbg_blk, n), np.zeros(n_rest))
+        ubg = np.append(np.tile(ubg_blk, n), np.full(n_rest, np.inf))
         return lbx, ubx, lbg, ubg
-
-    @property
-    def tank_end_index(self) -> int:
-        """Index in w of the tank state at the end of the horizon."""
-        return (self.n - 1) * self.block + self.nu + (self.m - 1) * self.nx + self.layout.tank
 
     # ------------------------------------------------------------------------------------------------ solve
 
@@ -352,8 +429,7 @@ class EnmpcProblem:
         """Constant trajectory at (x0, z0, u0): the steady state when x0 is one."""
         u_s = (np.clip(u0, self.u_lo, self.u_hi) - self.u_lo) / (self.u_hi - self.u_lo)
         blk = np.concatenate([u_s, np.tile(x0 / self.x_scale, self.m), np.tile(z0 / self.z_scale, self.m)])
-        w = np.tile(blk, self.n)
-        return np.append(w, np.zeros(self.n_global))
+        return np.append(np.tile(blk, self.n), np.zeros(self.n_global))
 
     def solve(self, x0, z0, prices, u_prev=None, warm_start: WarmStart | None = None,
               demand_mol_s: float | None = None, target_tank_mol: float = TERMINAL_TANK_MOL) -> EnmpcSolution:
@@ -363,63 +439,40 @@ class EnmpcProblem:
         if x0.shape != (self.nx,) or z0.shape != (self.nz,):
             raise ValueError(f"x0 and z0 must have {self.nx} and {self.nz} entries, got {x0.size} and {z0.size}")
         if prices.shape != (self.n,) or not np.all(np.isfinite(prices)):
-            raise ValueError(f"prices must be {self.n} finite values for this horizon, got {prices.size}")
+            raise ValueError(f"prices must be {self.n} finite values for this horizon, got {prices.size} values")
         demand = self.params.demand_mol_s if demand_mol_s is None else float(demand_mol_s)
-        u_prev = np.asarray(self.u_lo + self.u_hi, dtype=float) / 2 if u_prev is None else np.asarray(u_prev, float)
-        u_prev_s = (u_prev - self.u_lo) / (self.u_hi - self.u_lo)
+        u_prev = (self.u_lo + self.u_hi) / 2 if u_prev is None else np.asarray(u_prev, dtype=float).ravel()
         weight = self.options.objective_scale / max(float(np.mean(np.abs(prices))), 1.0)
+        u_prev_s = (u_prev - self.u_lo) / (self.u_hi - self.u_lo)
         p = np.concatenate([x0 / self.x_scale, prices, u_prev_s, [demand, target_tank_mol, weight]])
         lbx, ubx, lbg, ubg = self._bounds
         if self.options.terminal == "hard":
             lbx, ubx = lbx.copy(), ubx.copy()
-            k = self.tank_end_index
-            lbx[k] = ubx[k] = target_tank_mol / self.x_scale[self.layout.tank]
+            lbx[self.tank_end_index] = ubx[self.tank_end_index] = target_tank_mol / self.x_scale[self.layout.tank]
         args = {"p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+        kind = "cold"
         if warm_start is None:
             args["x0"] = self.initial_guess(x0, z0, u_prev)
         else:
+            if warm_start.w.size != self.n_w:
+                raise ValueError(f"warm start has {warm_start.w.size} variables, this problem {self.n_w}")
             args["x0"] = warm_start.w
             if warm_start.lam_x is not None and warm_start.lam_g is not None:
-                args["lam_x0"], args["lam_g0"] = warm_start.lam_x, warm_start.lam_g
-        solver = self._solver
-        if warm_start is not None and warm_start.lam_x is not None:
-            solver = self._warm_solver()
+                args["lam_x0"], args["lam_g0"], kind = warm_start.lam_x, warm_start.lam_g, "warm"
+        solver = self._solver(kind)
         started = time.perf_counter()
         res = solver(**args)
         elapsed = time.perf_counter() - started
-        stats = solver.stats()
-        return self._solution(res, stats, elapsed, x0, prices, demand, p, weight)
-
-    def _warm_solver(self):
-        if not hasattr(self, "_warm"):
-            # Same NLP and derivative functions; only Ipopt's initialisation differs.
-            opts = {
-                "warm_start_init_point": "yes",
-                "warm_start_bound_push": 1e-9,
-                "warm_start_mult_bound_push": 1e-9,
-                "warm_start_slack_bound_push": 1e-9,
-                "mu_init": 1e-5,
-            }
-            self._warm = self._rebuild_with(opts)
-        return self._warm
-
-    def _rebuild_with(self, extra: dict[str, Any]):
-        o = self.options
-        merged = {**dict(o.ipopt_options), **extra}
-        clone = EnmpcProblem.__new__(EnmpcProblem)
-        clone.__dict__.update(self.__dict__)
-        clone.options = _replace_ipopt(o, merged)
-        solver, _ = clone._build()
-        return solver
+        return self._solution(res, solver.stats(), elapsed, x0, prices, demand, p, weight)
 
     def _solution(self, res, stats, elapsed, x0, prices, demand, p, weight) -> EnmpcSolution:
         n, nu, nx, nz, m = self.n, self.nu, self.nx, self.nz, self.m
         w = np.asarray(res["x"]).ravel()
-        blocks = w[: n * self.block].reshape(n, self.block)
+        blocks = w[: n * self.w_block].reshape(n, self.w_block)
+        # Ipopt may end a hair outside a bound (bound_relax_factor); the plant rejects that, so clip.
         inputs = np.clip(self.u_lo + (self.u_hi - self.u_lo) * blocks[:, :nu], self.u_lo, self.u_hi)
-        x_end = blocks[:, nu + (m - 1) * nx : nu + m * nx] * self.x_scale
-        z_end = blocks[:, nu + m * nx + (m - 1) * nz : nu + m * (nx + nz)] * self.z_scale
-        states = np.vstack([x0, x_end])
+        x_end = blocks[:, self._x_end_offset : self._x_end_offset + nx] * self.x_scale
+        z_end = blocks[:, nu + m * nx + (m - 1) * nz :] * self.z_scale
         fn = plant_functions(self.params)
         outputs = np.array([np.asarray(fn.outputs(x_end[k], z_end[k], inputs[k], demand)).ravel()
                             for k in range(n)])
@@ -427,7 +480,7 @@ class EnmpcProblem:
         status = str(stats.get("return_status", "unknown"))
         return EnmpcSolution(
             inputs=inputs,
-            states=states,
+            states=np.vstack([x0, x_end]),
             algebraics=z_end,
             outputs=outputs,
             energies_j=np.asarray(energy).T,
@@ -438,45 +491,105 @@ class EnmpcProblem:
             iterations=int(stats.get("iter_count", -1)),
             solve_time_s=elapsed,
             success=bool(stats.get("success", False)) and status in ACCEPTED_STATUSES,
-            warm_start=WarmStart(w=w, lam_x=np.asarray(res["lam_x"]).ravel(),
-                                 lam_g=np.asarray(res["lam_g"]).ravel()),
+            warm_start=WarmStart(w=w, lam_x=np.asarray(res["lam_x"]).ravel(), lam_g=np.asarray(res["lam_g"]).ravel(),
+                                 n_intervals=n, w_block=self.w_block, g_block=self.g_block),
         )
-
-
-def _replace_ipopt(options: EnmpcOptions, merged: Mapping[str, Any]) -> EnmpcOptions:
-    from dataclasses import replace
-
-    return replace(options, ipopt_options=tuple(sorted(merged.items())))
-
-
-def _shift(ws: WarmStart, k: int, n: int, with_duals: bool) -> WarmStart:
-    """Drop the first k of n interval blocks of a primal-dual point (blocks are equal-sized, globals trail)."""
-    if not 0 <= k < n:
-        raise ValueError(f"cannot shift a {n}-interval solution by {k} intervals")
-
-    def cut(v: np.ndarray | None, per_block_total: int | None = None) -> np.ndarray | None:
-        if v is None:
-            return None
-        block = per_block_total
-        return v[k * block :]
-
-    nw_block = _block_size(ws.w, n)
-    w = cut(ws.w, nw_block)
-    if not with_duals or ws.lam_x is None or ws.lam_g is None:
-        return WarmStart(w=w)
-    ng_block = _block_size(ws.lam_g, n)
-    return WarmStart(w=w, lam_x=cut(ws.lam_x, nw_block), lam_g=cut(ws.lam_g, ng_block))
-
-
-def _block_size(v: np.ndarray, n: int) -> int:
-    # Globals (≤ 2 entries) trail the n equal blocks.
-    for trailing in (0, 1, 2):
-        if (v.size - trailing) % n == 0:
-            return (v.size - trailing) // n
-    raise ValueError(f"vector of size {v.size} does not split into {n} interval blocks")
 
 
 @cache
 def enmpc_problem(params: PlantParameters, options: EnmpcOptions, n_intervals: int) -> EnmpcProblem:
-    """Cached problem per (params, options, n): the shrinking horizon reuses each size across days."""
+    """Problem cached per (params, options, n): the shrinking horizon reuses each length across days."""
     return EnmpcProblem(params, options, n_intervals)
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """Health of one closed-loop solve."""
+
+    step: int
+    horizon: int
+    status: str
+    success: bool
+    iterations: int
+    solve_time_s: float
+    predicted_cost: float
+    warm: bool
+
+
+class EnmpcController:
+    """Shrinking-horizon eNMPC: re-solves every ``resolve_every`` intervals and applies the plan in between.
+
+    A solve that does not converge falls back to the previous feasible plan (the nominal steady state when there is
+    none), is flagged ``solver_failed`` and is retried at the next interval; a warm-started solve that fails is
+    first retried once from the cold initial guess.
+    """
+
+    name = "enmpc"
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.params = config.params
+        self.options = EnmpcOptions.from_mapping(config.options)
+        self.history: list[SolveRecord] = []
+        self._plan: EnmpcSolution | None = None
+        self._plan_start = 0
+        self._retry = False
+        self._demand = self.params.demand_mol_s
+        self._fallback: np.ndarray | None = None
+
+    def reset(self, scenario: Scenario) -> None:
+        self._demand = scenario.demand_mol_s
+        _, self._fallback = steady_state(self.params, demand_mol_s=scenario.demand_mol_s,
+                                         tank_mol=scenario.initial_tank_mol)
+        self.history = []
+        self._plan = None
+        self._plan_start = 0
+        self._retry = False
+
+    def problem(self, n_intervals: int) -> EnmpcProblem:
+        return enmpc_problem(self.params, self.options, n_intervals)
+
+    def act(self, observation: Observation) -> Action:
+        if self._fallback is None:
+            raise RuntimeError("EnmpcController.act called before reset")
+        k = observation.step
+        remaining = self.options.day_end - k
+        if remaining <= 0:
+            # Past the end of the planning horizon (a short test day): hold the last applied input.
+            return Action(inputs=np.asarray(observation.previous_inputs, dtype=float), solver_status="beyond_horizon",
+                          stats={"resolved": 0.0})
+        if self._plan is None or self._retry or k % self.options.resolve_every == 0:
+            return self._resolve(observation, remaining)
+        offset = k - self._plan_start
+        return Action(inputs=self._plan.inputs[offset].copy(), solver_status="plan",
+                      stats={"resolved": 0.0, "plan_offset": float(offset)})
+
+    def _resolve(self, observation: Observation, remaining: int) -> Action:
+        k, o = observation.step, self.options
+        problem = self.problem(remaining)
+        prices = np.asarray(observation.forecast, dtype=float)[:remaining]
+        warm = None
+        if self._plan is not None:
+            warm = self._plan.warm_start.shifted(k - self._plan_start, o.warm_start_duals)
+        attempts = [warm, None] if warm is not None else [None]
+        iterations, elapsed, sol = 0, 0.0, None
+        for guess in attempts:
+            sol = problem.solve(observation.state.x, observation.state.z, prices, observation.previous_inputs,
+                                warm_start=guess, demand_mol_s=self._demand)
+            iterations += sol.iterations
+            elapsed += sol.solve_time_s
+            if sol.success:
+                break
+        assert sol is not None
+        self.history.append(SolveRecord(k, remaining, sol.status, sol.success, iterations, elapsed,
+                                        sol.predicted_cost, warm is not None))
+        stats = {"resolved": 1.0, "ipopt_iterations": float(iterations), "ipopt_time_s": elapsed,
+                 "predicted_cost": sol.predicted_cost, "horizon_intervals": float(remaining)}
+        if sol.success:
+            self._plan, self._plan_start, self._retry = sol, k, False
+            return Action(inputs=sol.inputs[0].copy(), solver_status=sol.status, stats=stats)
+        self._retry = True
+        if self._plan is not None:
+            inputs = self._plan.inputs[k - self._plan_start].copy()
+        else:
+            inputs = np.asarray(self._fallback, dtype=float).copy()
+        return Action(inputs=inputs, solver_status=sol.status, solver_failed=True, stats=stats)

@@ -58,7 +58,7 @@ def update_readme(store_path: str, run_id: str, report_dir: Path, readme: Path, 
     if source.exists():
         shutil.copyfile(source, figure_dir / "headline_day.png")
         rel = (figure_dir / "headline_day.png").relative_to(readme.parent)
-        figure_line = f"\n\n![price, net power and production of every controller on the run's most volatile day]({rel})"
+        figure_line = f"\n\n![price, net power and production on the run's most volatile day]({rel})"
     store = Store(store_path)
     git = store.manifest(run_id).get("git") or "unknown revision"
     block = (

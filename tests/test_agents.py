@@ -43,7 +43,7 @@ from baselines.lmpc import product_range
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import Action, ControllerConfig, make_controller
 from benchmark.episode import run_episode, step_cost
-from benchmark.plant import PlantError
+from benchmark.plant import PlantError, PlantParameters
 from benchmark.scenarios import get_set
 
 TANK_RANGE = 3_456_000.0 - 864_000.0
@@ -236,7 +236,7 @@ def direct_run(day):
                  eval_scenarios=[day], eval_every=100, progress=False)
 
 
-def test_short_direct_training_gives_a_curve_and_a_checkpoint(direct_run):
+def test_short_direct_training_gives_a_curve_and_a_checkpoint(direct_run, day):
     curve = direct_run.curve
     assert list(curve["timesteps"]) == [0, 100, 200]
     assert {"eval_return", "eval_cost", "eval_violation", "eval_terminal_dev_mol"} <= set(curve.columns)
@@ -245,6 +245,10 @@ def test_short_direct_training_gives_a_curve_and_a_checkpoint(direct_run):
     assert direct_run.best_timesteps in set(curve["timesteps"])
     assert direct_run.best_policy[:2] == b"PK" and not direct_run.interrupted  # an SB3 zip
     assert direct_run.timesteps == 200
+    # The curve's last point is the final policy itself (after its last gradient step).
+    final = training.evaluate(training.deterministic_predict(training.load_model(direct_run.final_policy, "DDPG")),
+                              DirectRlEnv(PlantParameters(), [day]), [day])
+    assert final.eval_return == curve["eval_return"].iloc[-1]
 
 
 def test_same_seed_gives_the_same_curve(direct_run, day):
