@@ -82,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seeds", type=int, default=1, help="number of seeds: 0..K-1")
     train.add_argument("--eval-every", type=int, default=1_000)
     train.add_argument("--run-id", default="default")
+    train.add_argument("--jobs", type=int, default=2, help="seeds trained in parallel processes")
     store_arg(train)
 
     report = sub.add_parser("report", help="generate the HTML report of a run")
@@ -107,17 +108,41 @@ def _experiment_from_args(args: argparse.Namespace) -> Experiment:
     return experiment.with_overrides(controllers, scenarios or None, args.seeds)
 
 
-def _ensure_policies(experiment: Experiment, store: Store, run_id: str) -> None:
+def _train_job(job: tuple[str, str, int, int, int, str, str]) -> None:
+    agent, algo, steps, seed, eval_every, store_path, run_id = job
+    _hook(_TRAIN)(agent=agent, algo=algo, steps=steps, seed=seed, store=Store(store_path), run_id=run_id,
+                  eval_every=eval_every)
+
+
+def _ensure_policies(experiment: Experiment, store: Store, run_id: str, jobs: int) -> None:
     """Train the run's RL agents that have no stored policy (run --all then works on a fresh clone)."""
-    for spec in experiment.controllers:
-        if spec.name not in TRAINED_CONTROLLERS:
-            continue
-        for seed in experiment.seeds_for(spec):
-            if store.load_policy(run_id, spec.name, seed) is None:
-                t = experiment.training
-                print(f"training {spec.name} seed {seed} ({t.algo}, {t.steps} steps)", file=sys.stderr)
-                _hook(_TRAIN)(agent=spec.name, algo=t.algo, steps=t.steps, seed=seed, store=store, run_id=run_id,
-                              eval_every=t.eval_every)
+    t = experiment.training
+    todo = [
+        (spec.name, t.algo, t.steps, seed, t.eval_every, str(store.path), run_id)
+        for spec in experiment.controllers
+        if spec.name in TRAINED_CONTROLLERS
+        for seed in experiment.seeds_for(spec)
+        if store.load_policy(run_id, spec.name, seed) is None
+    ]
+    if not todo:
+        return
+    _train_all(todo, jobs)
+
+
+def _train_all(todo: list[tuple[str, str, int, int, int, str, str]], jobs: int) -> None:
+    """Train independent (agent, seed) jobs, in parallel processes when jobs > 1; each stores its own result."""
+    names = ", ".join(f"{job[0]} seed {job[3]}" for job in todo)
+    print(f"training {len(todo)} policies ({todo[0][1]}, {todo[0][2]} steps each): {names}", file=sys.stderr)
+    if jobs <= 1 or len(todo) == 1:
+        for job in todo:
+            _train_job(job)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for _ in pool.map(_train_job, todo):
+            pass
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -127,7 +152,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     store = Store(args.store)
     run_id = args.run_id or experiment.name
     if not args.no_train:
-        _ensure_policies(experiment, store, run_id)
+        _ensure_policies(experiment, store, run_id, args.jobs)
     summary = run_experiment(experiment, store, run_id, jobs=args.jobs, executor_spec=args.executor)
     print(
         f"{summary.finished} of {summary.total} cells ok, {summary.failed} failed, {summary.computed} computed now",
@@ -210,9 +235,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     store = Store(args.store)
-    for seed in range(args.seeds):
-        _hook(_TRAIN)(agent=args.agent, algo=args.algo, steps=args.steps, seed=seed, store=store,
-                      run_id=args.run_id, eval_every=args.eval_every)
+    store.ensure_run(args.run_id, {"created_by": "train"}, replace_manifest=False)
+    _train_all([(args.agent, args.algo, args.steps, seed, args.eval_every, str(store.path), args.run_id)
+                for seed in range(args.seeds)], args.jobs)
     print(f"run: {args.run_id}")
     return 0
 

@@ -129,11 +129,16 @@ class Store:
         return con
 
     # --- runs ---
-    def ensure_run(self, run_id: str, manifest: Mapping[str, object]) -> None:
-        """Create the run, or keep it (running again with the same id adds cells to it)."""
+    def ensure_run(self, run_id: str, manifest: Mapping[str, object], replace_manifest: bool = True) -> None:
+        """Create the run, or keep it (running again with the same id adds cells to it).
+
+        An existing run's manifest is replaced by the newest invocation's (its versions are the ones that
+        computed the newest cells) unless ``replace_manifest`` is False.
+        """
+        update = "DO UPDATE SET manifest = excluded.manifest" if replace_manifest else "DO NOTHING"
         with closing(self._connect()) as con, con:
             con.execute(
-                "INSERT OR IGNORE INTO runs (run_id, created_at, manifest) VALUES (?, ?, ?)",
+                f"INSERT INTO runs (run_id, created_at, manifest) VALUES (?, ?, ?) ON CONFLICT(run_id) {update}",
                 (run_id, time.time(), dumps(manifest)),
             )
 
