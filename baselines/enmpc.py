@@ -19,16 +19,21 @@ bounds, the others (impurity, ΔT_IRC) nonlinear constraints.
 
 Derivatives ("structured", the default): every interval is the same SX function of (x_start, block), so its
 Jacobian and Lagrangian Hessian are generated once as small SX functions, mapped over the horizon and assembled
-with a constant selection matrix. This builds in about a second for any horizon, where letting CasADi expand the
-whole NLP to SX and differentiate it takes 10–15 s per horizon length, at the same evaluation speed.
+with a constant selection matrix. A full day builds in 0.2 s, where letting CasADi expand the whole NLP to SX and
+differentiate it takes 11–15 s per horizon length, for about the same evaluation speed.
+
+Cold solves start from an implicit-Euler solve of the same problem (see ``EnmpcOptions.initialisation``).
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -53,6 +58,7 @@ ENERGY_NAMES = ("e_comp_j", "e_liq_j", "e_tur_j", "e_net_j")
 # Ipopt statuses whose point is accepted as a plan.
 ACCEPTED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DERIVATIVE_MODES = ("structured", "expand", "mx")
+INITIALISATIONS = ("coarse", "steady")
 # Plain states whose path bounds become variable bounds: output name -> layout attribute.
 _STATE_OUTPUTS = {"n_tank_mol": "tank", "sump_holdup_mol": "sump"}
 _SLACK_SCALE_MOL = 1e3  # the soft-terminal slack variable is in 1000 mol
@@ -68,8 +74,9 @@ class EnmpcOptions:
     horizon: int | None = None
     # Re-solve hourly: day-ahead prices are hourly, and a re-solve costs seconds.
     resolve_every: int = 4
-    # Radau degree 3 (order 5) on one element per 900-s interval reproduces the plant's interval energy and the
-    # impurity at interval ends to ≈1e-6 and ≈0.5 ppm; degree 2 is twice as fast but misses the impurity by ≈8 ppm.
+    # Radau degree 3 (order 5) on one element per 900-s interval reproduces the plant's day energy to ≈1e-6 and
+    # the impurity at interval ends to ≤0.3 ppm on a volatile day (≤6 ppm right after a 20 mol/s air step);
+    # degree 2 solves twice as fast but misses the impurity by ≈8 ppm after that day's first move.
     degree: int = 3
     elements_per_interval: int = 1
     # Ipopt tolerance on the scaled problem; 1e-6 leaves the economics unchanged to ≈1e-7 relative.
@@ -81,7 +88,8 @@ class EnmpcOptions:
     # (≈36 kJ/mol at ≈1000 currency/MWh ≈ 0.01 currency/mol), so the penalty is exact when the target is reachable.
     terminal_weight: float = 1.0
     # Input-move regularisation [currency per squared move in units of the input range]: breaks ties on days when
-    # prices hardly differ without moving the economics (a full-range move costs 0.01, ≪ 0.1 % of a day's cost).
+    # prices hardly differ and steadies Ipopt (measured on a negative-price day: 79 iterations instead of 123, the
+    # day's cost higher by 0.012 currency, 0.01 % of its gross energy cost).
     move_weight: float = 0.01
     # The NLP objective is objective_scale · Σ (price_k / mean|price|) · E_k [MWh] + the same-scaled terms:
     # normalising by the mean price makes Ipopt's path independent of the price level; 1000 per MWh puts the
@@ -93,6 +101,20 @@ class EnmpcOptions:
     derivatives: str = "structured"
     # Warm-start Ipopt's multipliers from the shifted previous solution as well as its primal point.
     warm_start_duals: bool = True
+    # Keep freed memory mapped (glibc mallopt, process-wide): MUMPS allocates its factor workspace anew on every
+    # factorisation, and returning it to the kernel each time cost page faults (measured: 1.0 s of kernel time in
+    # a 12.6-s cold solve, 38 s of 76 s on a loaded machine; 0.1 s with the heap kept).
+    keep_heap: bool = True
+    # Threads of the OpenBLAS bundled with CasADi, which runs MUMPS's dense kernels; None leaves its default (one
+    # per core). One: with two threads on two busy cores they spin in the kernel (measured: a cold solve took
+    # 105 s, 54 s of it kernel time, against 42 s single-threaded); on idle cores two threads gained only ≈10 %.
+    solver_threads: int | None = 1
+    # Cold-start guess: "coarse" solves the same problem on implicit Euler (degree 1, a third of the variables)
+    # from the steady state and interpolates it onto the collocation grid; "steady" starts from the constant
+    # steady state. Measured (full day, cold): 18.7 / 12.1 / 7.1 / 4.1 s against 43 / 27 / 10 / 4.7 s on a
+    # negative-price, a negative, a volatile and a calm day: Ipopt's long non-convex approach to a load-shifting
+    # optimum is then walked on the small problem.
+    initialisation: str = "coarse"
     # Extra Ipopt options passed through unchanged (e.g. {"print_level": 5, "print_timing_statistics": "yes"}).
     ipopt_options: tuple[tuple[str, Any], ...] = ()
 
@@ -102,6 +124,8 @@ class EnmpcOptions:
         for name in _INT_OPTIONS:
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if self.solver_threads is not None and self.solver_threads < 1:
+            raise ValueError(f"solver_threads must be a positive integer or None, got {self.solver_threads}")
         if self.degree > 9:
             raise ValueError(f"degree must be at most 9 (Radau collocation), got {self.degree}")
         if not self.tol > 0:
@@ -114,6 +138,8 @@ class EnmpcOptions:
             raise ValueError(f"objective_scale must be positive, got {self.objective_scale}")
         if self.derivatives not in DERIVATIVE_MODES:
             raise ValueError(f"derivatives must be one of {DERIVATIVE_MODES}, got {self.derivatives!r}")
+        if self.initialisation not in INITIALISATIONS:
+            raise ValueError(f"initialisation must be one of {INITIALISATIONS}, got {self.initialisation!r}")
 
     @property
     def day_end(self) -> int:
@@ -138,8 +164,9 @@ class EnmpcOptions:
         for name in _INT_OPTIONS:
             if name in kwargs:
                 kwargs[name] = int(kwargs[name])
-        if kwargs.get("horizon") is not None:
-            kwargs["horizon"] = int(kwargs["horizon"])
+        for name in ("horizon", "solver_threads"):
+            if kwargs.get(name) is not None:
+                kwargs[name] = int(kwargs[name])
         return cls(**kwargs)
 
 
@@ -183,9 +210,12 @@ class EnmpcSolution:
     objective: float  # the NLP objective in currency (cost + regularisation + penalty)
     status: str
     iterations: int
-    solve_time_s: float
+    solve_time_s: float  # wall time of solve(), including the coarse pre-solve of a cold start
+    ipopt_time_s: float  # Ipopt's own wall clock (solver.stats()["t_wall_total"])
     success: bool
     warm_start: WarmStart = field(repr=False)
+    initial_guess: str = "steady"  # "warm" (given point), "coarse" (implicit-Euler solve) or "steady"
+    coarse_iterations: int = 0  # Ipopt iterations of the coarse solve (included in solve_time_s, not iterations)
 
     @property
     def n_intervals(self) -> int:
@@ -195,21 +225,50 @@ class EnmpcSolution:
         return self.outputs[:, OUTPUT_NAMES.index(name)]
 
 
+def _lagrange(nodes: np.ndarray, r: int) -> np.poly1d:
+    poly = np.poly1d([1.0])
+    for s, node in enumerate(nodes):
+        if s != r:
+            poly *= np.poly1d([1.0, -node]) / (nodes[r] - node)
+    return poly
+
+
 def _collocation(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Radau IIA: C[r, j] = dℓ_r/dτ at τ_j (r over τ0 = 0 and the d points), D[r] = ℓ_r(1), quadrature B[j]."""
-    tau = np.append(0.0, ca.collocation_points(degree, "radau"))
-    c = np.zeros((degree + 1, degree + 1))
-    d = np.zeros(degree + 1)
-    b = np.zeros(degree + 1)
-    for r in range(degree + 1):
-        poly = np.poly1d([1.0])
-        for s in range(degree + 1):
-            if s != r:
-                poly *= np.poly1d([1.0, -tau[s]]) / (tau[r] - tau[s])
-        d[r] = poly(1.0)
-        c[r] = [np.polyder(poly)(t) for t in tau]
-        b[r] = np.polyint(poly)(1.0)
-    return c[:, 1:], d, b[1:]
+    """Radau IIA: C[r, j] = dℓ_r/dτ at τ_j for the state basis on τ0 = 0 and the d points, D[r] = ℓ_r(1), and the
+    Radau quadrature weights B[j] = ∫ℓ̃_j of the basis on the d points alone (exact to degree 2d - 2)."""
+    points = np.array(ca.collocation_points(degree, "radau"))
+    tau = np.append(0.0, points)
+    basis = [_lagrange(tau, r) for r in range(degree + 1)]
+    c = np.array([[np.polyder(ell)(t) for t in points] for ell in basis])
+    d = np.array([ell(1.0) for ell in basis])
+    b = np.array([np.polyint(_lagrange(points, j))(1.0) for j in range(degree)])
+    return c, d, b
+
+
+@cache
+def _keep_heap_mapped() -> bool:
+    """Serve large allocations from the heap and never trim it (glibc only; elsewhere a no-op)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    limit = 2**31 - 1
+    return bool(mallopt(m_mmap_threshold, limit)) and bool(mallopt(m_trim_threshold, limit))
+
+
+def _set_solver_blas_threads(threads: int) -> bool:
+    """Set the thread count of CasADi's bundled OpenBLAS (a no-op where the library is not found)."""
+    candidates = sorted(Path(ca.__file__).parent.glob("libcasadi-tp-openblas.so*"))
+    if not candidates:
+        return False
+    try:
+        lib = ctypes.CDLL(str(candidates[0]))
+        lib.openblas_set_num_threads(int(threads))
+        return int(lib.openblas_get_num_threads()) == threads
+    except (OSError, AttributeError):
+        return False
 
 
 @cache
@@ -242,6 +301,10 @@ class EnmpcProblem:
         if n_intervals < 1:
             raise ValueError(f"n_intervals must be at least 1, got {n_intervals}")
         self.params, self.options, self.n, self.dt_s = params, options, int(n_intervals), float(dt_s)
+        if options.keep_heap:
+            _keep_heap_mapped()
+        if options.solver_threads is not None:
+            _set_solver_blas_threads(options.solver_threads)
         fn = plant_functions(params)
         self.layout = fn.layout
         self.nx, self.nz, self.nu, self.m = fn.layout.n_x, fn.layout.n_z, len(INPUT_NAMES), options.points
@@ -375,7 +438,8 @@ class EnmpcProblem:
         }
 
     def _solver(self, kind: str) -> ca.Function:
-        """Ipopt on the NLP; "warm" differs only in Ipopt's initialisation (it takes the given multipliers)."""
+        """Ipopt on the NLP, by initialisation: "cold" (steady state), "primed" (interpolated coarse optimum) and
+        "warm" (shifted primal-dual point) share the NLP and its derivative functions; only Ipopt's options differ."""
         if kind in self._solvers:
             return self._solvers[kind]
         o = self.options
@@ -387,14 +451,21 @@ class EnmpcProblem:
             "linear_solver": "mumps",
             "hessian_approximation": "exact",
             # The cold start is a steady state, hence feasible: a small initial barrier keeps Ipopt from first
-            # pushing every input to the middle of its box (measured on a full day: 51 vs 162 iterations).
+            # pushing every input to the middle of its box (measured on a full day: 51 iterations, 162 with
+            # Ipopt's default 0.1).
             "mu_init": 1e-3,
         }
+        if kind == "primed":
+            # From the interpolated coarse optimum: a smaller barrier than from the steady state (measured: 24-34
+            # iterations at 1e-4, 22-49 at 1e-3).
+            ipopt.update(mu_init=1e-4)
         if kind == "warm":
+            # Start from the shifted primal-dual point with the barrier where it ended. MUMPS's own scaling is off:
+            # with near-active bounds it made each factorisation ≈8x slower (measured: 15 s vs 1.8 s, 6 iterations).
             ipopt.update(warm_start_init_point="yes", warm_start_bound_push=1e-9, warm_start_mult_bound_push=1e-9,
-                         warm_start_slack_bound_push=1e-9, mu_init=1e-6)
+                         warm_start_slack_bound_push=1e-9, mu_init=1e-6, mumps_scaling=0)
         ipopt.update(dict(o.ipopt_options))
-        opts: dict[str, Any] = {"print_time": False, "ipopt": ipopt, **self._derivatives}
+        opts: dict[str, Any] = {"print_time": False, "record_time": True, "ipopt": ipopt, **self._derivatives}
         if o.derivatives == "expand":
             opts["expand"] = True
         self._solvers[kind] = ca.nlpsol(f"enmpc_{kind}", "ipopt", self._nlp, opts)
@@ -450,20 +521,46 @@ class EnmpcProblem:
             lbx, ubx = lbx.copy(), ubx.copy()
             lbx[self.tank_end_index] = ubx[self.tank_end_index] = target_tank_mol / self.x_scale[self.layout.tank]
         args = {"p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
-        kind = "cold"
+        kind, guess, coarse = "cold", "steady", None
+        started = time.perf_counter()
         if warm_start is None:
             args["x0"] = self.initial_guess(x0, z0, u_prev)
+            if self.options.initialisation == "coarse" and self.options.points > 1:
+                coarse = self._coarse().solve(x0, z0, prices, u_prev, None, demand, target_tank_mol)
+                if coarse.success:
+                    args["x0"] = self.guess_from_trajectory(coarse.states, coarse.algebraics, coarse.inputs)
+                    kind, guess = "primed", "coarse"
         else:
             if warm_start.w.size != self.n_w:
                 raise ValueError(f"warm start has {warm_start.w.size} variables, this problem {self.n_w}")
             args["x0"] = warm_start.w
+            guess = "warm"
             if warm_start.lam_x is not None and warm_start.lam_g is not None:
                 args["lam_x0"], args["lam_g0"], kind = warm_start.lam_x, warm_start.lam_g, "warm"
         solver = self._solver(kind)
-        started = time.perf_counter()
         res = solver(**args)
         elapsed = time.perf_counter() - started
-        return self._solution(res, solver.stats(), elapsed, x0, prices, demand, p, weight)
+        sol = self._solution(res, solver.stats(), elapsed, x0, prices, demand, p, weight)
+        return replace(sol, initial_guess=guess, coarse_iterations=coarse.iterations if coarse else 0)
+
+    def _coarse(self) -> EnmpcProblem:
+        coarse = replace(self.options, degree=1, elements_per_interval=1, initialisation="steady")
+        return enmpc_problem(self.params, coarse, self.n)
+
+    def guess_from_trajectory(self, states: np.ndarray, algebraics: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """Scaled point from a trajectory at the interval boundaries: states linear in time within each
+        interval, algebraics held at their interval-end value, inputs as given."""
+        o = self.options
+        # Normalised time of every collocation point within its interval.
+        tau = np.concatenate([(e + np.array(ca.collocation_points(o.degree, "radau"))) / o.elements_per_interval
+                              for e in range(o.elements_per_interval)])
+        u_s = (np.clip(inputs, self.u_lo, self.u_hi) - self.u_lo) / (self.u_hi - self.u_lo)
+        blocks = []
+        for k in range(self.n):
+            xs = states[k] + np.outer(tau, states[k + 1] - states[k])
+            zs = np.tile(algebraics[k], (self.m, 1))
+            blocks.append(np.concatenate([u_s[k], (xs / self.x_scale).ravel(), (zs / self.z_scale).ravel()]))
+        return np.append(np.concatenate(blocks), np.zeros(self.n_global))
 
     def _solution(self, res, stats, elapsed, x0, prices, demand, p, weight) -> EnmpcSolution:
         n, nu, nx, nz, m = self.n, self.nu, self.nx, self.nz, self.m
@@ -490,6 +587,7 @@ class EnmpcProblem:
             status=status,
             iterations=int(stats.get("iter_count", -1)),
             solve_time_s=elapsed,
+            ipopt_time_s=float(stats.get("t_wall_total", elapsed)),
             success=bool(stats.get("success", False)) and status in ACCEPTED_STATUSES,
             warm_start=WarmStart(w=w, lam_x=np.asarray(res["lam_x"]).ravel(), lam_g=np.asarray(res["lam_g"]).ravel(),
                                  n_intervals=n, w_block=self.w_block, g_block=self.g_block),
@@ -512,8 +610,10 @@ class SolveRecord:
     success: bool
     iterations: int
     solve_time_s: float
+    ipopt_time_s: float
     predicted_cost: float
-    warm: bool
+    warm: bool  # the first attempt started from the shifted previous solution
+    attempts: int  # 2 when a failed warm start was retried cold
 
 
 class EnmpcController:
@@ -571,25 +671,34 @@ class EnmpcController:
         if self._plan is not None:
             warm = self._plan.warm_start.shifted(k - self._plan_start, o.warm_start_duals)
         attempts = [warm, None] if warm is not None else [None]
-        iterations, elapsed, sol = 0, 0.0, None
+        iterations, elapsed, ipopt_time, sol, status, tried = 0, 0.0, 0.0, None, "not_solved", 0
         for guess in attempts:
-            sol = problem.solve(observation.state.x, observation.state.z, prices, observation.previous_inputs,
-                                warm_start=guess, demand_mol_s=self._demand)
+            tried += 1
+            try:
+                sol = problem.solve(observation.state.x, observation.state.z, prices, observation.previous_inputs,
+                                    warm_start=guess, demand_mol_s=self._demand)
+            except RuntimeError as err:  # a CasADi evaluation error: treated like a failed solve
+                sol, status = None, f"Error: {str(err).splitlines()[-1]}"
+                continue
             iterations += sol.iterations
             elapsed += sol.solve_time_s
+            ipopt_time += sol.ipopt_time_s
+            status = sol.status
             if sol.success:
                 break
-        assert sol is not None
-        self.history.append(SolveRecord(k, remaining, sol.status, sol.success, iterations, elapsed,
-                                        sol.predicted_cost, warm is not None))
-        stats = {"resolved": 1.0, "ipopt_iterations": float(iterations), "ipopt_time_s": elapsed,
-                 "predicted_cost": sol.predicted_cost, "horizon_intervals": float(remaining)}
-        if sol.success:
+        success = sol is not None and sol.success
+        predicted = sol.predicted_cost if sol is not None else float("nan")
+        self.history.append(SolveRecord(k, remaining, status, success, iterations, elapsed, ipopt_time, predicted,
+                                        warm is not None, tried))
+        stats = {"resolved": 1.0, "ipopt_iterations": float(iterations), "ipopt_time_s": ipopt_time,
+                 "predicted_cost": predicted, "horizon_intervals": float(remaining)}
+        if success:
+            assert sol is not None
             self._plan, self._plan_start, self._retry = sol, k, False
-            return Action(inputs=sol.inputs[0].copy(), solver_status=sol.status, stats=stats)
+            return Action(inputs=sol.inputs[0].copy(), solver_status=status, stats=stats)
         self._retry = True
         if self._plan is not None:
             inputs = self._plan.inputs[k - self._plan_start].copy()
         else:
             inputs = np.asarray(self._fallback, dtype=float).copy()
-        return Action(inputs=inputs, solver_status=sol.status, solver_failed=True, stats=stats)
+        return Action(inputs=inputs, solver_status=status, solver_failed=True, stats=stats)

@@ -1,0 +1,399 @@
+"""Economic NMPC: the discretisation matches the plant, the optimum is feasible and cheap, the closed loop keeps its
+promises (equals the open-loop plan on a perfect forecast, survives failed solves), and on real days it beats the
+steady state. Full-day runs are marked slow."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from baselines.enmpc import (
+    EnmpcController,
+    EnmpcOptions,
+    EnmpcProblem,
+    _collocation,
+    enmpc_problem,
+)
+from baselines.steady_state import SteadyStateController
+from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
+from benchmark.controller import ControllerConfig, Observation, make_controller
+from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode, step_cost
+from benchmark.plant import INPUT_NAMES, OUTPUT_NAMES, PlantParameters, Stepper, evaluate_outputs
+from benchmark.scenarios import get_set
+
+PARAMS = PlantParameters()
+SHORT = 8  # intervals of the fast open-loop tests (2 h)
+# Cheap-then-dear prices [currency/MWh]: the price ratio 10 exceeds the break-even of storing product (≈2.2:
+# compression plus liquefaction ≈36 kJ/mol against ≈16 kJ/mol saved by producing less later).
+SHIFT_PRICES = np.array([20.0] * 4 + [200.0] * 4)
+REL_TOL = 1e-3  # path constraints on the simulated plant, relative to the bound
+
+
+def _start(scenario=None):
+    demand = PARAMS.demand_mol_s if scenario is None else scenario.demand_mol_s
+    tank = PARAMS.tank_initial_mol if scenario is None else scenario.initial_tank_mol
+    return initial_state(PARAMS, demand, tank)
+
+
+def _replay(inputs, state=None):
+    """Apply a plan to the real plant (IDAS stepper); returns per-interval outputs and net energies."""
+    stepper = Stepper(PARAMS)
+    state = _start()[0] if state is None else state
+    outputs, energies = [], []
+    for u in inputs:
+        result = stepper.step(state, u)
+        state = result.state
+        outputs.append(result.outputs)
+        energies.append(result.integrals["e_net_j"])
+    return outputs, np.array(energies)
+
+
+def _violations(outputs) -> dict[str, float]:
+    """Largest violation of each path constraint, relative to the magnitude of its bound.
+
+    ``outputs`` maps output names to arrays: a trajectory frame, or a list of per-interval output dicts.
+    """
+    if isinstance(outputs, list):
+        outputs = {name: np.array([row[name] for row in outputs]) for name in OUTPUT_NAMES}
+    return {
+        c.name: float(c.violation(np.asarray(outputs[c.output])).max() / max(abs(c.lower), abs(c.upper)))
+        for c in PATH_CONSTRAINTS
+    }
+
+
+@pytest.fixture(scope="module")
+def shift_solution():
+    state, inputs = _start()
+    return enmpc_problem(PARAMS, EnmpcOptions(), SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs)
+
+
+# ------------------------------------------------------------------------------------------------ options
+
+
+def test_unknown_option_is_rejected_with_the_valid_names():
+    with pytest.raises(ValueError, match=r"valid options: .*resolve_every"):
+        EnmpcOptions.from_mapping({"resolve_evry": 2})
+
+
+@pytest.mark.parametrize("bad", [{"terminal": "loose"}, {"degree": 0}, {"horizon": 97}, {"tol": 0.0},
+                                 {"derivatives": "finite"}, {"move_weight": -1.0}])
+def test_invalid_option_values_are_rejected(bad):
+    with pytest.raises(ValueError):
+        EnmpcOptions.from_mapping(bad)
+
+
+def test_options_from_mapping_normalise_ipopt_passthrough():
+    opts = EnmpcOptions.from_mapping({"ipopt_options": {"print_level": 5, "acceptable_tol": 1e-4},
+                                      "resolve_every": 2.0})
+    assert opts.ipopt_options == (("acceptable_tol", 1e-4), ("print_level", 5))
+    assert opts.resolve_every == 2
+    hash(opts)  # options key the problem cache
+
+
+def test_registry_builds_the_controller():
+    controller = make_controller(ControllerConfig("enmpc", PARAMS, {"horizon": 4}))
+    assert isinstance(controller, EnmpcController)
+    assert controller.name == "enmpc"
+
+
+# ------------------------------------------------------------------------------------------ discretisation
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3, 4])
+def test_radau_collocation_is_exact_on_polynomials_of_its_degree(degree):
+    c, d, b = _collocation(degree)
+    tau = np.append(0.0, ca.collocation_points(degree, "radau"))
+    poly = tau**degree
+    np.testing.assert_allclose(c.T @ poly, degree * tau[1:] ** (degree - 1), atol=1e-12)  # derivative
+    np.testing.assert_allclose(d @ poly, 1.0, atol=1e-12)  # end value
+    # Radau quadrature on the d collocation points is exact up to degree 2d - 2.
+    for k in range(2 * degree - 1):
+        np.testing.assert_allclose(b @ tau[1:] ** k, 1.0 / (k + 1), atol=1e-12)
+
+
+@pytest.mark.parametrize("terminal", ["hard", "soft"])
+def test_structured_derivatives_equal_casadi_automatic_ones(terminal):
+    structured = EnmpcProblem(PARAMS, EnmpcOptions(terminal=terminal), 2)
+    automatic = EnmpcProblem(PARAMS, EnmpcOptions(terminal=terminal, derivatives="mx"), 2)
+    state, inputs = _start()
+    rng = np.random.default_rng(1)
+    w = structured.initial_guess(state.x, state.z, inputs) * (1 + 0.01 * rng.standard_normal(structured.n_w))
+    u_prev = (inputs - structured.u_lo) / (structured.u_hi - structured.u_lo)
+    p = np.concatenate([state.x / structured.x_scale, [30.0, -10.0], 0.9 * u_prev, [18.24, 1.7e6, 20.0]])
+    lam_g = rng.standard_normal(structured._nlp["g"].numel())
+    for name, args in (("nlp_jac_g", [w, p]), ("nlp_grad_f", [w, p]), ("nlp_hess_l", [w, p, 0.7, lam_g])):
+        ours = structured._solver("cold").get_function(name)(*args)
+        ref = automatic._solver("cold").get_function(name)(*args)
+        ours, ref = (ours, ref) if isinstance(ours, tuple) else ((ours,), (ref,))
+        for a, b in zip(ours, ref, strict=True):
+            a, b = ca.densify(a).full(), ca.densify(b).full()
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(b).max()), err_msg=name)
+
+
+# ------------------------------------------------------------------------------------- short open-loop solve
+
+
+def test_short_horizon_converges_and_matches_the_plant(shift_solution):
+    sol = shift_solution
+    assert sol.status == "Solve_Succeeded" and sol.success
+    lo, hi = PARAMS.bounds.as_arrays()
+    assert np.all(sol.inputs >= lo) and np.all(sol.inputs <= hi)
+    outputs, energies = _replay(sol.inputs)
+    measured = float(SHIFT_PRICES @ energies / 3.6e9)
+    assert sol.predicted_cost == pytest.approx(measured, rel=5e-3)
+    # The collocation quadrature is the runner's exact interval energy to well below the 0.5 % budget (the
+    # largest error, ≈2e-4, follows the big input step whose sub-minute transient one Radau element smooths).
+    np.testing.assert_allclose(sol.energies_j[:, 3], energies, rtol=1e-3)
+    assert all(v <= REL_TOL for v in _violations(outputs).values()), _violations(outputs)
+    # Predicted outputs at the interval ends are the plant's: measured ≤ 5.7 ppm and ≤ 0.007 K right after the
+    # 20 mol/s air step of this plan, far less in smooth stretches (where full days meet their bounds).
+    imp, dt = (np.array([o[name] for o in outputs]) for name in ("impurity_ppm", "dt_irc_k"))
+    np.testing.assert_allclose(sol.output("impurity_ppm"), imp, atol=8.0)
+    np.testing.assert_allclose(sol.output("dt_irc_k"), dt, atol=0.01)
+    assert outputs[-1]["n_tank_mol"] == pytest.approx(TERMINAL_TANK_MOL, rel=1e-5)
+
+
+def test_finer_collocation_brings_the_prediction_closer_to_the_plant(shift_solution):
+    state, inputs = _start()
+    fine = enmpc_problem(PARAMS, EnmpcOptions(elements_per_interval=2), SHORT).solve(
+        state.x, state.z, SHIFT_PRICES, inputs)
+    assert fine.success
+
+    def mismatch(sol):
+        outputs, energies = _replay(sol.inputs)
+        imp = np.array([o["impurity_ppm"] for o in outputs])
+        return np.abs(sol.output("impurity_ppm") - imp).max(), np.abs(sol.energies_j[:, 3] / energies - 1).max()
+
+    coarse_imp, coarse_energy = mismatch(shift_solution)
+    fine_imp, fine_energy = mismatch(fine)
+    assert fine_imp < 0.5 * coarse_imp
+    assert fine_energy < 0.5 * coarse_energy
+    assert fine.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-3)
+
+
+def test_cheap_then_dear_prices_shift_production_through_the_tank(shift_solution):
+    tank = shift_solution.output("n_tank_mol")
+    # Product is stored while power is cheap and drawn down when it is dear, ending at the target.
+    assert tank[3] > TERMINAL_TANK_MOL + 1_000.0
+    assert tank[-1] == pytest.approx(TERMINAL_TANK_MOL, abs=1.0)
+    n_mac = shift_solution.inputs[:, 0]
+    assert n_mac[:4].mean() > n_mac[4:].mean() + 2.0
+    # And it costs less than holding the steady state over the same hours.
+    state, inputs = _start()
+    _, energies = _replay([inputs] * SHORT, state)
+    assert shift_solution.predicted_cost < float(SHIFT_PRICES @ energies / 3.6e9)
+
+
+def test_soft_terminal_is_exact_with_its_default_weight_and_matters_without_it(shift_solution):
+    state, inputs = _start()
+    soft = enmpc_problem(PARAMS, EnmpcOptions(terminal="soft"), SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs)
+    assert soft.success
+    assert soft.output("n_tank_mol")[-1] == pytest.approx(TERMINAL_TANK_MOL, abs=1.0)
+    assert soft.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-5)
+    free = enmpc_problem(PARAMS, EnmpcOptions(terminal="soft", terminal_weight=0.0), SHORT)
+    loose = free.solve(state.x, state.z, SHIFT_PRICES, inputs)
+    assert loose.success
+    # Without a price on the target the optimiser sells the stored product: the tank ends low, the cost drops.
+    assert loose.output("n_tank_mol")[-1] < TERMINAL_TANK_MOL - 1_000.0
+    assert loose.predicted_cost < shift_solution.predicted_cost
+
+
+def test_warm_start_from_the_shifted_solution_converges_in_few_iterations(shift_solution):
+    state, _ = _start()
+    stepper = Stepper(PARAMS)
+    for u in shift_solution.inputs[:4]:
+        state = stepper.step(state, u).state
+    tail = enmpc_problem(PARAMS, EnmpcOptions(), SHORT - 4)
+    warm = tail.solve(state.x, state.z, SHIFT_PRICES[4:], shift_solution.inputs[3],
+                      warm_start=shift_solution.warm_start.shifted(4))
+    assert warm.success and warm.iterations <= 10
+    np.testing.assert_allclose(warm.inputs, shift_solution.inputs[4:], atol=1e-4 * 20)
+
+
+def test_solve_rejects_prices_of_the_wrong_length():
+    state, inputs = _start()
+    with pytest.raises(ValueError, match="prices must be 8"):
+        enmpc_problem(PARAMS, EnmpcOptions(), SHORT).solve(state.x, state.z, SHIFT_PRICES[:5], inputs)
+
+
+# ------------------------------------------------------------------------------------------ closed loop
+
+
+@pytest.fixture(scope="module")
+def volatile_day():
+    return get_set("volatile")[0]
+
+
+def test_closed_loop_equals_open_loop_plan_with_a_perfect_forecast(volatile_day):
+    horizon = 12
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": horizon, "resolve_every": 4}))
+    episode = run_episode(controller, volatile_day, PARAMS, steps=horizon)
+    assert episode.status == "ok", episode.error
+    tr = episode.trajectory
+    assert [h.step for h in controller.history] == [0, 4, 8]
+    assert all(h.status == "Solve_Succeeded" for h in controller.history)
+    assert [h.warm for h in controller.history] == [False, True, True]
+    assert list(tr.solver_status) == ["Solve_Succeeded", "plan", "plan", "plan"] * 3
+    state, inputs = _start(volatile_day)
+    plan = enmpc_problem(PARAMS, controller.options, horizon).solve(
+        state.x, state.z, volatile_day.forecast(0, horizon), inputs, demand_mol_s=volatile_day.demand_mol_s)
+    lo, hi = PARAMS.bounds.as_arrays()
+    applied = tr[list(INPUT_NAMES)].to_numpy()
+    np.testing.assert_allclose((applied - plan.inputs) / (hi - lo), 0.0, atol=1e-4)
+    assert tr.step_cost.sum() == pytest.approx(plan.predicted_cost, rel=1e-5)
+    assert tr.n_tank_mol.iloc[-1] == pytest.approx(TERMINAL_TANK_MOL, rel=1e-6)
+
+
+def test_noisy_forecast_is_replanned_on_what_the_controller_sees(volatile_day, monkeypatch):
+    scenario = volatile_day.with_forecast("noisy", seed=3)
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": SHORT}))
+    seen = []
+    solve = EnmpcProblem.solve
+
+    def spy(self, x0, z0, prices, *args, **kwargs):
+        seen.append(np.array(prices))
+        return solve(self, x0, z0, prices, *args, **kwargs)
+
+    monkeypatch.setattr(EnmpcProblem, "solve", spy)
+    episode = run_episode(controller, scenario, PARAMS, steps=SHORT)
+    assert episode.status == "ok", episode.error
+    assert len(seen) == 2
+    np.testing.assert_array_equal(seen[0], scenario.forecast(0, STEPS_PER_DAY + 48)[:SHORT])
+    np.testing.assert_array_equal(seen[1], scenario.forecast(4, STEPS_PER_DAY + 48 - 4)[: SHORT - 4])
+    assert not np.allclose(seen[1], volatile_day.prices[4:SHORT])  # the noise is really there
+    assert episode.trajectory.n_tank_mol.iloc[-1] == pytest.approx(TERMINAL_TANK_MOL, rel=1e-4)
+
+
+def test_failed_solves_fall_back_to_steady_state_and_the_episode_goes_on(volatile_day):
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": 6, "max_iter": 1}))
+    episode = run_episode(controller, volatile_day, PARAMS, steps=6)
+    assert episode.status == "ok", episode.error
+    tr = episode.trajectory
+    assert tr.solver_failed.all()  # no plan ever: every interval retries and falls back
+    assert set(tr.solver_status) == {"Maximum_Iterations_Exceeded"}
+    _, steady_inputs = _start(volatile_day)
+    np.testing.assert_allclose(tr[list(INPUT_NAMES)].to_numpy(), np.tile(steady_inputs, (6, 1)))
+    assert len(controller.history) == 6 and not any(h.success for h in controller.history)
+
+
+def test_a_failed_resolve_keeps_the_previous_plan(volatile_day, monkeypatch):
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": SHORT}))
+    solve = EnmpcProblem.solve
+    calls = []
+
+    def fail_after_first(self, *args, **kwargs):
+        sol = solve(self, *args, **kwargs)
+        calls.append(self.n)
+        if len(calls) == 1:
+            return sol
+        return dataclasses.replace(sol, success=False, status="Forced_Failure")
+
+    monkeypatch.setattr(EnmpcProblem, "solve", fail_after_first)
+    episode = run_episode(controller, volatile_day, PARAMS, steps=SHORT)
+    assert episode.status == "ok", episode.error
+    tr = episode.trajectory
+    first_plan_inputs = tr[list(INPUT_NAMES)].to_numpy()[:4]
+    assert not tr.solver_failed[:4].any()
+    assert tr.solver_failed[4:].all()  # re-solve at 4 fails (warm, then cold), retried at 5, 6, 7
+    assert calls == [SHORT, 4, 4, 3, 3, 2, 2, 1, 1]
+    assert sum(tr.solver_failed) == 4
+    # The stored plan is what keeps the plant going.
+    state, inputs = _start(volatile_day)
+    plan = solve(enmpc_problem(PARAMS, controller.options, SHORT), state.x, state.z, volatile_day.prices[:SHORT],
+                 inputs)
+    np.testing.assert_allclose(first_plan_inputs, plan.inputs[:4], atol=1e-6)
+    np.testing.assert_allclose(tr[list(INPUT_NAMES)].to_numpy()[4:], plan.inputs[4:], atol=1e-4)
+
+
+def test_actions_carry_solver_statistics(volatile_day):
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": 4}))
+    controller.reset(volatile_day)
+    state, inputs = _start(volatile_day)
+    obs = Observation(0, 0.0, evaluate_outputs(PARAMS, state, inputs), state, inputs,
+                      volatile_day.forecast(0, STEPS_PER_DAY + 48))
+    action = controller.act(obs)
+    assert action.solver_status == "Solve_Succeeded" and not action.solver_failed
+    assert action.stats["ipopt_iterations"] >= 1
+    assert 0.0 < action.stats["ipopt_time_s"] < 60.0
+    assert np.isfinite(action.stats["predicted_cost"])
+    with pytest.raises(RuntimeError, match="before reset"):
+        EnmpcController(ControllerConfig("enmpc", PARAMS)).act(obs)
+
+
+# ------------------------------------------------------------------------------------- real days (slow)
+
+DAYS = ("volatile", "negative", "calm")
+
+
+@pytest.fixture(scope="module")
+def day_runs():
+    """Closed-loop eNMPC and steady state on the first day of each set, computed once per day."""
+    cache = {}
+
+    def run(set_name):
+        if set_name not in cache:
+            scenario = get_set(set_name)[0]
+            controller = EnmpcController(ControllerConfig("enmpc", PARAMS))
+            enmpc = run_episode(controller, scenario, PARAMS)
+            steady = run_episode(SteadyStateController(ControllerConfig("steady_state", PARAMS)), scenario, PARAMS)
+            cache[set_name] = (scenario, controller, enmpc, steady)
+        return cache[set_name]
+
+    return run
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("set_name", DAYS)
+def test_full_day_closed_loop_on_real_prices(day_runs, set_name):
+    scenario, controller, enmpc, steady = day_runs(set_name)
+    assert enmpc.status == "ok", enmpc.error
+    assert steady.status == "ok", steady.error
+    tr = enmpc.trajectory
+    assert len(tr) == STEPS_PER_DAY
+    assert len(controller.history) == STEPS_PER_DAY // controller.options.resolve_every
+    assert all(h.status == "Solve_Succeeded" for h in controller.history), [h.status for h in controller.history]
+    assert not tr.solver_failed.any()
+    worst = _violations(tr)
+    assert all(v <= REL_TOL for v in worst.values()), worst
+    assert tr.n_tank_mol.iloc[-1] == pytest.approx(TERMINAL_TANK_MOL, rel=5e-3)
+    cost = float(tr.step_cost.sum())
+    steady_cost = float(steady.trajectory.step_cost.sum())
+    assert cost <= steady_cost
+    # The first (full-day) solve predicts what the plant then costs.
+    assert controller.history[0].predicted_cost == pytest.approx(cost, rel=5e-3)
+    # Warm re-solves are cheap.
+    assert max(h.iterations for h in controller.history[1:]) <= 30
+    print(f"\n{scenario.name} [{set_name}]: eNMPC {cost:.2f}, steady state {steady_cost:.2f} {scenario.currency}, "
+          f"saving {steady_cost - cost:.2f} ({100 * (steady_cost - cost) / abs(steady_cost):.1f} %); first solve "
+          f"{controller.history[0].iterations} it / {controller.history[0].solve_time_s:.1f} s, re-solves "
+          f"median {np.median([h.solve_time_s for h in controller.history[1:]]):.2f} s; worst violation "
+          f"{max(worst.values()):.1e}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("set_name", DAYS)
+def test_knowing_the_prices_is_worth_something_beyond_a_better_operating_point(day_runs, set_name):
+    """Split the saving: a flat-price optimum (best operating point, no price response) vs the eNMPC."""
+    scenario, _, enmpc, steady = day_runs(set_name)
+    state, inputs = _start(scenario)
+    flat_prices = np.full(STEPS_PER_DAY, float(np.mean(scenario.prices)))
+    flat = enmpc_problem(PARAMS, EnmpcOptions(), STEPS_PER_DAY).solve(state.x, state.z, flat_prices, inputs)
+    assert flat.success
+    flat_cost = float(sum(step_cost(p, e / 900.0, 900.0) for p, e in zip(scenario.prices, flat.energies_j[:, 3],
+                                                                          strict=True)))
+    cost = float(enmpc.trajectory.step_cost.sum())
+    steady_cost = float(steady.trajectory.step_cost.sum())
+    # The flat plan is feasible for the real prices, so the optimum cannot cost more (up to the regularisation).
+    assert cost <= flat_cost + 1e-4 * abs(steady_cost)
+    tank = enmpc.trajectory.n_tank_mol
+    print(f"\n{scenario.name} [{set_name}]: steady {steady_cost:.2f} -> flat-price optimum {flat_cost:.2f} "
+          f"(operating point {steady_cost - flat_cost:+.2f}) -> eNMPC {cost:.2f} (price response "
+          f"{flat_cost - cost:+.2f}); tank swing {tank.min():.0f}..{tank.max():.0f} mol; mean flat-optimum inputs "
+          f"{dict(zip(INPUT_NAMES, np.round(flat.inputs.mean(axis=0), 3), strict=True))}")
+
+
+def test_output_names_used_by_the_constraint_table_exist():
+    assert all(c.output in OUTPUT_NAMES for c in PATH_CONSTRAINTS)
