@@ -213,6 +213,14 @@ class Store:
 
     @staticmethod
     def _link(con: sqlite3.Connection, run_id: str, cell_hash: str) -> None:
+        """Add a cell to a run, replacing the run's older result of the same cell (e.g. from older code)."""
+        con.execute(
+            "DELETE FROM run_cells WHERE run_id = ? AND cell_hash != ? AND cell_hash IN ("
+            " SELECT old.cell_hash FROM results old JOIN results new ON new.cell_hash = ?"
+            " WHERE old.controller = new.controller AND old.scenario_hash = new.scenario_hash"
+            " AND old.seed = new.seed AND old.config = new.config)",
+            (run_id, cell_hash, cell_hash),
+        )
         con.execute(
             "INSERT OR IGNORE INTO run_cells (run_id, cell_hash, added_at) VALUES (?, ?, ?)",
             (run_id, cell_hash, time.time()),

@@ -8,6 +8,7 @@ import sqlite3
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +120,16 @@ def test_rerun_with_same_id_skips_finished_cells(params, tmp_path):
     assert first.computed == 3
     again = run_experiment(experiment.with_overrides(seeds=[0, 1]), store, "t", jobs=1, progress=False)
     assert (again.total, again.finished, again.computed) == (6, 6, 3)
+
+
+def test_a_recomputed_cell_replaces_the_old_one_in_its_run(params, days, tmp_path):
+    store = Store(tmp_path / "s.db")
+    store.ensure_run("t", {})
+    record = execute_cell(_cell("overproducer", days[0], params, tmp_path))
+    store.write_cell(record, "t")
+    newer = replace(record, cell_hash="0" * 24)  # the same cell computed by other code
+    store.write_cell(newer, "t")
+    assert store.cells("t")["cell_hash"].tolist() == ["0" * 24]
 
 
 def test_export_has_the_contract_columns(params, tmp_path):
