@@ -211,7 +211,7 @@ class EnmpcSolution:
     status: str
     iterations: int
     solve_time_s: float  # wall time of solve(), including the coarse pre-solve of a cold start
-    ipopt_time_s: float  # Ipopt's own wall clock (solver.stats()["t_wall_total"])
+    ipopt_time_s: float  # Ipopt's own wall clock (solver.stats()["t_wall_total"]), coarse pre-solve included
     success: bool
     warm_start: WarmStart = field(repr=False)
     initial_guess: str = "steady"  # "warm" (given point), "coarse" (implicit-Euler solve) or "steady"
@@ -541,7 +541,10 @@ class EnmpcProblem:
         res = solver(**args)
         elapsed = time.perf_counter() - started
         sol = self._solution(res, solver.stats(), elapsed, x0, prices, demand, p, weight)
-        return replace(sol, initial_guess=guess, coarse_iterations=coarse.iterations if coarse else 0)
+        if coarse is None:
+            return replace(sol, initial_guess=guess)
+        return replace(sol, initial_guess=guess, coarse_iterations=coarse.iterations,
+                       ipopt_time_s=sol.ipopt_time_s + coarse.ipopt_time_s)
 
     def _coarse(self) -> EnmpcProblem:
         coarse = replace(self.options, degree=1, elements_per_interval=1, initialisation="steady")
@@ -608,7 +611,8 @@ class SolveRecord:
     horizon: int
     status: str
     success: bool
-    iterations: int
+    iterations: int  # Ipopt iterations on the collocation NLP
+    coarse_iterations: int  # and on the implicit-Euler pre-solve of a cold start
     solve_time_s: float
     ipopt_time_s: float
     predicted_cost: float
@@ -671,7 +675,8 @@ class EnmpcController:
         if self._plan is not None:
             warm = self._plan.warm_start.shifted(k - self._plan_start, o.warm_start_duals)
         attempts = [warm, None] if warm is not None else [None]
-        iterations, elapsed, ipopt_time, sol, status, tried = 0, 0.0, 0.0, None, "not_solved", 0
+        iterations, coarse_iterations, elapsed, ipopt_time = 0, 0, 0.0, 0.0
+        sol, status, tried = None, "not_solved", 0
         for guess in attempts:
             tried += 1
             try:
@@ -681,6 +686,7 @@ class EnmpcController:
                 sol, status = None, f"Error: {str(err).splitlines()[-1]}"
                 continue
             iterations += sol.iterations
+            coarse_iterations += sol.coarse_iterations
             elapsed += sol.solve_time_s
             ipopt_time += sol.ipopt_time_s
             status = sol.status
@@ -688,9 +694,9 @@ class EnmpcController:
                 break
         success = sol is not None and sol.success
         predicted = sol.predicted_cost if sol is not None else float("nan")
-        self.history.append(SolveRecord(k, remaining, status, success, iterations, elapsed, ipopt_time, predicted,
-                                        warm is not None, tried))
-        stats = {"resolved": 1.0, "ipopt_iterations": float(iterations), "ipopt_time_s": ipopt_time,
+        self.history.append(SolveRecord(k, remaining, status, success, iterations, coarse_iterations, elapsed,
+                                        ipopt_time, predicted, warm is not None, tried))
+        stats = {"resolved": 1.0, "ipopt_iterations": float(iterations + coarse_iterations), "ipopt_time_s": ipopt_time,
                  "predicted_cost": predicted, "horizon_intervals": float(remaining)}
         if success:
             assert sol is not None

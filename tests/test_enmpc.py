@@ -52,16 +52,19 @@ def _replay(inputs, state=None):
 
 
 def _violations(outputs) -> dict[str, float]:
-    """Largest violation of each path constraint, relative to the magnitude of its bound.
+    """Largest violation of each path constraint, relative to the bound it crosses (a zero bound: to the other).
 
     ``outputs`` maps output names to arrays: a trajectory frame, or a list of per-interval output dicts.
     """
     if isinstance(outputs, list):
         outputs = {name: np.array([row[name] for row in outputs]) for name in OUTPUT_NAMES}
-    return {
-        c.name: float(c.violation(np.asarray(outputs[c.output])).max() / max(abs(c.lower), abs(c.upper)))
-        for c in PATH_CONSTRAINTS
-    }
+    worst = {}
+    for c in PATH_CONSTRAINTS:
+        v = np.asarray(outputs[c.output], dtype=float)
+        below = np.max(c.lower - v) / (abs(c.lower) or abs(c.upper))
+        above = np.max(v - c.upper) / (abs(c.upper) or abs(c.lower))
+        worst[c.name] = float(max(below, above, 0.0))
+    return worst
 
 
 @pytest.fixture(scope="module")
@@ -187,6 +190,17 @@ def test_cheap_then_dear_prices_shift_production_through_the_tank(shift_solution
     assert shift_solution.predicted_cost < float(SHIFT_PRICES @ energies / 3.6e9)
 
 
+def test_coarse_and_steady_starts_reach_the_same_optimum(shift_solution):
+    assert shift_solution.initial_guess == "coarse" and shift_solution.coarse_iterations > 0
+    state, inputs = _start()
+    steady = enmpc_problem(PARAMS, EnmpcOptions(initialisation="steady"), SHORT).solve(
+        state.x, state.z, SHIFT_PRICES, inputs)
+    assert steady.success and steady.initial_guess == "steady" and steady.coarse_iterations == 0
+    assert steady.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-6)
+    lo, hi = PARAMS.bounds.as_arrays()
+    np.testing.assert_allclose((steady.inputs - shift_solution.inputs) / (hi - lo), 0.0, atol=1e-4)
+
+
 def test_soft_terminal_is_exact_with_its_default_weight_and_matters_without_it(shift_solution):
     state, inputs = _start()
     soft = enmpc_problem(PARAMS, EnmpcOptions(terminal="soft"), SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs)
@@ -209,7 +223,7 @@ def test_warm_start_from_the_shifted_solution_converges_in_few_iterations(shift_
     tail = enmpc_problem(PARAMS, EnmpcOptions(), SHORT - 4)
     warm = tail.solve(state.x, state.z, SHIFT_PRICES[4:], shift_solution.inputs[3],
                       warm_start=shift_solution.warm_start.shifted(4))
-    assert warm.success and warm.iterations <= 10
+    assert warm.success and warm.iterations <= 10 and warm.initial_guess == "warm"
     np.testing.assert_allclose(warm.inputs, shift_solution.inputs[4:], atol=1e-4 * 20)
 
 
@@ -254,7 +268,8 @@ def test_noisy_forecast_is_replanned_on_what_the_controller_sees(volatile_day, m
     solve = EnmpcProblem.solve
 
     def spy(self, x0, z0, prices, *args, **kwargs):
-        seen.append(np.array(prices))
+        if self.options.degree > 1:  # not the implicit-Euler pre-solve of a cold start
+            seen.append(np.array(prices))
         return solve(self, x0, z0, prices, *args, **kwargs)
 
     monkeypatch.setattr(EnmpcProblem, "solve", spy)
@@ -279,6 +294,18 @@ def test_failed_solves_fall_back_to_steady_state_and_the_episode_goes_on(volatil
     assert len(controller.history) == 6 and not any(h.success for h in controller.history)
 
 
+def test_a_solver_exception_counts_as_a_failed_solve(volatile_day, monkeypatch):
+    def broken(self, *args, **kwargs):
+        raise RuntimeError("Error in Function::call for 'enmpc_cold' [IpoptInterface] at .../casadi.cpp\nNaN detected")
+
+    monkeypatch.setattr(EnmpcProblem, "solve", broken)
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": 2}))
+    episode = run_episode(controller, volatile_day, PARAMS, steps=2)
+    assert episode.status == "ok", episode.error
+    assert episode.trajectory.solver_failed.all()
+    assert all(s == "Error: NaN detected" for s in episode.trajectory.solver_status)
+
+
 def test_a_failed_resolve_keeps_the_previous_plan(volatile_day, monkeypatch):
     controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": SHORT}))
     solve = EnmpcProblem.solve
@@ -286,6 +313,8 @@ def test_a_failed_resolve_keeps_the_previous_plan(volatile_day, monkeypatch):
 
     def fail_after_first(self, *args, **kwargs):
         sol = solve(self, *args, **kwargs)
+        if self.options.degree == 1:  # the implicit-Euler pre-solve of a cold start
+            return sol
         calls.append(self.n)
         if len(calls) == 1:
             return sol
@@ -392,7 +421,7 @@ def test_knowing_the_prices_is_worth_something_beyond_a_better_operating_point(d
     print(f"\n{scenario.name} [{set_name}]: steady {steady_cost:.2f} -> flat-price optimum {flat_cost:.2f} "
           f"(operating point {steady_cost - flat_cost:+.2f}) -> eNMPC {cost:.2f} (price response "
           f"{flat_cost - cost:+.2f}); tank swing {tank.min():.0f}..{tank.max():.0f} mol; mean flat-optimum inputs "
-          f"{dict(zip(INPUT_NAMES, np.round(flat.inputs.mean(axis=0), 3), strict=True))}")
+          f"{dict(zip(INPUT_NAMES, (round(float(v), 3) for v in flat.inputs.mean(axis=0)), strict=True))}")
 
 
 def test_output_names_used_by_the_constraint_table_exist():
