@@ -53,6 +53,12 @@ def gap_pct(cost_value: float, best_cost: float) -> float:
     return 100.0 * (cost_value - best_cost) / abs(best_cost)
 
 
+# An interval counts towards time in violation only beyond this fraction of the constraint's range: an optimiser
+# that plans exactly on a bound lands a hair outside it on the simulated plant (collocation vs IDAS, ~1e-4 K on
+# ΔT_IRC), which is not a violation an operator would see. Integral and maximum stay exact.
+VIOLATION_TIME_TOLERANCE = 1e-3
+
+
 def violation_kpis(trajectory: pd.DataFrame, dt_s: float) -> dict[str, float]:
     """Integral [unit·s], maximum [unit] and time in violation [s] of each path constraint.
 
@@ -63,7 +69,8 @@ def violation_kpis(trajectory: pd.DataFrame, dt_s: float) -> dict[str, float]:
         v = c.violation(trajectory[c.output].to_numpy())
         kpis[f"viol_{c.name}_integral"] = float(v.sum() * dt_s)
         kpis[f"viol_{c.name}_max"] = float(v.max(initial=0.0))
-        kpis[f"viol_{c.name}_time_s"] = float(np.count_nonzero(v > 0.0) * dt_s)
+        threshold = VIOLATION_TIME_TOLERANCE * (c.upper - c.lower)
+        kpis[f"viol_{c.name}_time_s"] = float(np.count_nonzero(v > threshold) * dt_s)
     return kpis
 
 

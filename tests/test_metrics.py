@@ -43,11 +43,13 @@ def test_violations_are_integral_max_and_time_outside_the_bounds():
     impurity[10:14] = [1600.0, 1700.0, 1500.0, 1499.0]  # exactly on the bound is not a violation
     dt_irc = np.full(96, 3.3)
     dt_irc[50] = 1.5
+    dt_irc[60] = 5.0 + 1e-4  # a numerical hair outside: in the integral, not in the time
     kpis = violation_kpis(_trajectory(impurity_ppm=impurity, dt_irc_k=dt_irc), DT)
     assert kpis["viol_impurity_integral"] == pytest.approx((100 + 200) * DT)
     assert kpis["viol_impurity_max"] == pytest.approx(200.0)
     assert kpis["viol_impurity_time_s"] == 2 * DT
-    assert kpis["viol_dt_irc_integral"] == pytest.approx(0.5 * DT)
+    assert kpis["viol_dt_irc_integral"] == pytest.approx((0.5 + 1e-4) * DT)
+    assert kpis["viol_dt_irc_time_s"] == DT
     assert kpis["viol_tank_integral"] == kpis["viol_sump_integral"] == 0.0
 
 
