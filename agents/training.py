@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import scipy.stats
 import torch
 from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -40,6 +39,7 @@ from tqdm import tqdm
 
 from agents.envs import AGENTS, AsuEnv, make_env
 from agents.rewards import RewardConfig
+from benchmark import metrics
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario, get_set
@@ -396,10 +396,9 @@ def sample_efficiency(
 
 def iqm(values: Sequence[float]) -> float:
     """Interquartile mean: the mean of the middle 50 % (25 % trimmed at each end)."""
-    v = np.asarray(values, dtype=float)
-    if v.size == 0:
+    if np.asarray(values).size == 0:
         raise ValueError("the IQM of no values is undefined")
-    return float(scipy.stats.trim_mean(v, 0.25))
+    return metrics.iqm(values)
 
 
 def iqm_ci(
@@ -411,15 +410,8 @@ def iqm_ci(
     than dropped, so a failing seed counts against the method.
     """
     v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        raise ValueError("the IQM of no values is undefined")
     if np.any(np.isnan(v)):
         raise ValueError("NaN in values: pass seeds that never reached the threshold as the step budget")
-    point = iqm(v)
-    if v.size < 2:
-        return point, float("nan"), float("nan")
-    if np.all(v == v[0]):  # the bootstrap of identical values is degenerate
-        return point, point, point
-    res = scipy.stats.bootstrap(
-        (v,), iqm, confidence_level=confidence, n_resamples=n_resamples, method="percentile",
-        rng=np.random.default_rng(seed), vectorized=False,
-    )
-    return point, float(res.confidence_interval.low), float(res.confidence_interval.high)
+    return metrics.iqm_interval(v, confidence, n_resamples, seed)

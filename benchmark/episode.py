@@ -86,6 +86,7 @@ def run_episode(
     """Play ``controller`` on ``scenario``; a controller or plant error fails the episode, keeping its rows."""
     stepper = stepper or Stepper(params, CONTROL_INTERVAL_S)
     state, inputs = initial_state(params, scenario.demand_mol_s, scenario.initial_tank_mol)
+    outputs = evaluate_outputs(params, state, inputs, scenario.demand_mol_s)
     rows: list[dict] = []
     started = time.perf_counter()
     try:
@@ -94,7 +95,7 @@ def run_episode(
             observation = Observation(
                 step=k,
                 time_s=k * stepper.dt_s,
-                outputs=evaluate_outputs(params, state, inputs, scenario.demand_mol_s),
+                outputs=outputs,
                 state=state,
                 previous_inputs=inputs,
                 forecast=scenario.forecast(k, STEPS_PER_DAY + 48 - k),
@@ -104,7 +105,7 @@ def run_episode(
             solve_time = time.perf_counter() - t0
             inputs = check_inputs(action.inputs, params)
             result = stepper.step(state, inputs, scenario.demand_mol_s)
-            state = result.state
+            state, outputs = result.state, result.outputs  # the end of this interval is the next one's start
             rows.append(_row(k, stepper.dt_s, float(scenario.prices[k]), inputs, result, action, solve_time))
     except Exception as err:
         detail = "".join(traceback.format_exception_only(type(err), err)).strip()
@@ -136,6 +137,10 @@ def _row(k, dt_s, price, inputs, result, action: Action, solve_time: float) -> d
         solver_failed=bool(action.solver_failed),
     )
     return row
+
+
+def empty_trajectory() -> pd.DataFrame:
+    return _frame([])
 
 
 def _frame(rows: list[dict]) -> pd.DataFrame:

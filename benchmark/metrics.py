@@ -153,6 +153,25 @@ def _iqm_along(values: np.ndarray, axis: int = -1) -> np.ndarray:
     return scipy.stats.trim_mean(values, 0.25, axis=axis)
 
 
+def iqm_interval(
+    values: Sequence[float], confidence: float = 0.95, n_resamples: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
+    """(IQM, low, high): percentile bootstrap of the IQM over independent values (e.g. seeds of one curve point).
+
+    Fewer than two values give NaN bounds (no spread to resample); identical values give a zero-width interval.
+    """
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    point = iqm(v)
+    if v.size < 2:
+        return point, float("nan"), float("nan")
+    if np.ptp(v) == 0.0:
+        return point, point, point
+    res = scipy.stats.bootstrap((v,), _iqm_along, n_resamples=n_resamples, confidence_level=confidence,
+                                method="percentile", random_state=np.random.default_rng(seed), vectorized=True)
+    return point, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
 def bootstrap_ci(
     values_by_day: Mapping[object, Sequence[float]],
     confidence: float = 0.95,
@@ -175,6 +194,9 @@ def bootstrap_ci(
     if pooled.size == 1 or np.ptp(pooled) == 0.0:
         value = iqm(pooled)
         return value, value
+    if len(groups) == 1:  # one day: only the seeds vary
+        low, high = iqm_interval(groups[0], confidence, n_resamples, seed)[1:]
+        return low, high
     rng = np.random.default_rng(seed)
     # Days with fewer seeds (a failed cell) are padded by resampling their own values, so every day weighs the same.
     width = max(g.size for g in groups)
@@ -187,13 +209,8 @@ def bootstrap_ci(
         values = table[idx[..., None], seed_draws]
         return _iqm_along(values.reshape(*idx.shape[:-1], -1))
 
-    data = np.arange(len(groups)) if len(groups) > 1 else np.zeros(1, dtype=int)
-    if len(groups) == 1:  # one day: only the seeds vary
-        res = scipy.stats.bootstrap((groups[0],), _iqm_along, n_resamples=n_resamples, confidence_level=confidence,
-                                    method="percentile", random_state=rng, vectorized=True)
-    else:
-        res = scipy.stats.bootstrap((data,), statistic, n_resamples=n_resamples, confidence_level=confidence,
-                                    method="percentile", random_state=rng, vectorized=True)
+    res = scipy.stats.bootstrap((np.arange(len(groups)),), statistic, n_resamples=n_resamples,
+                                confidence_level=confidence, method="percentile", random_state=rng, vectorized=True)
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 

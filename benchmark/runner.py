@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
-from functools import cache
+from functools import cache, cached_property
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -21,7 +21,7 @@ from typing import Any
 from tqdm import tqdm
 
 from benchmark.controller import ControllerConfig, controller_target, make_controller
-from benchmark.episode import STEPS_PER_DAY, run_episode
+from benchmark.episode import STEPS_PER_DAY, empty_trajectory, run_episode
 from benchmark.experiment import ControllerSpec, Experiment
 from benchmark.metrics import cell_kpis
 from benchmark.plant import CONTROL_INTERVAL_S, PlantParameters
@@ -48,7 +48,7 @@ class Cell:
     # Resolved in the parent: a worker process knows only the built-in registry, not run-time registrations.
     target: str = ""
 
-    @property
+    @cached_property
     def cell_hash(self) -> str:
         identity = {
             "controller": self.controller,
@@ -93,20 +93,16 @@ def execute_cell(cell: Cell) -> CellRecord:
     started = time.perf_counter()
     try:
         controller = make_controller(config, cell.target or None)
-    except Exception as err:
-        return _record(cell, "failed", f"building controller: {type(err).__name__}: {err}", None, started)
+    except Exception as err:  # a controller that cannot be built fails its cell only
+        error = f"building controller: {type(err).__name__}: {err}"
+        return _record(cell, "failed", error, empty_trajectory(), {}, started)
     result = run_episode(controller, cell.scenario, cell.params)
     complete = result.status == "ok" and len(result.trajectory) == STEPS_PER_DAY
     kpis = cell_kpis(result.trajectory, CONTROL_INTERVAL_S, cell.reference_cost) if complete else {}
-    record = _record(cell, result.status, result.error, result.trajectory, started)
-    return replace(record, kpis=kpis)
+    return _record(cell, result.status, result.error, result.trajectory, kpis, started)
 
 
-def _record(cell: Cell, status: str, error: str | None, trajectory, started: float) -> CellRecord:
-    import pandas as pd
-
-    from benchmark.episode import TRAJECTORY_COLUMNS
-
+def _record(cell: Cell, status: str, error: str | None, trajectory, kpis: dict, started: float) -> CellRecord:
     return CellRecord(
         cell_hash=cell.cell_hash,
         controller=cell.controller,
@@ -117,8 +113,8 @@ def _record(cell: Cell, status: str, error: str | None, trajectory, started: flo
         status=status,
         error=error,
         wall_time_s=time.perf_counter() - started,
-        kpis={},
-        trajectory=trajectory if trajectory is not None else pd.DataFrame(columns=list(TRAJECTORY_COLUMNS)),
+        kpis=kpis,
+        trajectory=trajectory,
     )
 
 
@@ -135,10 +131,13 @@ def scenarios_for(experiment: Experiment, seed: int) -> list[Scenario]:
 
 def expand(experiment: Experiment, params: PlantParameters, store: Store, run_id: str) -> list[Cell]:
     cells = []
+    by_seed: dict[int, list[Scenario]] = {}  # resolving sets (or parsing a user's CSV) once per seed
     for spec in experiment.controllers:
         for seed in experiment.seeds_for(spec):
             policy_hash = _policy_hash(store, run_id, spec, seed)
-            for scenario in scenarios_for(experiment, seed):
+            if seed not in by_seed:
+                by_seed[seed] = scenarios_for(experiment, seed)
+            for scenario in by_seed[seed]:
                 cells.append(Cell(spec.name, dict(spec.options), scenario, seed, params, str(store.path), run_id,
                                   policy_hash, target=controller_target(spec.name)))
     return cells

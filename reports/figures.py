@@ -29,7 +29,6 @@ matplotlib.use("Agg")  # headless: figures are rendered to PNG, never shown in a
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-import scipy.stats
 import seaborn as sns
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -38,7 +37,7 @@ from matplotlib.ticker import FuncFormatter
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint
 from benchmark.controller import TRAINED_CONTROLLERS
 from benchmark.episode import STEPS_PER_DAY
-from benchmark.metrics import aggregate
+from benchmark.metrics import aggregate, iqm_interval
 from benchmark.store import Store
 from benchmark.tables import kpi_table
 
@@ -176,22 +175,13 @@ def iqm_with_ci(
 ) -> tuple[float, float, float]:
     """(IQM, low, high) across seeds: a percentile bootstrap of the interquartile mean.
 
-    The same estimator as `benchmark.metrics.iqm`, vectorised because a learning curve needs one interval per
-    evaluation point. Fewer than two values give NaN bounds (no spread to resample).
+    `benchmark.metrics.iqm_interval` (vectorised over resamples, so one interval per evaluation point is cheap).
+    Fewer than two values give NaN bounds (no spread to resample).
     """
     v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
+    if not np.isfinite(v).any():
         return math.nan, math.nan, math.nan
-    centre = float(scipy.stats.trim_mean(v, 0.25))
-    if v.size < 2:
-        return centre, math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    draws = rng.choice(v, size=(n_resamples, v.size), replace=True)
-    stats = scipy.stats.trim_mean(draws, 0.25, axis=1)
-    tail = 100.0 * (1.0 - confidence) / 2.0
-    low, high = np.percentile(stats, [tail, 100.0 - tail])
-    return centre, float(low), float(high)
+    return iqm_interval(v, confidence, n_resamples, seed)
 
 
 def curve_band(curves: pd.DataFrame, column: str = "eval_return") -> pd.DataFrame:
