@@ -660,11 +660,11 @@ class EnmpcController:
         if remaining <= 0:
             # Past the end of the planning horizon (a short test day): hold the last applied input.
             return Action(inputs=np.asarray(observation.previous_inputs, dtype=float), solver_status="beyond_horizon",
-                          stats={"resolved": 0.0})
+                          solved=False, stats={"resolved": 0.0})
         if self._plan is None or self._retry or k % self.options.resolve_every == 0:
             return self._resolve(observation, remaining)
         offset = k - self._plan_start
-        return Action(inputs=self._plan.inputs[offset].copy(), solver_status="plan",
+        return Action(inputs=self._plan.inputs[offset].copy(), solver_status="plan", solved=False,
                       stats={"resolved": 0.0, "plan_offset": float(offset)})
 
     def _resolve(self, observation: Observation, remaining: int) -> Action:

@@ -39,11 +39,16 @@ class Observation:
 
 @dataclass(frozen=True)
 class Action:
-    """Plant inputs (n_mac_mol_s, xi_tur, xi_top, f_drain_mol_s) for the next interval, with solver health."""
+    """Plant inputs (n_mac_mol_s, xi_tur, xi_top, f_drain_mol_s) for the next interval, with solver health.
+
+    ``solved`` says whether this decision ran an optimisation (False for a plan look-up between re-solves), so
+    decision-time percentiles are taken over real solves.
+    """
 
     inputs: np.ndarray
     solver_status: str = "ok"
     solver_failed: bool = False
+    solved: bool = True
     stats: Mapping[str, float] = field(default_factory=dict)
 
 

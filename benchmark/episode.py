@@ -45,6 +45,7 @@ TRAJECTORY_COLUMNS = (
     "solve_time_s",
     "solver_status",
     "solver_failed",
+    "solved",
 )
 
 
@@ -135,6 +136,7 @@ def _row(k, dt_s, price, inputs, result, action: Action, solve_time: float) -> d
         solve_time_s=solve_time,
         solver_status=action.solver_status,
         solver_failed=bool(action.solver_failed),
+        solved=bool(action.solved),
     )
     return row
 

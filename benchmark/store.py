@@ -76,7 +76,7 @@ CREATE TABLE IF NOT EXISTS policies (
 
 
 def _column_type(name: str) -> str:
-    if name in ("step", "solver_failed"):
+    if name in ("step", "solver_failed", "solved"):
         return f"{name} INTEGER"
     if name == "solver_status":
         return f"{name} TEXT"
@@ -122,6 +122,11 @@ class Store:
             con.execute("PRAGMA journal_mode=WAL")
             columns = ",\n    ".join(_column_type(c) for c in TRAJECTORY_COLUMNS)
             con.executescript(_SCHEMA.format(trajectory_columns=columns))
+            # A store made by an older version lacks newer trajectory columns; add them (NULL for old rows).
+            present = {row[1] for row in con.execute("PRAGMA table_info(trajectories)")}
+            for name in TRAJECTORY_COLUMNS:
+                if name not in present:
+                    con.execute(f"ALTER TABLE trajectories ADD COLUMN {_column_type(name)}")
 
     def _connect(self) -> sqlite3.Connection:
         con = sqlite3.connect(self.path, timeout=60.0)
