@@ -225,7 +225,7 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
             raise TypeError(f"options['scenario'] must be a Scenario, got {type(scenario).__name__}")
         self.scenario = scenario
         self.action_map.reset(scenario)
-        state, inputs = initial_state(self.params, scenario.demand_mol_s, scenario.initial_tank_mol)
+        state, inputs = initial_state(self.params, scenario)
         outputs = evaluate_outputs(self.params, state, inputs, scenario.demand_mol_s)
         self._observation = self._make_observation(0, state, inputs, outputs)
         self._done = False

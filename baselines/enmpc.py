@@ -7,9 +7,9 @@ the end of the day and the problem is re-solved every ``resolve_every`` interval
 solution shifted; between solves the stored plan is applied.
 
 NLP layout. The decision vector is one block per control interval, ``[u (4), X (m·n_x), Z (m·n_z)]`` with
-m = degree · elements collocation points, followed by the global variables (the terminal slack when the terminal
-constraint is soft). The constraints are one block per interval, ``[collocation (m·(n_x + n_z)), path outputs
-(m·n_out)]``, followed by the global ones. Shifting a solution by k intervals is therefore slicing off k blocks.
+m = degree · elements collocation points, followed by the global variables (one slack per terminal condition when
+they are soft: tank, then sump). The constraints are one block per interval, ``[collocation (m·(n_x + n_z)), path
+outputs (m·n_out)]``, followed by the global ones. Shifting a solution by k intervals is therefore slicing off k blocks.
 Variables are scaled by the nominal steady state (inputs to [0, 1] of their range), ODE residuals by the same state
 scale, path outputs by their bound magnitude.
 
@@ -21,6 +21,11 @@ Derivatives ("structured", the default): every interval is the same SX function 
 Jacobian and Lagrangian Hessian are generated once as small SX functions, mapped over the horizon and assembled
 with a constant selection matrix. A full day builds in 0.2 s, where letting CasADi expand the whole NLP to SX and
 differentiate it takes 11–15 s per horizon length, for about the same evaluation speed.
+
+Terminal conditions (see ``EnmpcOptions``): the tank ends at ``TERMINAL_TANK_MOL`` and the column sump at its
+day-start holdup. Both are integrators, so without a terminal condition the day's plan would store or spend their
+contents unpaid (measured with a free sump on the first default day: it ended 2 530 mol above a nominal start of
+10 000 mol, 1 970 mol below an economic start of 14 500 mol; earlier runs saw 2 500-5 000 mol above).
 
 Cold solves start from an implicit-Euler solve of the same problem (see ``EnmpcOptions.initialisation``).
 """
@@ -59,15 +64,31 @@ ENERGY_NAMES = ("e_comp_j", "e_liq_j", "e_tur_j", "e_net_j")
 ACCEPTED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DERIVATIVE_MODES = ("structured", "expand", "mx")
 INITIALISATIONS = ("coarse", "steady")
+TERMINAL_MODES = ("hard", "soft")
+TERMINAL_SUMP_MODES = ("start", "free")
 # Plain states whose path bounds become variable bounds: output name -> layout attribute.
 _STATE_OUTPUTS = {"n_tank_mol": "tank", "sump_holdup_mol": "sump"}
-_SLACK_SCALE_MOL = 1e3  # the soft-terminal slack variable is in 1000 mol
+_SLACK_SCALE_MOL = 1e3  # the soft-terminal slack variables are in 1000 mol
 _INT_OPTIONS = ("resolve_every", "degree", "elements_per_interval", "max_iter")
 
 
 @dataclass(frozen=True)
 class EnmpcOptions:
-    """Options of the eNMPC; every default is stated with why."""
+    """Options of the eNMPC; every default is stated with why.
+
+    Terminal conditions, both at the end of the solved horizon. In closed loop that end is always the day end
+    ``day_end`` (the horizon shrinks to it), so a short ``horizon`` is a short day that both conditions close; a
+    horizon that stops before the day end never occurs there. Solving an ``EnmpcProblem`` directly, its end is
+    taken as the day end.
+
+    - Tank: ``n_tank_mol`` = ``TERMINAL_TANK_MOL`` (the seed's constraint).
+    - Sump (``terminal_sump``): "start" (default) makes ``sump_holdup_mol`` equal its day-start value, the plant's
+      state at step 0, which every re-solve of the shrinking horizon targets (not the holdup it starts from);
+      "free" leaves it unconstrained (within its path bounds), the formulation before the condition existed.
+
+    ``terminal`` treats both alike: "hard" (default) fixes the last interval-end state by equal variable bounds,
+    "soft" adds an exact L1 penalty per condition (``terminal_weight`` per mol off target).
+    """
 
     # Last interval (exclusive, counted from the start of the day) the shrinking horizon plans to; None = end of
     # day (96). A shorter value makes a short "day", e.g. for tests; the terminal constraint then applies there.
@@ -82,10 +103,17 @@ class EnmpcOptions:
     # Ipopt tolerance on the scaled problem; 1e-6 leaves the economics unchanged to ≈1e-7 relative.
     tol: float = 1e-6
     max_iter: int = 500
-    # Terminal tank constraint: "hard" (equality, the seed's formulation) or "soft" (exact L1 penalty).
+    # Terminal conditions (tank, and the sump unless terminal_sump is "free"): "hard" (equalities, the seed's
+    # formulation of the tank's) or "soft" (exact L1 penalties). One switch for both: they are the same kind of
+    # condition, a day balance on an integrator, and a soft one is exact anyway at the default weight.
     terminal: str = "hard"
-    # Soft-terminal weight [currency per mol off target]: ≈100× the largest marginal value of stored product
-    # (≈36 kJ/mol at ≈1000 currency/MWh ≈ 0.01 currency/mol), so the penalty is exact when the target is reachable.
+    # Terminal sump holdup: "start" (its day-start value) or "free" (no condition). The sump is an integrator;
+    # left free the plan ends the day ≈2 000-2 500 mol off its start (measured), liquid stored or spent unpaid.
+    terminal_sump: str = "start"
+    # Soft-terminal weight [currency per mol off target], tank and sump: ≈100× the largest marginal value of stored
+    # product (≈36 kJ/mol at ≈1000 currency/MWh ≈ 0.01 currency/mol), so the penalty is exact when the target is
+    # reachable. Sump liquid is worth as much (measured on the first default day: 7.8e-4 currency/mol, by central
+    # differences of the day optimum in the sump target), and the soft optimum ends on both targets to 1e-9 mol.
     terminal_weight: float = 1.0
     # Input-move regularisation [currency per squared move in units of the input range]: breaks ties on days when
     # prices hardly differ and steadies Ipopt (measured on a negative-price day: 79 iterations instead of 123, the
@@ -130,8 +158,10 @@ class EnmpcOptions:
             raise ValueError(f"degree must be at most 9 (Radau collocation), got {self.degree}")
         if not self.tol > 0:
             raise ValueError(f"tol must be positive, got {self.tol}")
-        if self.terminal not in ("hard", "soft"):
-            raise ValueError(f"terminal must be 'hard' or 'soft', got {self.terminal!r}")
+        if self.terminal not in TERMINAL_MODES:
+            raise ValueError(f"terminal must be one of {TERMINAL_MODES}, got {self.terminal!r}")
+        if self.terminal_sump not in TERMINAL_SUMP_MODES:
+            raise ValueError(f"terminal_sump must be one of {TERMINAL_SUMP_MODES}, got {self.terminal_sump!r}")
         if self.terminal_weight < 0 or self.move_weight < 0:
             raise ValueError("terminal_weight and move_weight must be non-negative")
         if not self.objective_scale > 0:
@@ -293,7 +323,8 @@ class EnmpcProblem:
     """The economic NLP over ``n_intervals`` control intervals, built once and solved for any (x0, prices).
 
     ``solve(x0, z0, prices, u_prev, warm_start)``: x0 is the differential state at the start, z0 the algebraic
-    state (initial guess only), u_prev the inputs applied before (reference of the first move penalty).
+    state (initial guess only), u_prev the inputs applied before (reference of the first move penalty). The
+    horizon's end is the day end: the terminal conditions (``EnmpcOptions``) hold there.
     """
 
     def __init__(self, params: PlantParameters, options: EnmpcOptions, n_intervals: int,
@@ -312,7 +343,9 @@ class EnmpcProblem:
         self.x_scale, self.z_scale = _scales(params)
         self.u_lo, self.u_hi = params.bounds.as_arrays()
         self.path_rows, self.state_bounds = _path_rows()
-        self.n_global = 1 if options.terminal == "soft" else 0
+        # Terminal conditions in the order of their slacks: the tank always, the sump unless it is free.
+        self.terminal_states = ("tank",) + (("sump",) if options.terminal_sump == "start" else ())
+        self.n_global = len(self.terminal_states) if options.terminal == "soft" else 0
         self._x_end_offset = self.nu + (self.m - 1) * self.nx  # Radau: the last point is the interval end
         started = time.perf_counter()
         self._interval = self._interval_function(fn)
@@ -327,10 +360,19 @@ class EnmpcProblem:
     def n_w(self) -> int:
         return self.n * self.w_block + self.n_global
 
+    def end_index(self, attr: str) -> int:
+        """Index in w of the state ``layout.<attr>`` at the end of the horizon."""
+        return (self.n - 1) * self.w_block + self._x_end_offset + getattr(self.layout, attr)
+
     @property
     def tank_end_index(self) -> int:
         """Index in w of the tank state at the end of the horizon."""
-        return (self.n - 1) * self.w_block + self._x_end_offset + self.layout.tank
+        return self.end_index("tank")
+
+    @property
+    def sump_end_index(self) -> int:
+        """Index in w of the sump holdup at the end of the horizon."""
+        return self.end_index("sump")
 
     # ----------------------------------------------------------------------------------------- construction
 
@@ -367,10 +409,12 @@ class EnmpcProblem:
     def _formulate(self):
         o, n, nu, nx, bw = self.options, self.n, self.nu, self.nx, self.w_block
         w = ca.MX.sym("w", self.n_w)
-        # Parameters: scaled x0, prices, previous inputs (scaled to [0, 1]), demand, terminal target, weight.
-        p = ca.MX.sym("p", nx + n + nu + 3)
+        # Parameters: scaled x0, prices, previous inputs (scaled to [0, 1]), demand, terminal tank and sump targets
+        # [mol], weight. The targets are parameters so one NLP serves every day and every re-solve.
+        p = ca.MX.sym("p", nx + n + nu + 4)
         x0, prices, u_prev = p[:nx], p[nx : nx + n], p[nx + n : nx + n + nu]
-        demand, target, weight = p[nx + n + nu], p[nx + n + nu + 1], p[nx + n + nu + 2]
+        demand, weight = p[nx + n + nu], p[nx + n + nu + 3]
+        targets = {"tank": p[nx + n + nu + 1], "sump": p[nx + n + nu + 2]}
         blocks = ca.reshape(w[: n * bw], bw, n)
         x_ends = blocks[self._x_end_offset : self._x_end_offset + nx, :]
         starts = ca.horzcat(x0, x_ends[:, : n - 1])  # x_start of interval k is x_end of interval k - 1
@@ -381,10 +425,14 @@ class EnmpcProblem:
         f_rest = weight * o.move_weight * ca.sumsqr(moves[:, 1:] - moves[:, :-1])
         g_rest = []
         if o.terminal == "soft":
-            tank_end = x_ends[self.layout.tank, n - 1] * self.x_scale[self.layout.tank]
-            slack = w[-1]
-            f_rest += weight * o.terminal_weight * _SLACK_SCALE_MOL * slack
-            g_rest = [(tank_end - target) / _SLACK_SCALE_MOL + slack, (target - tank_end) / _SLACK_SCALE_MOL + slack]
+            # slack_i >= |end_i - target_i| by two inequalities; its weight in the objective makes the penalty L1.
+            for i, attr in enumerate(self.terminal_states):
+                idx = getattr(self.layout, attr)
+                end = x_ends[idx, n - 1] * self.x_scale[idx]
+                slack = w[n * bw + i]
+                f_rest += weight * o.terminal_weight * _SLACK_SCALE_MOL * slack
+                g_rest += [(end - targets[attr]) / _SLACK_SCALE_MOL + slack,
+                           (targets[attr] - end) / _SLACK_SCALE_MOL + slack]
         g_rest = ca.vertcat(*g_rest)
         nlp = {"x": w, "p": p, "f": f_energy + f_rest, "g": ca.vertcat(ca.vec(residual), g_rest)}
         self._cost_fn = ca.Function("enmpc_cost", [w, p], [f_energy / weight, energy])
@@ -462,8 +510,13 @@ class EnmpcProblem:
         if kind == "warm":
             # Start from the shifted primal-dual point with the barrier where it ended. MUMPS's own scaling is off:
             # with near-active bounds it made each factorisation ≈8x slower (measured: 15 s vs 1.8 s, 6 iterations).
-            ipopt.update(warm_start_init_point="yes", warm_start_bound_push=1e-9, warm_start_mult_bound_push=1e-9,
-                         warm_start_slack_bound_push=1e-9, mu_init=1e-6, mumps_scaling=0)
+            # Bound pushes of 1e-6, not 1e-9: the last hour of a day that refills the sump to its start value sits
+            # on several input bounds, and from points that close to them Ipopt's warm start failed in restoration
+            # (measured on the negative-price day: 28 iterations then a 27-iteration cold retry; 3 iterations at
+            # 1e-6). On four days the warm re-solves then took 98-159 iterations in all instead of 122-175, at
+            # unchanged cost.
+            ipopt.update(warm_start_init_point="yes", warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
+                         warm_start_slack_bound_push=1e-6, mu_init=1e-6, mumps_scaling=0)
         ipopt.update(dict(o.ipopt_options))
         opts: dict[str, Any] = {"print_time": False, "record_time": True, "ipopt": ipopt, **self._derivatives}
         if o.derivatives == "expand":
@@ -503,7 +556,14 @@ class EnmpcProblem:
         return np.append(np.tile(blk, self.n), np.zeros(self.n_global))
 
     def solve(self, x0, z0, prices, u_prev=None, warm_start: WarmStart | None = None,
-              demand_mol_s: float | None = None, target_tank_mol: float = TERMINAL_TANK_MOL) -> EnmpcSolution:
+              demand_mol_s: float | None = None, target_tank_mol: float = TERMINAL_TANK_MOL,
+              target_sump_mol: float | None = None) -> EnmpcSolution:
+        """Solve from x0 to the end of the horizon (the day end).
+
+        ``target_sump_mol`` is the sump holdup at the start of the day, the terminal sump target (unused when
+        ``terminal_sump`` is "free"). None takes it from x0, i.e. treats this solve as starting the day; a re-solve
+        later in the day must pass the day-start value, or the sump's day balance restarts at every solve.
+        """
         x0 = np.asarray(x0, dtype=float).ravel()
         z0 = np.asarray(z0, dtype=float).ravel()
         prices = np.asarray(prices, dtype=float).ravel()
@@ -513,20 +573,28 @@ class EnmpcProblem:
             raise ValueError(f"prices must be {self.n} finite values for this horizon, got {prices.size} values")
         demand = self.params.demand_mol_s if demand_mol_s is None else float(demand_mol_s)
         u_prev = (self.u_lo + self.u_hi) / 2 if u_prev is None else np.asarray(u_prev, dtype=float).ravel()
+        sump_target = float(x0[self.layout.sump] if target_sump_mol is None else target_sump_mol)
+        if not np.isfinite(sump_target):
+            raise ValueError(f"target_sump_mol must be finite, got {target_sump_mol}")
         weight = self.options.objective_scale / max(float(np.mean(np.abs(prices))), 1.0)
         u_prev_s = (u_prev - self.u_lo) / (self.u_hi - self.u_lo)
-        p = np.concatenate([x0 / self.x_scale, prices, u_prev_s, [demand, target_tank_mol, weight]])
+        p = np.concatenate([x0 / self.x_scale, prices, u_prev_s, [demand, target_tank_mol, sump_target, weight]])
         lbx, ubx, lbg, ubg = self._bounds
         if self.options.terminal == "hard":
+            # Equal bounds fix the last interval-end state: Ipopt takes a fixed variable out of its iteration, so
+            # the equality holds exactly at every iterate, not just to the constraint tolerance.
             lbx, ubx = lbx.copy(), ubx.copy()
-            lbx[self.tank_end_index] = ubx[self.tank_end_index] = target_tank_mol / self.x_scale[self.layout.tank]
+            targets = {"tank": target_tank_mol, "sump": sump_target}
+            for attr in self.terminal_states:
+                idx = self.end_index(attr)
+                lbx[idx] = ubx[idx] = targets[attr] / self.x_scale[getattr(self.layout, attr)]
         args = {"p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         kind, guess, coarse = "cold", "steady", None
         started = time.perf_counter()
         if warm_start is None:
             args["x0"] = self.initial_guess(x0, z0, u_prev)
             if self.options.initialisation == "coarse" and self.options.points > 1:
-                coarse = self._coarse().solve(x0, z0, prices, u_prev, None, demand, target_tank_mol)
+                coarse = self._coarse().solve(x0, z0, prices, u_prev, None, demand, target_tank_mol, sump_target)
                 if coarse.success:
                     args["x0"] = self.guess_from_trajectory(coarse.states, coarse.algebraics, coarse.inputs)
                     kind, guess = "primed", "coarse"
@@ -639,6 +707,8 @@ class EnmpcController:
         self._retry = False
         self._demand = self.params.demand_mol_s
         self._fallback: np.ndarray | None = None
+        self._sump_index = plant_functions(self.params).layout.sump
+        self._sump_start: float | None = None  # the day-start sump holdup, the terminal sump target
 
     def reset(self, scenario: Scenario) -> None:
         self._demand = scenario.demand_mol_s
@@ -648,6 +718,9 @@ class EnmpcController:
         self._plan = None
         self._plan_start = 0
         self._retry = False
+        # Recorded from the first observation of the day (step 0 of the episode): the plant's own state, so the
+        # target is the day-start holdup whatever initial state the episode chose.
+        self._sump_start = None
 
     def problem(self, n_intervals: int) -> EnmpcProblem:
         return enmpc_problem(self.params, self.options, n_intervals)
@@ -656,6 +729,8 @@ class EnmpcController:
         if self._fallback is None:
             raise RuntimeError("EnmpcController.act called before reset")
         k = observation.step
+        if self._sump_start is None:
+            self._sump_start = float(np.asarray(observation.state.x, dtype=float)[self._sump_index])
         remaining = self.options.day_end - k
         if remaining <= 0:
             # Past the end of the planning horizon (a short test day): hold the last applied input.
@@ -680,8 +755,9 @@ class EnmpcController:
         for guess in attempts:
             tried += 1
             try:
+                # Every re-solve targets the day-start sump holdup, so the day as a whole balances the sump.
                 sol = problem.solve(observation.state.x, observation.state.z, prices, observation.previous_inputs,
-                                    warm_start=guess, demand_mol_s=self._demand)
+                                    warm_start=guess, demand_mol_s=self._demand, target_sump_mol=self._sump_start)
             except RuntimeError as err:  # a CasADi evaluation error: treated like a failed solve
                 sol, status = None, f"Error: {str(err).splitlines()[-1]}"
                 continue

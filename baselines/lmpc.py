@@ -12,8 +12,10 @@ State information: the LMPC uses the simulator state from the observation (perfe
 for every controller in the suite), projected onto the reduced coordinates when a reduced model is chosen.
 
 QP (condensed: the predicted outputs are an affine function of the inputs, so only inputs and slacks are
-variables): tracking of product, impurity, dT_IRC and sump holdup towards the setpoint and the nominal
-steady-state values, input-move and small input-regularisation costs, hard input bounds, and the Table-1
+variables): tracking of product, impurity, dT_IRC and sump holdup towards the setpoint and the target
+calculator's economic steady state at that setpoint (``operating_point = "economic"``, the default; the seed's
+nominal values with ``"nominal"``), input-move costs and a small regularisation of the inputs towards the
+target's inputs, hard input bounds, and the Table-1
 output constraints (impurity, dT_IRC, sump) as soft constraints with one slack per output and step, penalised
 linearly (exact penalty) and quadratically. Outputs are predicted at the end of each interval, where the
 episode scores them. The same matrices are solved either by PIQP directly (dense, the default) or through a
@@ -44,7 +46,9 @@ from benchmark.plant import (
     linearise,
     plant_functions,
     steady_state,
+    target_calculator,
 )
+from benchmark.plant import operating_point as plant_operating_point
 from benchmark.scenarios import Scenario
 
 # Outputs the LMPC predicts, in this order; the last three are the soft-constrained Table-1 outputs.
@@ -99,23 +103,26 @@ class LmpcOptions:
     variables, which is what makes a sub-millisecond QP possible; the plant settles within 2 intervals anyway.
     dt_s: 900 s, the control interval of the suite.
     linearisation: "successive" re-linearises at the current state and previous input each solve (≈1-2 ms
-    with the discretisation). It predicts impurity far better than "fixed" (the nominal model plus an
+    with the discretisation). It predicts impurity far better than "fixed" (the reference point's model plus an
     output-bias correction): worst one-step impurity error 155 vs 542 ppm, median 0.02 vs 4.6 ppm, over steps
     spanning the range (tests/test_lmpc.py checks this); product tracking is alike with both.
     reduced_order: 0 keeps the full 60-state model (tank dropped). The condensed QP's size does not depend on
     the state dimension, so truncation buys little time; an order >= 2 projects the model on a balanced basis
-    computed once at the nominal point (the sump integrator, |λ| >= 0.999, kept exactly, the stable part
-    balanced-truncated). Off the nominal point order 8 keeps the step responses within 3.5 % and order 6 is
+    computed once at the reference point (the sump integrator, |λ| >= 0.999, kept exactly, the stable part
+    balanced-truncated). Off that point order 8 keeps the step responses within 3.5 % and order 6 is
     off by 22 % (measured), hence no truncation by default.
     w_product, w_impurity, w_dt, w_sump: tracking weights on the scaled outputs (OUTPUT_SCALES). The product
     dominates (it is the setpoint); impurity is held more firmly than dT_IRC, which must rise with the load.
     w_move: weights of the scaled input moves (move / input range)², ordered like INPUT_NAMES; they set the
     closed-loop speed: a product step settles in 1-2 intervals (measured), as fast as the column itself
     (composition modes ≤ 685 s) allows at a 15-min sample time; 10x larger weights only add an interval.
-    w_input: small regularisation of the scaled inputs towards the nominal steady state; it removes the
-    redundancy between air flow and turbine split, which both only set the column vapour flow.
+    w_input: small regularisation of the scaled inputs towards the target's inputs (economic or nominal); it
+    removes the redundancy between air flow and turbine split, which both only set the column vapour flow.
     slack_linear, slack_quadratic: penalties per scaled unit of soft-constraint violation; the linear one is
     an exact penalty (far above any tracking gradient), so violations happen only when they cannot be avoided.
+    dt_backoff_k: the QP's dT_IRC band is tightened by this much at each end (constraint back-off). The economic
+    targets sit 0.05 K above the 2 K floor at low load; without a back-off a load step from the top of the
+    product range to its bottom dipped to 1.95 K on the plant, with 0.1 K it stays at 2.05 K (measured).
     backend: "piqp" (dense condensed QP solved by piqp directly) or "cvxpy" (the same QP through cvxpy +
     PIQP).
     qp_eps_abs, qp_eps_rel: PIQP tolerances, 100x tighter than its defaults: with the defaults a QP whose air
@@ -136,6 +143,7 @@ class LmpcOptions:
     w_input: float = 0.01
     slack_linear: float = 1.0e4
     slack_quadratic: float = 1.0e4
+    dt_backoff_k: float = 0.1
     backend: str = "piqp"
     qp_eps_abs: float = 1e-10
     qp_eps_rel: float = 1e-12
@@ -166,6 +174,8 @@ class LmpcOptions:
             raise ValueError(
                 "LMPC weights must be finite and >= 0, and every w_move > 0 (keeps the QP strictly convex)"
             )
+        if not (np.isfinite(self.dt_backoff_k) and 0.0 <= self.dt_backoff_k < 1.0):
+            raise ValueError(f"LMPC dt_backoff_k must be in [0, 1) K, got {self.dt_backoff_k!r}")
         if not (self.slack_linear >= 0 and self.slack_quadratic > 0):
             raise ValueError("LMPC slack_linear must be >= 0 and slack_quadratic > 0")
         if not (self.qp_eps_abs > 0 and self.qp_eps_rel >= 0 and self.qp_max_iter >= 1):
@@ -203,9 +213,9 @@ class LmpcSolution:
 
 @dataclass(frozen=True)
 class QpData:
-    """One condensed QP in scaled inputs v = (u - u_nom) / input range; slacks s >= 0 per soft output, step.
+    """One condensed QP in scaled inputs v = (u - u_ref) / input range; slacks s >= 0 per soft output, step.
 
-    min ‖G_track v + f_track‖² + ‖W_move (M v - e ⊗ v_prev)‖² + w_input ‖v‖² + ρ2 ‖s‖² + ρ1 Σ s
+    min ‖G_track v + f_track‖² + ‖W_move (M v - e ⊗ v_prev)‖² + w_input ‖v - v_target‖² + ρ2 ‖s‖² + ρ1 Σ s
     s.t. soft_lo <= G_soft v + s,  G_soft v - s <= soft_hi,  v_lo <= v <= v_hi,  s >= 0.
     ``gamma``/``free`` give the predicted outputs y = free + gamma v (physical units, stacked by step).
     """
@@ -216,6 +226,7 @@ class QpData:
     soft_lo: np.ndarray
     soft_hi: np.ndarray
     v_prev: np.ndarray
+    v_target: np.ndarray
     gamma: np.ndarray
     free: np.ndarray
 
@@ -349,26 +360,34 @@ class Lmpc:
     """Setpoint-tracking linear MPC on the shared plant; see the module docstring for the formulation."""
 
     def __init__(
-        self, params: PlantParameters, options: LmpcOptions | None = None, demand_mol_s: float = 18.24
+        self, params: PlantParameters, options: LmpcOptions | None = None, demand_mol_s: float | None = None,
+        operating_point: str = "economic",
     ) -> None:
         self.params = params
         self.options = options or LmpcOptions()
-        self.demand_mol_s = float(demand_mol_s)
+        self.demand_mol_s = params.demand_mol_s if demand_mol_s is None else float(demand_mol_s)
+        self.operating_point = operating_point
         self.layout = plant_functions(params).layout
-        self.nominal_state, self.nominal_inputs = steady_state(params, demand_mol_s=self.demand_mol_s)
-        y_nom = evaluate_outputs(params, self.nominal_state, self.nominal_inputs, self.demand_mol_s)
-        # Model-space targets; the product entry is replaced by the setpoint.
-        self.targets = to_model_outputs(np.array([y_nom[n] for n in CONTROLLED_OUTPUTS]))
+        self.reference_state, self.reference_inputs = plant_operating_point(
+            params, operating_point, self.demand_mol_s, params.tank_initial_mol)
+        y_ref = evaluate_outputs(params, self.reference_state, self.reference_inputs, self.demand_mol_s)
+        # Model-space targets at the reference; per setpoint they come from the target calculator.
+        self.targets = to_model_outputs(np.array([y_ref[n] for n in CONTROLLED_OUTPUTS]))
+        self._calculator = (target_calculator(params, self.demand_mol_s) if operating_point == "economic"
+                            else None)
         lower, upper = params.bounds.as_arrays()
         self.input_lower, self.input_upper = lower, upper
         self.input_range = upper - lower
         limits = output_limits()
         self.soft_lower = to_model_outputs(np.array([0.0, *(limits[n][0] for n in SOFT_OUTPUTS)]))[1:]
         self.soft_upper = to_model_outputs(np.array([0.0, *(limits[n][1] for n in SOFT_OUTPUTS)]))[1:]
+        i_dt = SOFT_OUTPUTS.index("dt_irc_k")
+        self.soft_lower[i_dt] += self.options.dt_backoff_k
+        self.soft_upper[i_dt] -= self.options.dt_backoff_k
         self._structure()
-        self._nominal_model = self._discrete_model(self.nominal_state, self.nominal_inputs)
+        self._reference_model = self._discrete_model(self.reference_state, self.reference_inputs)
         self._basis = self._reduction_basis() if self.options.reduced_order else None
-        self._fixed = self._project(self._nominal_model) if self.options.linearisation == "fixed" else None
+        self._fixed = self._project(self._reference_model) if self.options.linearisation == "fixed" else None
         self._dense: piqp.DenseSolver | None = None
         self._cvx: tuple[cp.Problem, dict[str, cp.Parameter], cp.Variable] | None = None
 
@@ -384,7 +403,7 @@ class Lmpc:
         return lin.discretise(self.options.dt_s)
 
     def _reduction_basis(self) -> tuple[np.ndarray, np.ndarray]:
-        m = self._nominal_model
+        m = self._reference_model
         b_scaled = m.b * self.input_range
         c_scaled = m.c / OUTPUT_SCALES[:, None]
         return balanced_basis(m.a, b_scaled, c_scaled, self.options.reduced_order)
@@ -412,8 +431,8 @@ class Lmpc:
         self._w_move = np.tile(np.sqrt(np.asarray(o.w_move, dtype=float)), nc)
         weights = np.array([o.w_product, o.w_impurity, o.w_dt, o.w_sump])
         self._w_track = np.tile(np.sqrt(weights) / OUTPUT_SCALES, n)
-        self._v_lower = np.tile((self.input_lower - self.nominal_inputs) / self.input_range, nc)
-        self._v_upper = np.tile((self.input_upper - self.nominal_inputs) / self.input_range, nc)
+        self._v_lower = np.tile((self.input_lower - self.reference_inputs) / self.input_range, nc)
+        self._v_upper = np.tile((self.input_upper - self.reference_inputs) / self.input_range, nc)
         self._n_v = nc * nu
         self._n_s = n * len(SOFT_OUTPUTS)
         self._soft_rows = np.concatenate([j * 4 + np.arange(1, 4) for j in range(n)])
@@ -425,6 +444,21 @@ class Lmpc:
             raise ValueError(f"product setpoint must be a finite scalar or 1-D array: {product_setpoint!r}")
         n = self.options.horizon
         return sp[:n] if sp.size >= n else np.concatenate([sp, np.full(n - sp.size, sp[-1])])
+
+    def _targets(self, setpoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Model-space output targets per step (horizon × 4) and scaled input targets per move block."""
+        n, nc = self.options.horizon, self.options.control_horizon
+        if self._calculator is None:
+            refs = np.tile(self.targets, (n, 1))
+            v_target = np.zeros(nc * 4)
+        else:
+            refs = np.array([to_model_outputs(np.array([self._calculator.outputs(sp)[name]
+                                                        for name in CONTROLLED_OUTPUTS])) for sp in setpoints])
+            # Block i holds the input from step i on (the last block to the horizon's end).
+            block_inputs = [self._calculator.inputs(setpoints[i]) for i in range(nc)]
+            v_target = np.concatenate([(u - self.reference_inputs) / self.input_range for u in block_inputs])
+        refs[:, 0] = setpoints
+        return refs.ravel(), v_target
 
     def qp_data(self, state: PlantState, previous_inputs: np.ndarray, product_setpoint: float | np.ndarray
                 ) -> QpData:
@@ -449,19 +483,18 @@ class Lmpc:
         scale = np.tile(self.input_range, o.control_horizon)
         gamma = gamma_u * scale  # per scaled input v
         n = o.horizon
-        u_ref_minus_lin = np.tile(self.nominal_inputs - u_lin, o.control_horizon)
+        u_ref_minus_lin = np.tile(self.reference_inputs - u_lin, o.control_horizon)
         free = np.tile(y0 + bias, n) + free_full + gamma_u @ u_ref_minus_lin
-        refs = np.tile(self.targets, n)
-        refs[0::4] = self._setpoint_vector(product_setpoint)
+        refs, v_target = self._targets(self._setpoint_vector(product_setpoint))
         g_track = self._w_track[:, None] * gamma
         f_track = self._w_track * (free - refs)
         g_soft = gamma[self._soft_rows] / self._soft_scale[:, None]
         soft_free = free[self._soft_rows]
         soft_lo = (np.tile(self.soft_lower, n) - soft_free) / self._soft_scale
         soft_hi = (np.tile(self.soft_upper, n) - soft_free) / self._soft_scale
-        v_prev = (u_prev - self.nominal_inputs) / self.input_range
+        v_prev = (u_prev - self.reference_inputs) / self.input_range
         return QpData(g_track=g_track, f_track=f_track, g_soft=g_soft, soft_lo=soft_lo, soft_hi=soft_hi,
-                      v_prev=v_prev, gamma=gamma, free=free)
+                      v_prev=v_prev, v_target=v_target, gamma=gamma, free=free)
 
     # ----- backends --------------------------------------------------------------------------------------
     def _dense_qp(self, data: QpData) -> tuple[np.ndarray, ...]:
@@ -471,7 +504,7 @@ class Lmpc:
         wm = self._w_move[:, None] * self._move
         e_prev = self._w_move * (self._move_first @ data.v_prev)
         p_vv = 2.0 * (data.g_track.T @ data.g_track + wm.T @ wm + o.w_input * np.eye(nv))
-        c_v = 2.0 * (data.g_track.T @ data.f_track - wm.T @ e_prev)
+        c_v = 2.0 * (data.g_track.T @ data.f_track - wm.T @ e_prev - o.w_input * data.v_target)
         p = np.zeros((nv + ns, nv + ns))
         p[:nv, :nv] = p_vv
         p[nv:, nv:] = 2.0 * o.slack_quadratic * np.eye(ns)
@@ -514,6 +547,7 @@ class Lmpc:
             "soft_lo": cp.Parameter(ns, name="soft_lo"),
             "soft_hi": cp.Parameter(ns, name="soft_hi"),
             "v_prev": cp.Parameter(4, name="v_prev"),
+            "v_target": cp.Parameter(nv, name="v_target"),
         }
         v = cp.Variable(nv, name="v")
         s = cp.Variable(ns, name="s")
@@ -522,7 +556,7 @@ class Lmpc:
         objective = (
             cp.sum_squares(par["g_track"] @ v + par["f_track"])
             + cp.sum_squares(moves)
-            + o.w_input * cp.sum_squares(v)
+            + o.w_input * cp.sum_squares(v - par["v_target"])
             + o.slack_quadratic * cp.sum_squares(s)
             + o.slack_linear * cp.sum(s)
         )
@@ -561,7 +595,7 @@ class Lmpc:
 
     def inputs_from_v(self, v: np.ndarray) -> np.ndarray:
         """First block of the scaled solution as physical plant inputs, clipped onto the box (round-off)."""
-        u = self.nominal_inputs + v[:4] * self.input_range
+        u = self.reference_inputs + v[:4] * self.input_range
         return np.clip(u, self.input_lower, self.input_upper)
 
     # ----- public ----------------------------------------------------------------------------------------
@@ -629,13 +663,16 @@ class LmpcController:
                 _check_setpoint(sp, self.params)
         self.options = LmpcOptions.from_mapping(opts)
         self._lmpc: Lmpc | None = None
+        self._key: tuple[float, str] | None = None
         self._demand: float | None = None
 
     def reset(self, scenario: Scenario) -> None:
         if self.setpoint is None and self.schedule is None:
             _check_setpoint(scenario.demand_mol_s, self.params)
-        if self._lmpc is None or self._demand != scenario.demand_mol_s:
-            self._lmpc = Lmpc(self.params, self.options, scenario.demand_mol_s)
+        key = (scenario.demand_mol_s, scenario.operating_point)
+        if self._lmpc is None or self._key != key:
+            self._lmpc = Lmpc(self.params, self.options, scenario.demand_mol_s, scenario.operating_point)
+            self._key = key
             self._demand = scenario.demand_mol_s
 
     def setpoint_at(self, step: int) -> float | np.ndarray:

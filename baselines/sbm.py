@@ -39,7 +39,7 @@ from baselines import lmpc as lmpc_module
 from baselines.lmpc import Lmpc, LmpcOptions, output_limits, product_range
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import Action, ControllerConfig, Observation
-from benchmark.plant import PlantParameters, Stepper, steady_state
+from benchmark.plant import PlantParameters, Stepper
 from benchmark.scenarios import Scenario
 
 STEPS_PER_DAY = 96
@@ -162,9 +162,9 @@ def identification_setpoints(lo: float, hi: float, demand: float) -> np.ndarray:
 
 def closed_loop_experiment(params: PlantParameters, lmpc: Lmpc, setpoints, stepper: Stepper | None = None
                            ) -> dict[str, np.ndarray]:
-    """LMPC + plant from the nominal steady state under the setpoints (held per interval, no preview)."""
+    """LMPC + plant from the LMPC's reference steady state under the setpoints (held per interval, no preview)."""
     stepper = stepper or Stepper(params, INTERVAL_S)
-    state, inputs = steady_state(params, demand_mol_s=lmpc.demand_mol_s)
+    state, inputs = lmpc.reference_state, lmpc.reference_inputs
     rows = []
     for sp in np.asarray(setpoints, dtype=float):
         sol = lmpc.solve(state, inputs, sp)
@@ -208,9 +208,10 @@ def _settled_mask(setpoints: np.ndarray) -> np.ndarray:
     return since >= SETTLED_AFTER
 
 
-def identify_sbm(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: float) -> SbmModel:
+def identify_sbm(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: float,
+                 operating_point: str = "economic") -> SbmModel:
     """Run the identification experiment and fit the SBM (uncached; ≈1-2 s)."""
-    lmpc = Lmpc(params, lmpc_options, demand_mol_s)
+    lmpc = Lmpc(params, lmpc_options, demand_mol_s, operating_point)
     lo, hi = product_range(params)
     sps = identification_setpoints(lo, hi, demand_mol_s)
     data = closed_loop_experiment(params, lmpc, sps)
@@ -266,11 +267,13 @@ def _code_version() -> str:
     return f"{version}+{digest.hexdigest()[:16]}"
 
 
-def cache_key(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: float) -> str:
+def cache_key(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: float,
+              operating_point: str = "economic") -> str:
     payload = {
         "params": repr(params),
         "lmpc": asdict(lmpc_options),
         "demand_mol_s": float(demand_mol_s),
+        "operating_point": operating_point,
         "identification": IDENTIFICATION_VERSION,
         "code": _code_version(),
     }
@@ -286,16 +289,17 @@ def cache_directory(option: str = "") -> Path:
 
 
 @cache
-def sbm_model(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: float, cache_dir: str = ""
-              ) -> SbmModel:
+def sbm_model(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: float, cache_dir: str = "",
+              operating_point: str = "economic") -> SbmModel:
     """The identified SBM, from the in-process cache, the on-disk cache or a fresh identification."""
-    path = cache_directory(cache_dir) / f"sbm-{cache_key(params, lmpc_options, demand_mol_s)}.json"
+    key = cache_key(params, lmpc_options, demand_mol_s, operating_point)
+    path = cache_directory(cache_dir) / f"sbm-{key}.json"
     if path.is_file():
         try:
             return SbmModel.from_dict(json.loads(path.read_text()))
         except (ValueError, TypeError, KeyError):
             pass  # a corrupt or outdated file is rebuilt below
-    model = identify_sbm(params, lmpc_options, demand_mol_s)
+    model = identify_sbm(params, lmpc_options, demand_mol_s, operating_point)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".tmp{os.getpid()}")
@@ -495,9 +499,10 @@ class SbmController:
 
     def reset(self, scenario: Scenario) -> None:
         demand = float(scenario.demand_mol_s)
-        if self._lmpc is None or demand != self._demand:
-            self._lmpc = Lmpc(self.params, self.options.lmpc, demand)
-            self.model = sbm_model(self.params, self.options.lmpc, demand, self.options.cache_dir)
+        if self._lmpc is None or (demand, scenario.operating_point) != (self._demand, self._lmpc.operating_point):
+            self._lmpc = Lmpc(self.params, self.options.lmpc, demand, scenario.operating_point)
+            self.model = sbm_model(self.params, self.options.lmpc, demand, self.options.cache_dir,
+                                   scenario.operating_point)
             self._demand = demand
         self.schedule = None
         self.plans = []

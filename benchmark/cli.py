@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--executor", default="local", help="'local' or 'dask://HOST:PORT'")
     run.add_argument("--run-id", help="run name; running again with the same id resumes and adds cells")
     run.add_argument("--no-train", action="store_true", help="do not train RL agents that have no policy")
+    run.add_argument("--no-bound", action="store_true",
+                     help="skip the eNMPC perfect-information bound (capture and gap stay empty)")
     store_arg(run)
 
     lst = sub.add_parser("list", help="list controllers, scenario sets or stored runs")
@@ -72,8 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     group.add_argument("--parquet", metavar="DIR")
     store_arg(export)
 
-    plant = sub.add_parser("plant", help="nominal steady state and the input-box corners")
-    plant.add_argument("--json", action="store_true", help="one JSON object {nominal, corners}")
+    plant = sub.add_parser("plant", help="nominal and economic steady states and the input-box corners")
+    plant.add_argument("--json", action="store_true", help="one JSON object {nominal, economic, corners}")
 
     train = sub.add_parser("train", help="train RL agents and store curves and best policies")
     train.add_argument("--agent", required=True, choices=("direct_rl", "rl_lmpc"))
@@ -105,7 +107,7 @@ def _experiment_from_args(args: argparse.Namespace) -> Experiment:
     if unknown:
         raise ValueError(f"unknown controller {unknown[0]!r}; valid names: {', '.join(controller_names())}")
     scenarios = _names(args.scenarios) + list(args.prices or [])
-    return experiment.with_overrides(controllers, scenarios or None, args.seeds)
+    return experiment.with_overrides(controllers, scenarios or None, args.seeds, no_bound=args.no_bound)
 
 
 def _train_job(job: tuple[str, str, int, int, int, str, str]) -> None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import time
 import traceback
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 import pandas as pd
@@ -19,7 +18,7 @@ from benchmark.plant import (
     Stepper,
     check_inputs,
     evaluate_outputs,
-    steady_state,
+    operating_point,
 )
 from benchmark.scenarios import Scenario
 
@@ -57,10 +56,9 @@ class EpisodeResult:
     wall_time_s: float
 
 
-@cache
-def initial_state(params: PlantParameters, demand_mol_s: float, tank_mol: float) -> tuple[PlantState, np.ndarray]:
-    """Nominal steady state (production = demand at nominal air) with the scenario's tank level."""
-    return steady_state(params, demand_mol_s=demand_mol_s, tank_mol=tank_mol)
+def initial_state(params: PlantParameters, scenario: Scenario) -> tuple[PlantState, np.ndarray]:
+    """The scenario's operating point (economic by default) at its demand, with its tank level."""
+    return operating_point(params, scenario.operating_point, scenario.demand_mol_s, scenario.initial_tank_mol)
 
 
 def step_cost(price_per_mwh: float, p_net_w: float, dt_s: float) -> float:
@@ -86,7 +84,7 @@ def run_episode(
 ) -> EpisodeResult:
     """Play ``controller`` on ``scenario``; a controller or plant error fails the episode, keeping its rows."""
     stepper = stepper or Stepper(params, CONTROL_INTERVAL_S)
-    state, inputs = initial_state(params, scenario.demand_mol_s, scenario.initial_tank_mol)
+    state, inputs = initial_state(params, scenario)
     outputs = evaluate_outputs(params, state, inputs, scenario.demand_mol_s)
     rows: list[dict] = []
     started = time.perf_counter()

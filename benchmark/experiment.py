@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from benchmark.controller import controller_names, is_seeded, register_controller
-from benchmark.scenarios import FORECAST_KINDS
+from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
 
@@ -32,18 +32,31 @@ class TrainingSpec:
 
 @dataclass(frozen=True)
 class Experiment:
+    """What a run plays, and what it is scored against.
+
+    ``operating_point``: where every episode starts, what the reference holds and what the LMPC tracks
+    ("economic", the cheapest steady state at demand; "nominal", the seed paper's point). ``reference``: the
+    controller every saving is measured against (``[reference]`` in the file). ``bound``: the perfect-information
+    controller whose saving defines capture (``[bound]``; None skips it and leaves capture empty).
+    """
+
     name: str
     controllers: tuple[ControllerSpec, ...]
     scenarios: tuple[str, ...] = ("default",)
     seeds: tuple[int, ...] = (0,)
     forecast: str = "perfect"
     training: TrainingSpec = field(default_factory=TrainingSpec)
+    operating_point: str = "economic"
+    reference: ControllerSpec = field(default_factory=lambda: ControllerSpec("steady_state"))
+    bound: ControllerSpec | None = field(default_factory=lambda: ControllerSpec("enmpc"))
 
     def __post_init__(self) -> None:
         if self.forecast not in FORECAST_KINDS:
             raise ValueError(f"unknown forecast kind {self.forecast!r}; valid: {', '.join(FORECAST_KINDS)}")
+        if self.operating_point not in OPERATING_POINTS:
+            raise ValueError(f"unknown operating_point {self.operating_point!r}; valid: {', '.join(OPERATING_POINTS)}")
         valid = controller_names()
-        for spec in self.controllers:
+        for spec in (*self.controllers, self.reference, *([self.bound] if self.bound else [])):
             if spec.name not in valid:
                 raise ValueError(f"unknown controller {spec.name!r}; valid names: {', '.join(valid)}")
         if not self.controllers:
@@ -60,23 +73,24 @@ class Experiment:
         controllers: list[str] | None = None,
         scenarios: list[str] | None = None,
         seeds: list[int] | None = None,
+        no_bound: bool = False,
     ) -> Experiment:
         specs = self.controllers
         if controllers:
             by_name = {s.name: s for s in self.controllers}
             specs = tuple(by_name.get(n, ControllerSpec(n)) for n in controllers)
-        return Experiment(
-            name=self.name,
+        return replace(
+            self,
             controllers=specs,
             scenarios=tuple(scenarios) if scenarios else self.scenarios,
             seeds=tuple(seeds) if seeds else self.seeds,
-            forecast=self.forecast,
-            training=self.training,
+            bound=None if no_bound else self.bound,
         )
 
 
 def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
-    known = {"name", "scenarios", "seeds", "forecast", "controllers", "training", "register"}
+    known = {"name", "scenarios", "seeds", "forecast", "controllers", "training", "register", "operating_point",
+             "reference", "bound"}
     unknown = set(data) - known
     if unknown:
         raise ValueError(f"{source}: unknown keys {sorted(unknown)}; valid: {sorted(known)}")
@@ -90,6 +104,7 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         seeds = options.pop("seeds", None)
         specs.append(ControllerSpec(name, options, tuple(seeds) if seeds is not None else None))
     training = TrainingSpec(**data.get("training", {}))
+    roles = {role: _role_spec(data[role], source, role) for role in ("reference", "bound") if role in data}
     return Experiment(
         name=data.get("name", Path(source).stem),
         controllers=tuple(specs),
@@ -97,7 +112,21 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         seeds=tuple(data.get("seeds", (0,))),
         forecast=data.get("forecast", "perfect"),
         training=training,
+        operating_point=data.get("operating_point", "economic"),
+        **roles,
     )
+
+
+def _role_spec(table: object, source: str, role: str) -> ControllerSpec | None:
+    """``[reference]`` / ``[bound]``: ``controller = NAME`` plus that controller's options; ``[bound]`` may say
+    ``controller = "none"`` to skip the bound."""
+    if not isinstance(table, dict) or not isinstance(table.get("controller"), str):
+        raise ValueError(f"{source}: [{role}] needs controller = \"NAME\" (and optionally that controller's options)")
+    options = dict(table)
+    name = options.pop("controller")
+    if role == "bound" and name == "none":
+        return None
+    return ControllerSpec(name, options)
 
 
 def load_experiment(path_or_name: str | Path) -> Experiment:

@@ -1,20 +1,37 @@
-"""KPIs as pure functions of plant trajectories; statistics across days and seeds.
+"""KPIs as pure functions of plant trajectories, and the KPIs derived from them against each day's references.
 
 Nothing here knows which controller produced a trajectory: every method is scored by the same code from what the
-plant did (the BOPTEST principle).
+plant did (the BOPTEST principle). Per-cell KPIs (``cell_kpis``) depend on the cell's trajectory alone and are
+stored with it; KPIs relative to other cells of the day (savings, capture, gap) are derived when a table is read
+(``derive_relative_kpis``), never frozen into a cell, so a better bound or a new reference re-scores old cells.
+Statistics across days and seeds live in ``benchmark.statistics`` (re-exported here).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-
 import numpy as np
 import pandas as pd
-import scipy.stats
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
+from benchmark.statistics import (  # re-exported: agents/ and reports/ import them from here
+    DEFAULT_AGGREGATE_KPIS,
+    MIN_DAYS_FOR_CI,
+    aggregate,
+    bootstrap_ci,
+    day_means,
+    iqm,
+    iqm_interval,
+)
 
-# Per-cell KPI names in export order (the README's data contract).
+__all__ = [
+    "CELL_KPI_COLUMNS", "DEFAULT_AGGREGATE_KPIS", "DERIVED_KPI_COLUMNS", "EXTRA_KPI_COLUMNS", "KPI_COLUMNS",
+    "MIN_DAYS_FOR_CI", "OPPORTUNITY_MIN_ABS", "OPPORTUNITY_MIN_FRACTION", "REFERENCE_COLUMNS",
+    "adjusted_cost", "aggregate", "bootstrap_ci", "cell_kpis", "cost", "day_means", "derive_relative_kpis",
+    "energy_mwh", "iqm", "iqm_interval", "power_price_correlation", "solve_time_kpis", "terminal_deviation",
+    "violation_kpis",
+]
+
+# KPI names in export order. KPI_COLUMNS is the README's data contract (order fixed); extras follow.
 KPI_COLUMNS = (
     "cost",
     "savings_pct",
@@ -27,7 +44,36 @@ KPI_COLUMNS = (
     "solve_p95_s",
     "solver_failures",
 )
-EXTRA_KPI_COLUMNS = ("solve_max_s", "power_price_corr", "n_steps")
+EXTRA_KPI_COLUMNS = (
+    "solve_max_s",
+    "power_price_corr",
+    "n_steps",
+    "adjusted_cost",
+    "capture_pct",
+    "savings_vs_nominal_pct",
+    "opportunity",
+    "no_opportunity",
+    "terminal_sump_dev_mol",
+    "n_solves",
+    "n_lookups",
+    "mean_price",
+    "mean_abs_price",
+)
+# Relative to the day's references (derive_relative_kpis); everything else is per cell (cell_kpis).
+DERIVED_KPI_COLUMNS = ("savings_pct", "gap_pct", "capture_pct", "savings_vs_nominal_pct", "opportunity",
+                       "no_opportunity")
+CELL_KPI_COLUMNS = tuple(c for c in (*KPI_COLUMNS, *EXTRA_KPI_COLUMNS) if c not in DERIVED_KPI_COLUMNS)
+# One row per scenario_hash in the ``references`` frame of derive_relative_kpis; copied onto each cell's row.
+REFERENCE_COLUMNS = ("reference_cost", "nominal_cost", "bound_cost", "reference_energy_mwh")
+_REQUIRED_REFERENCE_COLUMNS = ("reference_cost", "reference_energy_mwh")
+
+# A day has no opportunity when the bound saves less than this against the reference: below it, capture would
+# divide by noise (a bound that saves 0.3 € would turn a 0.1 € difference into 30 points of capture). Relative
+# part: 0.5 % of the reference's energy valued at the day's mean |price|; absolute floor: 1 currency unit.
+OPPORTUNITY_MIN_ABS = 1.0
+OPPORTUNITY_MIN_FRACTION = 0.005
+# A non-bound cell is below the bound only by more than this (relative, at least absolute 1e-6): solver noise.
+BOUND_TOLERANCE = 1e-6
 
 
 def cost(trajectory: pd.DataFrame) -> float:
@@ -37,20 +83,6 @@ def cost(trajectory: pd.DataFrame) -> float:
 
 def energy_mwh(trajectory: pd.DataFrame, dt_s: float) -> float:
     return float(trajectory["p_net_w"].sum() * dt_s / 3.6e9)
-
-
-def savings_pct(cost_value: float, reference_cost: float) -> float:
-    """Saving relative to the reference [%]; positive = cheaper. Uses |reference| so negative-price days work."""
-    if reference_cost == 0.0:
-        return float("nan")
-    return 100.0 * (reference_cost - cost_value) / abs(reference_cost)
-
-
-def gap_pct(cost_value: float, best_cost: float) -> float:
-    """Excess cost over the best known cost [%]; 0 for the best controller."""
-    if best_cost == 0.0:
-        return float("nan")
-    return 100.0 * (cost_value - best_cost) / abs(best_cost)
 
 
 # An interval counts towards time in violation only beyond this fraction of the constraint's range: an optimiser
@@ -80,13 +112,46 @@ def terminal_deviation(trajectory: pd.DataFrame, target_mol: float = TERMINAL_TA
     return dev, 100.0 * dev / target_mol
 
 
+def adjusted_cost(cost_value: float, terminal_dev_mol: float, terminal_value_j_per_mol: float,
+                  mean_price: float) -> float:
+    """Cost with the tank's end-of-day inventory priced [currency].
+
+        adjusted_cost = cost − terminal_dev_mol · terminal_value_j_per_mol · mean_price / 3.6e9
+
+    terminal_dev_mol = tank at the end − TERMINAL_TANK_MOL (signed) [mol], terminal_value_j_per_mol the energy of
+    making one more mol of stored (liquefied) product at the economic steady state [J/mol], mean_price the day's
+    mean price [currency/MWh]; 3.6e9 J = 1 MWh. Without it a controller could "save" by emptying the tank and
+    leaving tomorrow to pay for the refill: a shortfall raises the cost by what remaking it would cost at an
+    average hour of the day, a surplus lowers it by the same rate. Ending on target leaves the cost unchanged.
+    """
+    if terminal_dev_mol == 0.0:  # exactly the cost: no 0 · inf = NaN from a degenerate price or value
+        return cost_value
+    return cost_value - terminal_dev_mol * terminal_value_j_per_mol * mean_price / 3.6e9
+
+
+def _flags(column: pd.Series, missing: bool) -> np.ndarray:
+    """A 0/1/bool/None/NaN column as bools, ``missing`` for None/NaN (stores hold them as nullable integers)."""
+    return np.array([missing if pd.isna(v) else bool(v) for v in column], dtype=bool)
+
+
 def solve_time_kpis(trajectory: pd.DataFrame) -> dict[str, float]:
+    """Decision-time percentiles over the decisions that solved something, and the solve/look-up counts.
+
+    A controller that re-plans every fourth interval and looks its plan up in between would otherwise report the
+    look-up's microseconds as its median. Rows whose ``solved`` is missing (stores written before the column
+    existed) count as solved, which is what every decision was then assumed to be.
+    """
     t = trajectory["solve_time_s"].to_numpy(dtype=float)
+    solved = _flags(trajectory["solved"], missing=True) if "solved" in trajectory else np.ones(t.size, dtype=bool)
+    ts = t[solved]
+    nan = float("nan")
     return {
-        "solve_p50_s": float(np.percentile(t, 50)),
-        "solve_p95_s": float(np.percentile(t, 95)),
-        "solve_max_s": float(t.max()),
-        "solver_failures": int(trajectory["solver_failed"].astype(bool).sum()),
+        "solve_p50_s": float(np.percentile(ts, 50)) if ts.size else nan,
+        "solve_p95_s": float(np.percentile(ts, 95)) if ts.size else nan,
+        "solve_max_s": float(ts.max()) if ts.size else nan,
+        "solver_failures": int(_flags(trajectory["solver_failed"], missing=False).sum()),
+        "n_solves": int(solved.sum()),
+        "n_lookups": int((~solved).sum()),
     }
 
 
@@ -98,14 +163,22 @@ def power_price_correlation(trajectory: pd.DataFrame) -> float:
     return float(np.corrcoef(p, w)[0, 1])
 
 
-def cell_kpis(trajectory: pd.DataFrame, dt_s: float, reference_cost: float | None) -> dict[str, float]:
-    """All per-cell KPIs of one complete day; ``gap_pct`` needs other cells and is filled in by kpi_table."""
+def cell_kpis(trajectory: pd.DataFrame, dt_s: float, *, terminal_value_j_per_mol: float,
+              initial_sump_mol: float) -> dict[str, float]:
+    """All per-cell KPIs (CELL_KPI_COLUMNS) of one complete day.
+
+    ``terminal_value_j_per_mol`` prices the tank's terminal deviation (see ``adjusted_cost``; the economic steady
+    state's marginal energy, ≈ 37 kJ/mol); ``initial_sump_mol`` is the sump holdup the day started from, so
+    ``terminal_sump_dev_mol`` shows a controller that drained (or filled) the column sump to save power. Both are
+    keyword-only: the third positional argument used to be a reference cost, and a silent mix-up would misprice
+    every cell.
+    """
     c = cost(trajectory)
     dev_mol, dev_pct = terminal_deviation(trajectory)
-    kpis = {
+    prices = trajectory["price"].to_numpy(dtype=float)
+    mean_price = float(prices.mean())
+    return {
         "cost": c,
-        "savings_pct": savings_pct(c, reference_cost) if reference_cost is not None else float("nan"),
-        "gap_pct": float("nan"),
         "energy_mwh": energy_mwh(trajectory, dt_s),
         "terminal_dev_mol": dev_mol,
         "terminal_dev_pct": dev_pct,
@@ -113,126 +186,74 @@ def cell_kpis(trajectory: pd.DataFrame, dt_s: float, reference_cost: float | Non
         **solve_time_kpis(trajectory),
         "power_price_corr": power_price_correlation(trajectory),
         "n_steps": len(trajectory),
+        "adjusted_cost": adjusted_cost(c, dev_mol, terminal_value_j_per_mol, mean_price),
+        "terminal_sump_dev_mol": float(trajectory["sump_holdup_mol"].iloc[-1]) - initial_sump_mol,
+        "mean_price": mean_price,
+        "mean_abs_price": float(np.abs(prices).mean()),
     }
-    return kpis
 
 
-def add_gaps(table: pd.DataFrame, reference_controller: str = "enmpc") -> pd.DataFrame:
-    """Fill ``gap_pct`` against the best known cost of each scenario and flag suspicious days.
+def derive_relative_kpis(table: pd.DataFrame, references: pd.DataFrame,
+                         bound_controller: str = "enmpc") -> pd.DataFrame:
+    """The KPI table with DERIVED_KPI_COLUMNS, REFERENCE_COLUMNS and ``suspicious`` (re)computed.
 
-    The best known cost is the perfect-information controller's (eNMPC) when it has an ok cell on that scenario,
-    else the lowest cost any controller reached. A controller that beats eNMPC on a day flags that day
-    ``suspicious`` (the bound should not be beatable: either the NLP stopped at a poor local optimum or the other
-    controller exploited a model/plant difference).
+    ``table``: one row per cell with controller, scenario, scenario_hash, status, adjusted_cost and
+    mean_abs_price. ``references``: indexed by scenario_hash, with reference_cost (adjusted cost of the economic
+    steady state that day) and reference_energy_mwh, optionally nominal_cost (the seed's nominal steady state)
+    and bound_cost (the eNMPC perfect-information bound); missing ones are NaN. Any derived column already in
+    ``table`` (stores from before derivation frozen them into cells) is replaced.
+
+    - savings_pct = 100 · (reference_cost − adjusted_cost) / (reference_energy_mwh · mean_abs_price): the saving
+      as a share of the reference's energy valued at the day's mean |price|. On a day of positive prices and
+      constant reference power this is the usual % of the reference cost, but it never divides by a near-zero
+      or negative cost (a day of mostly negative prices). savings_vs_nominal_pct: the same against nominal_cost.
+    - opportunity = reference_cost − bound_cost; no_opportunity = opportunity < max(OPPORTUNITY_MIN_ABS,
+      OPPORTUNITY_MIN_FRACTION · reference_energy_mwh · mean_abs_price) (<NA> when the bound is missing).
+    - capture_pct = 100 · (reference_cost − adjusted_cost) / opportunity on days with opportunity (reference 0,
+      bound 100), gap_pct = 100 − capture_pct; both NaN on no-opportunity days and without a bound.
+    - suspicious: every cell of a day (scenario) on which some ok cell of another controller than
+      ``bound_controller`` has adjusted_cost < bound_cost − BOUND_TOLERANCE · max(1, |bound_cost|): the bound
+      should not be beatable, so either its NLP stopped at a poor local optimum or the cell exploited a
+      model/plant difference.
+
+    Cells that are not ok get NaN derived values (a partial day's cost is not comparable).
     """
-    out = table.copy()
-    out["gap_pct"] = np.nan
-    out["suspicious"] = False
-    ok = out["status"] == "ok"
-    for _, rows in out[ok].groupby("scenario"):
-        ref_rows = rows[rows["controller"] == reference_controller]
-        best = ref_rows["cost"].min() if len(ref_rows) else rows["cost"].min()
-        idx = rows.index
-        out.loc[idx, "gap_pct"] = [gap_pct(c, best) for c in rows["cost"]]
-        if len(ref_rows):
-            tol = 1e-6 * max(1.0, abs(best))
-            beaten = (rows["controller"] != reference_controller) & (rows["cost"] < best - tol)
-            if beaten.any():
-                out.loc[idx, "suspicious"] = True
+    missing = [c for c in _REQUIRED_REFERENCE_COLUMNS if c not in references]
+    if missing:
+        raise KeyError(f"references lack columns {missing}")
+    stale = [c for c in (*DERIVED_KPI_COLUMNS, *REFERENCE_COLUMNS, "suspicious") if c in table]
+    out = table.drop(columns=stale).copy()
+    refs = references.reindex(columns=list(REFERENCE_COLUMNS)).astype(float)
+    joined = refs.reindex(out["scenario_hash"].to_numpy())  # a scenario without references: all NaN
+    for col in REFERENCE_COLUMNS:
+        out[col] = joined[col].to_numpy()
+
+    ok = (out["status"] == "ok").to_numpy()
+    adj = out["adjusted_cost"].to_numpy(dtype=float)
+    ref, nominal, bound = (out[c].to_numpy() for c in ("reference_cost", "nominal_cost", "bound_cost"))
+    money_at_stake = out["reference_energy_mwh"].to_numpy() * out["mean_abs_price"].to_numpy(dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # A day of all-zero prices has nothing at stake: percentages of it are undefined, not infinite.
+        scale = np.where(money_at_stake > 0.0, money_at_stake, np.nan)
+        savings = 100.0 * (ref - adj) / scale
+        savings_nominal = 100.0 * (nominal - adj) / scale
+        opportunity = ref - bound
+        threshold = np.maximum(OPPORTUNITY_MIN_ABS, OPPORTUNITY_MIN_FRACTION * money_at_stake)
+        known = ok & np.isfinite(opportunity) & np.isfinite(threshold)
+        has_opportunity = known & (opportunity >= threshold)
+        # 100 · (x / opportunity), not (100 · x) / opportunity: the bound's own cell is then exactly 100.
+        capture = np.where(has_opportunity, 100.0 * ((ref - adj) / opportunity), np.nan)
+    nan = np.nan
+    out["savings_pct"] = np.where(ok, savings, nan)
+    out["gap_pct"] = 100.0 - capture
+    out["capture_pct"] = capture
+    out["savings_vs_nominal_pct"] = np.where(ok, savings_nominal, nan)
+    out["opportunity"] = np.where(ok, opportunity, nan)
+    out["no_opportunity"] = pd.array(np.where(known, ~has_opportunity, False), dtype="boolean")
+    out.loc[~known, "no_opportunity"] = pd.NA
+
+    with np.errstate(invalid="ignore"):
+        tolerance = BOUND_TOLERANCE * np.maximum(1.0, np.abs(bound))
+        beats_bound = ok & (out["controller"] != bound_controller).to_numpy() & (adj < bound - tolerance)
+    out["suspicious"] = out["scenario"].isin(out.loc[beats_bound, "scenario"].unique())
     return out
-
-
-def iqm(values: Sequence[float]) -> float:
-    """Interquartile mean: the mean of the middle 50 % (robust, yet uses more data than the median)."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    return float(scipy.stats.trim_mean(v, 0.25)) if v.size else float("nan")
-
-
-def _iqm_along(values: np.ndarray, axis: int = -1) -> np.ndarray:
-    return scipy.stats.trim_mean(values, 0.25, axis=axis)
-
-
-def iqm_interval(
-    values: Sequence[float], confidence: float = 0.95, n_resamples: int = 2000, seed: int = 0
-) -> tuple[float, float, float]:
-    """(IQM, low, high): percentile bootstrap of the IQM over independent values (e.g. seeds of one curve point).
-
-    Fewer than two values give NaN bounds (no spread to resample); identical values give a zero-width interval.
-    """
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    point = iqm(v)
-    if v.size < 2:
-        return point, float("nan"), float("nan")
-    if np.ptp(v) == 0.0:
-        return point, point, point
-    res = scipy.stats.bootstrap((v,), _iqm_along, n_resamples=n_resamples, confidence_level=confidence,
-                                method="percentile", random_state=np.random.default_rng(seed), vectorized=True)
-    return point, float(res.confidence_interval.low), float(res.confidence_interval.high)
-
-
-def bootstrap_ci(
-    values_by_day: Mapping[object, Sequence[float]],
-    confidence: float = 0.95,
-    n_resamples: int = 2000,
-    seed: int = 0,
-) -> tuple[float, float]:
-    """Two-stage bootstrap confidence interval of the IQM over days and seeds.
-
-    Days are resampled with replacement (a day's seeds stay together: they share the day's prices, so they are not
-    independent), and within each drawn day its seeds are resampled (stratified by day). Deterministic
-    controllers have one value a day and reduce to an ordinary bootstrap over days. Percentile intervals via
-    ``scipy.stats.bootstrap``, vectorised over resamples.
-    """
-    groups = [np.asarray(v, dtype=float) for v in values_by_day.values()]
-    groups = [g[np.isfinite(g)] for g in groups]
-    groups = [g for g in groups if g.size]
-    if not groups:
-        return float("nan"), float("nan")
-    pooled = np.concatenate(groups)
-    if pooled.size == 1 or np.ptp(pooled) == 0.0:
-        value = iqm(pooled)
-        return value, value
-    if len(groups) == 1:  # one day: only the seeds vary
-        low, high = iqm_interval(groups[0], confidence, n_resamples, seed)[1:]
-        return low, high
-    rng = np.random.default_rng(seed)
-    # Days with fewer seeds (a failed cell) are padded by resampling their own values, so every day weighs the same.
-    width = max(g.size for g in groups)
-    table = np.stack([g if g.size == width else rng.choice(g, size=width) for g in groups])
-    sizes = np.array([g.size for g in groups])
-
-    def statistic(day_indices: np.ndarray, axis: int = -1) -> np.ndarray:
-        idx = np.asarray(day_indices, dtype=int)
-        seed_draws = (rng.random((*idx.shape, width)) * sizes[idx][..., None]).astype(int)
-        values = table[idx[..., None], seed_draws]
-        return _iqm_along(values.reshape(*idx.shape[:-1], -1))
-
-    res = scipy.stats.bootstrap((np.arange(len(groups)),), statistic, n_resamples=n_resamples,
-                                confidence_level=confidence, method="percentile", random_state=rng, vectorized=True)
-    return float(res.confidence_interval.low), float(res.confidence_interval.high)
-
-
-def aggregate(table: pd.DataFrame, kpis: Sequence[str] = ("cost", "savings_pct", "gap_pct")) -> pd.DataFrame:
-    """Median, IQM and 95 % CI of each KPI per controller, across days and seeds (ok cells only)."""
-    rows = []
-    ok = table[table["status"] == "ok"]
-    for controller, cells in ok.groupby("controller"):
-        row: dict[str, object] = {
-            "controller": controller,
-            "days": cells["scenario"].nunique(),
-            "seeds": cells["seed"].nunique(),
-            "cells": len(cells),
-            "failed_cells": int((table[table["controller"] == controller]["status"] != "ok").sum()),
-        }
-        for kpi in kpis:
-            by_day = {day: g[kpi].to_numpy() for day, g in cells.groupby("scenario")}
-            low, high = bootstrap_ci(by_day)
-            vals = cells[kpi].to_numpy(dtype=float)
-            row[f"{kpi}_median"] = float(np.nanmedian(vals)) if np.isfinite(vals).any() else float("nan")
-            row[f"{kpi}_iqm"] = iqm(vals)
-            row[f"{kpi}_ci_low"] = low
-            row[f"{kpi}_ci_high"] = high
-        rows.append(row)
-    return pd.DataFrame(rows)

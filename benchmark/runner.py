@@ -21,10 +21,10 @@ from typing import Any
 from tqdm import tqdm
 
 from benchmark.controller import ControllerConfig, controller_target, make_controller
-from benchmark.episode import STEPS_PER_DAY, empty_trajectory, run_episode
+from benchmark.episode import STEPS_PER_DAY, empty_trajectory, initial_state, run_episode
 from benchmark.experiment import ControllerSpec, Experiment
 from benchmark.metrics import cell_kpis
-from benchmark.plant import CONTROL_INTERVAL_S, PlantParameters
+from benchmark.plant import CONTROL_INTERVAL_S, PlantParameters, plant_functions, target_calculator
 from benchmark.scenarios import Scenario, resolve_scenarios
 from benchmark.store import CellRecord, Store, dumps
 
@@ -44,7 +44,6 @@ class Cell:
     store_path: str
     run_id: str | None
     policy_hash: str | None = None
-    reference_cost: float | None = None
     # Resolved in the parent: a worker process knows only the built-in registry, not run-time registrations.
     target: str = ""
 
@@ -98,8 +97,17 @@ def execute_cell(cell: Cell) -> CellRecord:
         return _record(cell, "failed", error, empty_trajectory(), {}, started)
     result = run_episode(controller, cell.scenario, cell.params)
     complete = result.status == "ok" and len(result.trajectory) == STEPS_PER_DAY
-    kpis = cell_kpis(result.trajectory, CONTROL_INTERVAL_S, cell.reference_cost) if complete else {}
+    kpis = _score(result.trajectory, cell.scenario, cell.params) if complete else {}
     return _record(cell, result.status, result.error, result.trajectory, kpis, started)
+
+
+def _score(trajectory, scenario: Scenario, params: PlantParameters) -> dict[str, float]:
+    """Per-cell KPIs; the tank's terminal deviation is priced at the economic steady state's marginal energy of
+    stored product (the same value whatever the operating point, so adjusted costs compare across runs)."""
+    calculator = target_calculator(params, scenario.demand_mol_s, scenario.initial_tank_mol)
+    start, _ = initial_state(params, scenario)
+    return cell_kpis(trajectory, CONTROL_INTERVAL_S, terminal_value_j_per_mol=calculator.marginal_energy_j_per_mol(),
+                     initial_sump_mol=float(start.x[plant_functions(params).layout.sump]))
 
 
 def _record(cell: Cell, status: str, error: str | None, trajectory, kpis: dict, started: float) -> CellRecord:
@@ -124,7 +132,7 @@ def scenarios_for(experiment: Experiment, seed: int) -> list[Scenario]:
         for s in resolve_scenarios(spec):
             if experiment.forecast != "perfect" or s.forecast_kind != "perfect":
                 s = s.with_forecast(experiment.forecast, seed)
-            scenarios.append(s)
+            scenarios.append(replace(s, operating_point=experiment.operating_point))
     unique = {s.content_hash: s for s in scenarios}
     return list(unique.values())
 
@@ -148,9 +156,25 @@ def _policy_hash(store: Store, run_id: str, spec: ControllerSpec, seed: int) -> 
     return hashlib.sha256(stored[1]).hexdigest()[:16] if stored else None
 
 
-def reference_cell(scenario: Scenario, params: PlantParameters, store: Store) -> Cell:
-    return Cell(REFERENCE_CONTROLLER, {}, scenario, 0, params, str(store.path), None,
-                target=controller_target(REFERENCE_CONTROLLER))
+def role_cells(experiment: Experiment, scenario: Scenario, params: PlantParameters, store: Store
+               ) -> dict[str, Cell]:
+    """The cells a play cell on ``scenario`` is scored against, by role.
+
+    reference: the experiment's reference (the steady state at the scenario's operating point); nominal: the
+    steady state at the seed's nominal point (for savings_vs_nominal_pct); bound: the perfect-information
+    controller on the same day with a perfect forecast, whatever forecast the play cells see.
+    """
+    def cell(spec: ControllerSpec, s: Scenario) -> Cell:
+        return Cell(spec.name, dict(spec.options), s, 0, params, str(store.path), None,
+                    target=controller_target(spec.name))
+
+    roles = {
+        "reference": cell(experiment.reference, scenario),
+        "nominal": cell(ControllerSpec(REFERENCE_CONTROLLER), replace(scenario, operating_point="nominal")),
+    }
+    if experiment.bound is not None:
+        roles["bound"] = cell(experiment.bound, scenario.with_forecast("perfect"))
+    return roles
 
 
 # --- executors --------------------------------------------------------------------------------------------
@@ -329,21 +353,27 @@ def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor:
             fut.cancel()
 
 
-def reference_costs(scenarios: Sequence[Scenario], params: PlantParameters, store: Store, executor: Any,
-                    progress: bool | None = None) -> dict[str, float]:
-    """Steady-state cost of every scenario, computed once and cached in the store like any cell."""
-    cells = {s.content_hash: reference_cell(s, params, store) for s in scenarios}
-    done = store.ok_cell_hashes(c.cell_hash for c in cells.values())
-    run_cells([c for c in cells.values() if c.cell_hash not in done], store, None, executor, "reference",
-              progress)
-    table = store.cells(hashes=[c.cell_hash for c in cells.values()])
-    ok = table[table["status"] == "ok"]
-    by_hash = dict(zip(ok["cell_hash"], ok["cost"], strict=True))
+def run_roles(experiment: Experiment, scenarios: Sequence[Scenario], params: PlantParameters, store: Store,
+              run_id: str, executor: Any, progress: bool | None = None) -> None:
+    """Compute (or find cached) every scenario's reference, nominal and bound cell and link them to the run.
+
+    Role cells belong to no run, so every run that plays a day shares them. The reference must succeed (nothing
+    can be scored without it); a failed bound only leaves capture empty on that day.
+    """
+    by_scenario = {s.content_hash: role_cells(experiment, s, params, store) for s in scenarios}
+    for phase in ("reference", "nominal", "bound"):
+        cells = {c.cell_hash: c for roles in by_scenario.values() for r, c in roles.items() if r == phase}
+        done = store.ok_cell_hashes(cells)
+        run_cells([c for h, c in cells.items() if h not in done], store, None, executor, phase, progress)
+    store.link_references(run_id, [(h, role, c.cell_hash) for h, roles in by_scenario.items()
+                                   for role, c in roles.items()])
+    reference_hashes = [roles["reference"].cell_hash for roles in by_scenario.values()]
+    table = store.cells(hashes=reference_hashes)
     failed = table[table["status"] != "ok"]
-    if len(failed) or len(by_hash) < len(cells):
+    missing = len(set(reference_hashes)) - int((table["status"] == "ok").sum())
+    if missing:
         detail = f"{failed['scenario'].iloc[0]}: {failed['error'].iloc[0]}" if len(failed) else "not computed"
-        raise RuntimeError(f"the steady-state reference failed on {len(cells) - len(by_hash)} scenario(s); {detail}")
-    return {key: float(by_hash[c.cell_hash]) for key, c in cells.items()}
+        raise RuntimeError(f"the reference ({experiment.reference.name}) failed on {missing} scenario(s); {detail}")
 
 
 def run_experiment(
@@ -363,8 +393,8 @@ def run_experiment(
     interrupted = False
     try:
         with _sigterm_as_interrupt(), make_executor(executor_spec, jobs) as executor:
-            refs = reference_costs([c.scenario for c in cells], params, store, executor, progress)
-            cells = [replace(c, reference_cost=refs[c.scenario.content_hash]) for c in cells]
+            scenarios = list({c.scenario.content_hash: c.scenario for c in cells}.values())
+            run_roles(experiment, scenarios, params, store, run_id, executor, progress)
             store.link_cells(run_id, already)
             todo = [c for c in cells if c.cell_hash not in already]
             run_cells(todo, store, run_id, executor, run_id, progress)

@@ -2,7 +2,7 @@
 
 A `Scenario` is one calendar day (96 quarter hours) of actual prices, the next day's first 12 h
 (`lookahead_prices`, for end-of-day horizons) and the previous day (for persistence forecasts).
-Scenario sets are declarative (`ScenarioSet`) and built from the bundled series in
+Scenario sets are declarative (`ScenarioSet`; `MixedSet` across markets) and built from the bundled series in
 `benchmark/data/prices/` (see the README there) with a fixed train/test split by date:
 
 | market | train | test |
@@ -15,10 +15,17 @@ Every market has `<market>:train`, `<market>:test` and the test-period subsets
 `<market>:volatile` (10 largest daily spreads, max - min), `<market>:negative` (up to 10 days with
 the most negative quarter hours), `<market>:calm` (10 smallest spreads) and `<market>:monthly`
 (first complete day on or after the 15th of each test month). The unprefixed names (`train`,
-`test`, ...) are aliases for the default market `epex_da`. The set `default` holds three epex_da
-test days: the most volatile, the one with the most negative quarter hours and the calmest; it is
-the default profile because it covers the three price regimes and runs in minutes. Rankings break
-ties by date; scenarios in a set are in date order.
+`test`, ...) are aliases for the default market `epex_da`. Rankings break ties by date; scenarios
+in a single-market set are in date order.
+
+The default set `default` represents the problem across markets and day types: for each of
+DEFAULT_SET_MARKETS (epex_da, epex_id3, belgium_da, ercot_rtm: one per bundled file) four distinct
+test days, the most volatile, the one with the most negative quarter hours, the calmest and the one
+of highest opportunity (`scenario_selection.shift_value`); a day leading two rankings goes to the
+earlier type and the later one takes its next-ranked day (rule and proxy in `scenario_selection`).
+It is ordered by market, then date. `day_type_of(scenario)` and `set_day_types(set_name)` give each
+picked day's type, the same in every set; `mixed:<day type>` holds each market's day of that
+type. `epex3` is the earlier three-day default: the volatile, negative and calm epex_da days.
 
 Daylight saving: the files hold local clock time, so a DST day may repeat or skip an hour. A day is
 complete only with exactly 24 hourly (or 96 quarter-hourly) distinct values on the regular grid;
@@ -28,9 +35,13 @@ series; where that neighbouring day is missing, the lookahead holds the day's ow
 previous day falls back to the day itself. The lookahead of a split's last day reaches into the
 next split's first 12 h; it is only seen as a forecast, never scored.
 
-User files (`load_price_file`) must be strictly regular (no gaps, duplicates or DST jumps); every
-complete day becomes a scenario. `resolve_scenarios` takes a set name or such a file path, so a
-file works wherever a set name does.
+User files (`load_price_file`): hourly or quarter-hourly, in time order; every complete day becomes a
+scenario. Whole days may be missing (e.g. two separate weeks in one file); partial days (at the ends or
+next to missing days) and daylight-saving days (one night hour, starting 00:00 .. 03:00, missing or
+repeated) are not used, and one PriceFileWarning lists the unused days with the reason
+(`read_price_file` returns them instead). A gap or duplicate inside a day, a price beyond
++-PRICE_LIMIT_PER_MWH, NaN or infinity raise PriceFileError naming file and line. `resolve_scenarios`
+takes a set name or such a file path, so a file works wherever a set name does.
 """
 
 from __future__ import annotations
@@ -39,6 +50,7 @@ import csv
 import hashlib
 import io
 import math
+import warnings
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -52,6 +64,8 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from benchmark.scenario_selection import DAY_TYPES, pick_day_types, rank
+
 FloatArray = npt.NDArray[np.float64]
 
 STEP_MINUTES = 15
@@ -61,6 +75,9 @@ LOOKAHEAD_STEPS = 48
 OBSERVATION_HOURS = 12
 MINUTES_PER_DAY = 24 * 60
 FORECAST_KINDS = ("perfect", "noisy", "persistence")
+# Where every episode starts and what the reference holds: the cost-optimal steady state at demand (default), or
+# the seed paper's nominal point (40 mol/s, xi_tur 0.05, xi_top 0.52, sump at M_S0).
+OPERATING_POINTS = ("economic", "nominal")
 PRICE_DIR = Path(__file__).parent / "data" / "prices"
 DEFAULT_MARKET = "epex_da"
 # Plant nominal product and seed tank hold-up (benchmark.plant.parameters), literal to avoid a cycle.
@@ -69,6 +86,14 @@ DEFAULT_INITIAL_TANK_MOL = 1_728_000.0
 # Random-walk-like day-ahead forecast error: 5/MWh after 1 h, 17/MWh after 12 h, 24/MWh after 24 h.
 DEFAULT_NOISE_PER_SQRT_H = 5.0
 SUBSET_DAYS = 10
+# User files: beyond any market's price limits (SIDC intraday +-9 999 EUR/MWh, ERCOT's cap 5 000 USD/MWh), so a
+# value outside is a unit or decimal-separator slip rather than a price.
+PRICE_LIMIT_PER_MWH = 10_000.0
+# Clocks change at night: a missing or repeated hour starting at 00:00 .. 03:00 marks a daylight-saving day.
+DST_HOURS = range(4)
+# The markets of the cross-market sets (`default`, `mixed:<day type>`): one per bundled file; ERCOT by its
+# real-time series, the only native quarter-hour one.
+DEFAULT_SET_MARKETS = ("epex_da", "epex_id3", "belgium_da", "ercot_rtm")
 
 
 # --------------------------------------------------------------------------------------------- markets
@@ -153,6 +178,7 @@ class Scenario:
     demand_mol_s: float = DEFAULT_DEMAND_MOL_S
     initial_tank_mol: float = DEFAULT_INITIAL_TANK_MOL
     noise_eur_per_mwh_per_sqrt_h: float = DEFAULT_NOISE_PER_SQRT_H
+    operating_point: str = "economic"
 
     def __post_init__(self) -> None:
         if not isinstance(self.market, str) or not self.market:
@@ -163,6 +189,8 @@ class Scenario:
             raise ValueError(f"day must be a datetime.date, got {self.day!r}")
         if self.forecast_kind not in FORECAST_KINDS:
             raise ValueError(f"forecast_kind must be one of {FORECAST_KINDS}, got {self.forecast_kind!r}")
+        if self.operating_point not in OPERATING_POINTS:
+            raise ValueError(f"operating_point must be one of {OPERATING_POINTS}, got {self.operating_point!r}")
         if not isinstance(self.forecast_seed, int | np.integer) or isinstance(self.forecast_seed, bool):
             raise ValueError(f"forecast_seed must be an int, got {self.forecast_seed!r}")
         if self.forecast_seed < 0:  # numpy seed sequences reject negative entropy
@@ -370,20 +398,28 @@ class ScenarioSet:
     n_days: int | None = None
 
 
+@dataclass(frozen=True)
+class MixedSet:
+    """Declarative cross-market set: the test days of each of `markets` whose day type is in `day_types`.
+
+    The day types come from `market_day_types`, always over all of DAY_TYPES, so a day has the same type in
+    every set (collisions between types are resolved once, per market).
+    """
+
+    name: str
+    description: str
+    markets: tuple[str, ...]
+    day_types: tuple[str, ...] = DAY_TYPES
+
+    def __post_init__(self) -> None:
+        for market in self.markets:
+            get_market(market)
+        unknown = [t for t in self.day_types if t not in DAY_TYPES]
+        if unknown:
+            raise ValueError(f"unknown day type {unknown[0]!r}; valid day types: {', '.join(DAY_TYPES)}")
+
+
 Selector = Callable[[Sequence[Scenario], int | None], list[Scenario]]
-
-
-def _by_volatility(candidates: Sequence[Scenario]) -> list[Scenario]:
-    return sorted(candidates, key=lambda s: (-s.daily_spread, s.day))
-
-
-def _by_negativity(candidates: Sequence[Scenario]) -> list[Scenario]:
-    negative = [s for s in candidates if s.negative_quarter_hours > 0]
-    return sorted(negative, key=lambda s: (-s.negative_quarter_hours, s.day))
-
-
-def _by_calm(candidates: Sequence[Scenario]) -> list[Scenario]:
-    return sorted(candidates, key=lambda s: (s.daily_spread, s.day))
 
 
 def _top(ranked: list[Scenario], n: int | None) -> list[Scenario]:
@@ -400,19 +436,15 @@ def _select_monthly(candidates: Sequence[Scenario], n: int | None) -> list[Scena
 
 def _select_regimes(candidates: Sequence[Scenario], n: int | None) -> list[Scenario]:
     # One day per regime; a day leading two rankings is not reused, the next-ranked day fills in.
-    picked: list[Scenario] = []
-    for ranked in (_by_volatility(candidates), _by_negativity(candidates), _by_calm(candidates)):
-        pick = next((s for s in ranked if all(s.day != p.day for p in picked)), None)
-        if pick is not None:
-            picked.append(pick)
+    picked = [s for _, s in pick_day_types(candidates, ("volatile", "negative", "calm"))]
     return sorted(picked[:n], key=lambda s: s.day)
 
 
 SELECTORS: dict[str, Selector] = {
     "all": lambda c, n: sorted(c, key=lambda s: s.day)[:n],
-    "volatile": lambda c, n: _top(_by_volatility(c), n),
-    "negative": lambda c, n: _top(_by_negativity(c), n),
-    "calm": lambda c, n: _top(_by_calm(c), n),
+    "volatile": lambda c, n: _top(rank(c, "volatile"), n),
+    "negative": lambda c, n: _top(rank(c, "negative"), n),
+    "calm": lambda c, n: _top(rank(c, "calm"), n),
     "monthly": _select_monthly,
     "regimes": _select_regimes,
 }
@@ -459,33 +491,87 @@ def _market_sets(market: str, prefix: str) -> list[ScenarioSet]:
     ]
 
 
-def _registry() -> dict[str, ScenarioSet]:
-    split = SPLITS[DEFAULT_MARKET]
-    default = ScenarioSet(
+_TYPE_WORDS = {
+    "volatile": "most volatile",
+    "negative": "most negative-price",
+    "calm": "calmest",
+    "opportunity": "highest-opportunity",
+}
+
+
+def _mixed_sets() -> list[MixedSet]:
+    markets = DEFAULT_SET_MARKETS
+    default = MixedSet(
         "default",
+        f"{len(DAY_TYPES)} test days per market ({', '.join(markets)}): "
+        + ", ".join(_TYPE_WORDS[t] for t in DAY_TYPES),
+        markets,
+    )
+    per_type = [
+        MixedSet(f"mixed:{t}", f"the {_TYPE_WORDS[t]} test day of each of {', '.join(markets)}", markets, (t,))
+        for t in DAY_TYPES
+    ]
+    return [default, *per_type]
+
+
+def _registry() -> dict[str, ScenarioSet | MixedSet]:
+    split = SPLITS[DEFAULT_MARKET]
+    epex3 = ScenarioSet(
+        "epex3",
         DEFAULT_MARKET,
-        f"{DEFAULT_MARKET} test days: most volatile, most negative quarter hours, calmest (covers the three "
-        "price regimes and runs in minutes)",
+        f"{DEFAULT_MARKET} test days: most volatile, most negative quarter hours, calmest (the former "
+        "default; runs in minutes)",
         split.test_start,
         split.test_end,
         "regimes",
         3,
     )
-    sets = [default, *_market_sets(DEFAULT_MARKET, "")]
+    sets: list[ScenarioSet | MixedSet] = [*_mixed_sets(), epex3, *_market_sets(DEFAULT_MARKET, "")]
     for market in MARKETS:
         sets.extend(_market_sets(market, f"{market}:"))
     return {s.name: s for s in sets}
 
 
-SCENARIO_SETS: dict[str, ScenarioSet] = _registry()
+SCENARIO_SETS: dict[str, ScenarioSet | MixedSet] = _registry()
 
 
 def list_sets() -> list[str]:
     return list(SCENARIO_SETS)
 
 
-def build_set(spec: ScenarioSet) -> list[Scenario]:
-    """The scenarios a set declaration selects, in date order."""
+@cache
+def market_day_types(market: str) -> tuple[tuple[str, Scenario], ...]:
+    """(day type, scenario) of `market`'s test days picked by `pick_day_types` over DAY_TYPES, in date order."""
+    split = SPLITS[market]
+    picks = pick_day_types(load_market_scenarios(market, split.test_start, split.test_end), DAY_TYPES)
+    return tuple(sorted(picks, key=lambda pick: pick[1].day))
+
+
+def day_type_of(scenario: Scenario | str) -> str | None:
+    """The day type a scenario (or scenario name `market/YYYY-MM-DD`) has by the day-type rule, None if it has none.
+
+    Only test days of bundled markets can have one; every set containing the day agrees on it. A Scenario must
+    also carry the bundled prices (a user file named like a market gets no type).
+    """
+    market, _, day = (scenario if isinstance(scenario, str) else scenario.name).partition("/")
+    if market not in SPLITS:
+        return None
+    for day_type, pick in market_day_types(market):
+        if pick.day.isoformat() == day:
+            same = isinstance(scenario, str) or np.array_equal(scenario.prices, pick.prices)
+            return day_type if same else None
+    return None
+
+
+def set_day_types(name: str) -> dict[str, str]:
+    """Scenario name -> day type for the scenarios of set `name` that have one (see `day_type_of`)."""
+    return {s.name: t for s in get_set(name) if (t := day_type_of(s)) is not None}
+
+
+def build_set(spec: ScenarioSet | MixedSet) -> list[Scenario]:
+    """The scenarios a set declaration selects: in date order, a MixedSet by market (in its order), then date."""
+    if isinstance(spec, MixedSet):
+        return [s for m in spec.markets for t, s in market_day_types(m) if t in spec.day_types]
     if spec.selector not in SELECTORS:
         raise ValueError(f"unknown selector {spec.selector!r}; valid selectors: {', '.join(SELECTORS)}")
     return SELECTORS[spec.selector](load_market_scenarios(spec.market, spec.start, spec.end), spec.n_days)
@@ -523,10 +609,11 @@ def summarize(scenarios: Sequence[Scenario]) -> dict[str, object]:
     if not scenarios:
         raise ValueError("cannot summarise an empty list of scenarios")
     prices = np.concatenate([s.prices for s in scenarios])
+    # Cross-market sets name every market and currency (in order of appearance); their price statistics mix them.
     return {
         "size": len(scenarios),
-        "market": scenarios[0].market,
-        "currency": scenarios[0].currency,
+        "market": ",".join(dict.fromkeys(s.market for s in scenarios)),
+        "currency": ",".join(dict.fromkeys(s.currency for s in scenarios)),
         "first_day": min(s.day for s in scenarios).isoformat(),
         "last_day": max(s.day for s in scenarios).isoformat(),
         "mean": float(prices.mean()),
@@ -586,6 +673,13 @@ def _parse_price(text: str, path: Path, line: int) -> float:
         raise PriceFileError(path, line, f"price {text!r} is not a number") from None
     if not math.isfinite(price):
         raise PriceFileError(path, line, f"price {text!r} is not finite (NaN or infinity)")
+    if abs(price) > PRICE_LIMIT_PER_MWH:
+        raise PriceFileError(
+            path,
+            line,
+            f"price {text} is outside the plausible range -{PRICE_LIMIT_PER_MWH:g} .. {PRICE_LIMIT_PER_MWH:g} "
+            "per MWh (a unit or decimal-separator slip?)",
+        )
     return price
 
 
@@ -624,35 +718,60 @@ def _read_rows(path: Path) -> list[_Row]:
     return rows
 
 
-def _check_order(rows: Sequence[_Row], path: Path) -> None:
-    seen: dict[datetime, int] = {}
-    for i, row in enumerate(rows):
+def _dst_repeat(rows: Sequence[_Row], i: int, step: int) -> int:
+    """Rows from `i` on that repeat the clock hour just before them (a 25-hour day), else 0.
+
+    rows[i] must go back to hh:00 with hh in DST_HOURS, and both copies of the hour must be complete.
+    """
+    k = 60 // step
+    if i < k:
+        return 0
+    start = rows[i].timestamp
+    hour = [start + timedelta(minutes=step * j) for j in range(k)]
+    night = start.hour in DST_HOURS and start.minute == start.second == start.microsecond == 0
+    same = [r.timestamp for r in rows[i - k : i]] == hour == [r.timestamp for r in rows[i : i + k]]
+    return k if night and same else 0
+
+
+def _check_order(rows: Sequence[_Row], step: int, path: Path) -> None:
+    """Timestamps strictly increase, except for one repeated night hour on a daylight-saving day."""
+    seen: dict[datetime, int] = {rows[0].timestamp: rows[0].line}
+    i = 1
+    while i < len(rows):
+        prev, row = rows[i - 1], rows[i]
+        if row.timestamp > prev.timestamp:
+            seen[row.timestamp] = row.line
+            i += 1
+            continue
+        repeated = _dst_repeat(rows, i, step)
+        if repeated:
+            i += repeated
+            continue
         if row.timestamp in seen:
             raise PriceFileError(
                 path,
                 row.line,
-                f"duplicate timestamp {row.timestamp.isoformat()} (also on line "
-                f"{seen[row.timestamp]}; a daylight-saving repeat must be removed)",
+                f"duplicate timestamp {row.timestamp.isoformat()} (also on line {seen[row.timestamp]}; only a "
+                f"whole night hour of a daylight-saving day may repeat)",
             )
-        prev = rows[i - 1] if i else None
-        if prev is not None and row.timestamp < prev.timestamp:
-            raise PriceFileError(
-                path,
-                row.line,
-                f"timestamp {row.timestamp.isoformat()} is earlier than "
-                f"{prev.timestamp.isoformat()} on line {prev.line}; rows must be in time order",
-            )
-        seen[row.timestamp] = row.line
+        raise PriceFileError(
+            path,
+            row.line,
+            f"timestamp {row.timestamp.isoformat()} is earlier than "
+            f"{prev.timestamp.isoformat()} on line {prev.line}; rows must be in time order",
+        )
 
 
 def _fmt_minutes(minutes: float) -> str:
     return f"{minutes / 60:g} h" if minutes >= 60 else f"{minutes:g} min"
 
 
-def _resolution(rows: Sequence[_Row], path: Path) -> int:
-    """Spacing in minutes (15 or 60): the most common step, each row checked against it."""
+def _grid_step(rows: Sequence[_Row], path: Path) -> int:
+    """Spacing in minutes (15 or 60): the most common forward step (gaps between days do not outvote it)."""
     steps = [(b.timestamp - a.timestamp).total_seconds() / 60 for a, b in pairwise(rows)]
-    counts = Counter(steps)
+    counts = Counter(s for s in steps if s > 0)
+    if not counts:
+        raise PriceFileError(path, rows[1].line, "timestamps never advance; rows must be in time order")
     step = min(counts, key=lambda s: (-counts[s], s))
     if step not in (15, 60):
         first = next(i for i, s in enumerate(steps) if s not in (15, 60))
@@ -662,30 +781,135 @@ def _resolution(rows: Sequence[_Row], path: Path) -> int:
             f"irregular spacing: {_fmt_minutes(steps[first])} after "
             f"line {rows[first].line}; expected 1 h or 15 min",
         )
-    if rows[0].timestamp.minute % step or rows[0].timestamp.second or rows[0].timestamp.microsecond:
+    return int(step)
+
+
+def _split_days(rows: Sequence[_Row]) -> list[list[_Row]]:
+    """Runs of rows of one calendar date (rows are in time order, so each date is one run)."""
+    days: list[list[_Row]] = []
+    for row in rows:
+        if days and days[-1][0].timestamp.date() == row.timestamp.date():
+            days[-1].append(row)
+        else:
+            days.append([row])
+    return days
+
+
+def _minute_of_day(stamp: datetime) -> float:
+    return stamp.hour * 60 + stamp.minute + (stamp.second + stamp.microsecond / 1e6) / 60
+
+
+def _day_prices(rows: Sequence[_Row], step: int, path: Path) -> tuple[FloatArray | None, str]:
+    """The day's 96 quarter-hour prices, or None and why the day is not used; a gap inside the day raises.
+
+    Expects rows that passed `_check_order`: a step back is a daylight-saving repeat.
+    """
+    if _minute_of_day(rows[0].timestamp) % step:
         raise PriceFileError(
-            path,
-            rows[0].line,
-            f"timestamp {rows[0].timestamp.isoformat()} is not on the {_fmt_minutes(step)} grid",
+            path, rows[0].line, f"timestamp {rows[0].timestamp.isoformat()} is not on the {_fmt_minutes(step)} grid"
         )
-    for i, gap in enumerate(steps):
+    values = [rows[0].price]
+    notes: list[str] = []
+    i = 1
+    while i < len(rows):
+        prev, row = rows[i - 1], rows[i]
+        gap = (row.timestamp - prev.timestamp).total_seconds() / 60
+        skipped_from = prev.timestamp + timedelta(minutes=step)
         if gap == step:
-            continue
-        prev, row = rows[i], rows[i + 1]
-        if gap % step == 0:
+            values.append(row.price)
+        elif gap <= 0:
+            notes.append(f"daylight saving, 25 h: the {row.timestamp:%H}:00 hour twice")
+            i += 60 // step - 1  # past the repeated hour
+        elif gap % step:
+            raise PriceFileError(
+                path,
+                row.line,
+                f"irregular spacing: {_fmt_minutes(gap)} after line {prev.line}; expected {_fmt_minutes(step)}",
+            )
+        elif gap == 60 + step and skipped_from.minute == 0 and skipped_from.hour in DST_HOURS:
+            notes.append(f"daylight saving, 23 h: no {skipped_from:%H}:00 hour")
+        else:
             raise PriceFileError(
                 path,
                 row.line,
                 f"gap in timestamps: {row.timestamp.isoformat()} follows "
                 f"{prev.timestamp.isoformat()} (line {prev.line}), {int(gap // step) - 1} "
-                f"value(s) missing at {_fmt_minutes(step)} spacing",
+                f"value(s) missing at {_fmt_minutes(step)} spacing; only whole days may be missing",
             )
+        i += 1
+    if _minute_of_day(rows[0].timestamp) > 0:
+        notes.append(f"partial, first value at {rows[0].timestamp:%H:%M}")
+    if _minute_of_day(rows[-1].timestamp) < MINUTES_PER_DAY - step:
+        notes.append(f"partial, last value at {rows[-1].timestamp:%H:%M}")
+    if notes:
+        return None, ", ".join(notes)
+    return np.repeat(np.array(values), step // STEP_MINUTES), ""
+
+
+class PriceFileWarning(UserWarning):
+    """A user price file loaded, but some days between its first and last give no scenario."""
+
+
+@dataclass(frozen=True)
+class SkippedDays:
+    """Days `first` .. `last` (inclusive) of a user price file that give no scenario, and why."""
+
+    first: date
+    last: date
+    reason: str
+
+    def __str__(self) -> str:
+        span = self.first.isoformat() if self.first == self.last else f"{self.first} .. {self.last}"
+        return f"{span} ({self.reason})"
+
+
+@dataclass(frozen=True)
+class PriceFile:
+    """A parsed user price file: a scenario per complete day and, in date order, the days that give none."""
+
+    path: Path
+    scenarios: tuple[Scenario, ...]
+    skipped: tuple[SkippedDays, ...]
+
+    @property
+    def note(self) -> str:
+        """One line for the user: how many days are used and which are not, with the reason."""
+        unused = "; ".join(str(s) for s in self.skipped) or "none"
+        return f"{self.path}: {len(self.scenarios)} complete day(s) used; not used: {unused}"
+
+
+def read_price_file(path: str | Path, market_name: str | None = None, *, currency: str = "EUR") -> PriceFile:
+    """`load_price_file` returning the skipped days instead of warning about them."""
+    path = Path(path)
+    rows = _read_rows(path)
+    short = "too short for one complete day (needs 24 hourly or 96 quarter-hourly values from 00:00)"
+    if len(rows) < 2:
+        raise PriceFileError(path, rows[-1].line if rows else 1, f"{short}; found {len(rows)} data row(s)")
+    step = _grid_step(rows, path)
+    _check_order(rows, step, path)
+    daily: dict[date, FloatArray] = {}
+    skipped: list[SkippedDays] = []
+    previous: date | None = None
+    for day_rows in _split_days(rows):
+        day = day_rows[0].timestamp.date()
+        if previous is not None and day - previous > timedelta(days=1):
+            skipped.append(SkippedDays(previous + timedelta(days=1), day - timedelta(days=1), "no data"))
+        previous = day
+        prices, reason = _day_prices(day_rows, step, path)
+        if prices is None:
+            skipped.append(SkippedDays(day, day, reason))
+        else:
+            daily[day] = prices
+    if not daily:
+        unused = f"; not used: {'; '.join(str(s) for s in skipped)}" if skipped else ""
         raise PriceFileError(
             path,
-            row.line,
-            f"irregular spacing: {_fmt_minutes(gap)} after line {prev.line}; expected {_fmt_minutes(step)}",
+            rows[-1].line,
+            f"{short}; data cover {rows[0].timestamp.isoformat()} to {rows[-1].timestamp.isoformat()}{unused}",
         )
-    return int(step)
+    market = market_name or path.stem
+    scenarios = tuple(scenario_for_day(market, currency, daily, day) for day in sorted(daily))
+    return PriceFile(path, scenarios, tuple(skipped))
 
 
 def load_price_file(
@@ -693,27 +917,13 @@ def load_price_file(
 ) -> list[Scenario]:
     """Scenarios from a user CSV with columns `timestamp` (ISO 8601, local time) and `price` (currency/MWh).
 
-    Hourly or quarter-hourly spacing is detected; every complete calendar day becomes a scenario
-    (partial first and last days are dropped). Negative prices are valid. Malformed input raises
-    PriceFileError.
+    Hourly or quarter-hourly spacing is detected; every complete calendar day becomes a scenario. Whole days may
+    be missing; partial days (at the ends or next to missing days) and daylight-saving days (one night hour
+    missing or repeated) are not used, and a PriceFileWarning (printed once per process to stderr) lists them
+    with the reason. Negative prices are valid; prices beyond +-PRICE_LIMIT_PER_MWH, NaN, a gap inside a day and
+    any other malformed input raise PriceFileError naming the line.
     """
-    path = Path(path)
-    rows = _read_rows(path)
-    short = "too short for one complete day (needs 24 hourly or 96 quarter-hourly values from 00:00)"
-    if len(rows) < 2:
-        raise PriceFileError(path, rows[-1].line if rows else 1, f"{short}; found {len(rows)} data row(s)")
-    _check_order(rows, path)
-    resolution = _resolution(rows, path)
-    daily = daily_grid(
-        np.array([r.timestamp for r in rows], dtype="datetime64[m]"),
-        np.array([r.price for r in rows]),
-        resolution,
-    )
-    if not daily:
-        raise PriceFileError(
-            path,
-            rows[-1].line,
-            f"{short}; data cover {rows[0].timestamp.isoformat()} to {rows[-1].timestamp.isoformat()}",
-        )
-    market = market_name or path.stem
-    return [scenario_for_day(market, currency, daily, day) for day in sorted(daily)]
+    loaded = read_price_file(path, market_name, currency=currency)
+    if loaded.skipped:
+        warnings.warn(loaded.note, PriceFileWarning, stacklevel=2)
+    return list(loaded.scenarios)

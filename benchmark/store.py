@@ -48,6 +48,13 @@ CREATE TABLE IF NOT EXISTS run_cells (
     added_at REAL NOT NULL,
     PRIMARY KEY (run_id, cell_hash)
 );
+CREATE TABLE IF NOT EXISTS run_references (
+    run_id TEXT NOT NULL REFERENCES runs(run_id),
+    scenario_hash TEXT NOT NULL,
+    role TEXT NOT NULL,
+    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
+    PRIMARY KEY (run_id, scenario_hash, role)
+);
 CREATE TABLE IF NOT EXISTS trajectories (
     cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
     {trajectory_columns},
@@ -230,6 +237,25 @@ class Store:
             "INSERT OR IGNORE INTO run_cells (run_id, cell_hash, added_at) VALUES (?, ?, ?)",
             (run_id, cell_hash, time.time()),
         )
+
+    def link_references(self, run_id: str, rows: Iterable[tuple[str, str, str]]) -> None:
+        """Record (scenario_hash, role, cell_hash): the cell that plays ``role`` (reference, nominal, bound) for
+        the run's cells on that scenario. Reference cells belong to no run: they are shared by every run."""
+        with closing(self._connect()) as con, con:
+            con.executemany(
+                "INSERT OR REPLACE INTO run_references (run_id, scenario_hash, role, cell_hash) VALUES (?, ?, ?, ?)",
+                ((run_id, *row) for row in rows),
+            )
+
+    def references(self, run_id: str) -> pd.DataFrame:
+        """One row per (scenario_hash, role) of the run with that reference cell's status and KPIs."""
+        with closing(self._connect()) as con:
+            links = pd.read_sql_query(
+                "SELECT scenario_hash AS play_scenario_hash, role, cell_hash FROM run_references WHERE run_id = ?",
+                con, params=[run_id],
+            )
+        cells = self.cells(hashes=links["cell_hash"]) if len(links) else pd.DataFrame(columns=["cell_hash"])
+        return links.merge(cells.drop(columns=["scenario_hash"], errors="ignore"), on="cell_hash", how="left")
 
     def cells(self, run_id: str | None = None, hashes: Iterable[str] | None = None) -> pd.DataFrame:
         """One row per cell with its KPIs flattened into columns."""

@@ -6,20 +6,39 @@ from pathlib import Path
 
 import pandas as pd
 
-from benchmark.metrics import EXTRA_KPI_COLUMNS, KPI_COLUMNS, add_gaps
+from benchmark.metrics import CELL_KPI_COLUMNS, EXTRA_KPI_COLUMNS, KPI_COLUMNS, REFERENCE_COLUMNS, derive_relative_kpis
 from benchmark.store import Store
 
 KEY_COLUMNS = ("controller", "scenario", "seed", "status")
+# Which role cell's KPI fills which reference column of derive_relative_kpis.
+_ROLE_COLUMNS = {("reference", "adjusted_cost"): "reference_cost", ("reference", "energy_mwh"): "reference_energy_mwh",
+                 ("nominal", "adjusted_cost"): "nominal_cost", ("bound", "adjusted_cost"): "bound_cost"}
+
+
+def references_table(store: Store, run_id: str) -> pd.DataFrame:
+    """Per scenario_hash of the run: the reference's adjusted cost and energy, the nominal's and the bound's cost
+    (NaN where a role cell is missing or failed)."""
+    links = store.references(run_id)
+    frame = pd.DataFrame(index=pd.Index(links["play_scenario_hash"].unique(), name="scenario_hash"),
+                         columns=list(REFERENCE_COLUMNS), dtype=float)
+    for (role, kpi), column in _ROLE_COLUMNS.items():
+        rows = links[(links["role"] == role) & (links["status"] == "ok")] if len(links) else links
+        if len(rows) and kpi in rows:
+            frame.loc[rows["play_scenario_hash"].to_numpy(), column] = rows[kpi].to_numpy(dtype=float)
+    return frame
 
 
 def kpi_table(store: Store, run_id: str) -> pd.DataFrame:
-    """One row per cell of the run: keys, the contract's KPI columns, then extras (suspicious, error, ...)."""
+    """One row per cell of the run: keys, the contract's KPI columns, then extras (references, suspicious, ...).
+
+    Savings, capture and gap are derived here from the run's reference cells, never read from a cell.
+    """
     cells = store.cells(run_id)
-    for col in (*KPI_COLUMNS, *EXTRA_KPI_COLUMNS):
+    for col in CELL_KPI_COLUMNS:
         if col not in cells:
             cells[col] = float("nan")
-    table = add_gaps(cells) if len(cells) else cells.assign(suspicious=False)
-    extras = [*EXTRA_KPI_COLUMNS, "suspicious", "wall_time_s", "error", "cell_hash"]
+    table = derive_relative_kpis(cells, references_table(store, run_id))
+    extras = [*EXTRA_KPI_COLUMNS, *REFERENCE_COLUMNS, "suspicious", "wall_time_s", "error", "cell_hash"]
     return table.loc[:, [*KEY_COLUMNS, *KPI_COLUMNS, *extras]].reset_index(drop=True)
 
 

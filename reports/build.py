@@ -37,49 +37,63 @@ HIDE_INPUT_TAG = "hide_input"  # code of these cells is left out of the HTML (th
 
 INTRO = """\
 Demand-response scheduling of a nitrogen air separation unit: every controller plays the same plant on the
-same price days and is scored by the same code. Generated from the result store by `python -m benchmark
-report`."""
+same price days and is scored by the same code. The report leads with *capture*: the share of the
+perfect-information saving (eNMPC knowing the day's prices, 100 %) over the economic steady state (0 %) that a
+controller realises. Generated from the result store by `python -m benchmark report`."""
 
-# (heading, explanation, the figures call of the section's code cell)
+# (heading, explanation, the call of the section's code cell: a function of reports.capture or reports.figures)
 SECTIONS = (
     (
-        "1. Learning curves of the RL agents",
+        "1. Capture of the perfect-information saving",
+        """\
+Per controller, per market and day type, and per day. Statistics are taken across days (the unit of
+evidence): each day's seeds are averaged first, then the interquartile mean (IQM) across days, with a stratified
+bootstrap 95 % confidence interval over days and seeds when at least 10 days have a value. Capture is defined
+only on days with an opportunity, where the bound saves a meaningful amount; savings are against the economic
+steady state, as a share of its energy valued at the day's mean |price|.""",
+        "capture.capture_section(data)",
+    ),
+    (
+        "2. Learning curves of the RL agents",
         """\
 Evaluation return on the fixed validation days against training steps: thin lines are single seeds, the thick
 line is the interquartile mean (IQM) across seeds with its 95 % bootstrap band. A reference line is drawn only
 where it is comparable (see the notes under the figure).""",
-        "learning_curves_section(data)",
+        "figures.learning_curves_section(data)",
     ),
     (
-        "2. One day: price, net power and production",
+        "3. One day: price, net power and production",
         """\
 Price, the plant's net electrical power (interval means) and the product rate of every controller on one day.
 The day is the report parameter `DAY`; by default the run's most volatile day (largest daily price spread,
 max - min).""",
-        "day_power_section(data, DAY)",
+        "figures.day_power_section(data, DAY)",
     ),
     (
-        "3. One day: constrained outputs",
+        "4. One day: constrained outputs",
         """\
 Product tank holdup, product impurity, the temperature difference at the integrated reboiler-condenser and the
 sump holdup, with the path bounds of the constraint table (dashed) and the terminal tank target (diamond at
 24 h).""",
-        "day_constraints_section(data, DAY)",
+        "figures.day_constraints_section(data, DAY)",
     ),
     (
-        "4. KPIs across the run's days",
+        "5. KPIs across the run's days",
         """\
-Cost, savings against the steady-state reference and gap to eNMPC (the perfect-information bound) as IQM with
-two-stage bootstrap 95 % confidence intervals over days and seeds; constraint violation integrals, terminal
-tank deviation and solver failures. A day is *suspicious* when some controller beat eNMPC on it.""",
-        "kpi_section(data)",
+Cost, savings against the economic steady state and capture of the bound's saving as IQM with stratified
+bootstrap 95 % confidence intervals over days and seeds (at least 10 days); constraint violation integrals,
+terminal tank and sump deviations and solver failures. A day is *suspicious* when some controller beat the
+bound on it.""",
+        "figures.kpi_section(data)",
     ),
     (
-        "5. Compute",
+        "6. Compute",
         """\
 Wall time of every decision (`act()`, once per 15-minute step; for the RL agents this is the policy's
-inference, plus the tracking LMPC for RL-LMPC) and the training cost of the RL agents.""",
-        "compute_section(data)",
+inference, plus the tracking LMPC for RL-LMPC; a controller that re-plans every few steps looks its plan up in
+between, so the median over the decisions that solved something is given apart) and the training cost of the RL
+agents.""",
+        "figures.compute_section(data)",
     ),
 )
 
@@ -172,14 +186,14 @@ def make_notebook(
         _md(f"# Benchmark report: run `{run_id}`\n\n{INTRO}"),
         params,
         _code(
-            "from reports import figures\n\n"
+            "from reports import capture, figures\n\n"
             "data = figures.load_run(STORE_PATH, RUN_ID, OUT_DIR)\n"
             "DAY = figures.resolve_day(data.table['scenario'], DAY, data.trajectories)\n"
             "figures.show(figures.header_section(data), OUT_DIR)"
         ),
     ]
     for heading, text, call in SECTIONS:
-        nb.cells += [_md(f"## {heading}\n\n{text}"), _code(f"figures.show(figures.{call}, OUT_DIR)")]
+        nb.cells += [_md(f"## {heading}\n\n{text}"), _code(f"figures.show({call}, OUT_DIR)")]
     return nb
 
 

@@ -37,7 +37,7 @@ from matplotlib.ticker import FuncFormatter
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint
 from benchmark.controller import TRAINED_CONTROLLERS
 from benchmark.episode import STEPS_PER_DAY
-from benchmark.metrics import aggregate, iqm_interval
+from benchmark.metrics import BOUND_TOLERANCE, aggregate, iqm_interval
 from benchmark.store import Store
 from benchmark.tables import kpi_table
 
@@ -566,16 +566,16 @@ def _ci_text(value: float, low: float, high: float, digits: int) -> str:
 
 
 def kpi_summary(table: pd.DataFrame, currency: str = "currency") -> pd.DataFrame:
-    """Per controller across the run's days and seeds: IQM [95 % CI] of cost, savings and gap, and the
-    per-day means of the violation integrals, terminal deviation, solver failures, and on how many days the
-    controller beat eNMPC (which flags the day suspicious)."""
+    """Per controller across the run's days and seeds: IQM [95 % CI] of cost, savings against the economic steady
+    state and capture of the bound's saving (CIs only with at least ten days), the per-day means of the violation
+    integrals, terminal deviations, solver failures, and on how many days the controller beat the bound (which
+    flags the day suspicious)."""
     ok = table[table["status"] == "ok"]
     if ok.empty:
         return pd.DataFrame()
     stats = aggregate(table).set_index("controller")
-    has_reference = (ok["controller"] == REFERENCE_CONTROLLER).any()
-    gap_name = "gap to eNMPC [%]" if has_reference else "gap to best controller [%]"
-    # Per controller, the days on which some seed of it beat eNMPC (those days are flagged suspicious).
+    has_bound = bool(table["bound_cost"].notna().any())
+    # Per controller, the days on which some seed of it beat the bound (those days are flagged suspicious).
     beaten = suspicious_days(table)
     beaters = beaten.groupby("controller")["day"].nunique() if len(beaten) else pd.Series(dtype=int)
     rows = []
@@ -587,28 +587,32 @@ def kpi_summary(table: pd.DataFrame, currency: str = "currency") -> pd.DataFrame
             "ok cells": f"{len(cells)} / {int((table['controller'] == controller).sum())}",
             "days × seeds": f"{int(s['days'])} × {int(s['seeds'])}",
             f"cost [{currency}/day]": _ci_text(s["cost_iqm"], s["cost_ci_low"], s["cost_ci_high"], 1),
-            "savings vs steady state [%]": _ci_text(
+            "savings vs economic steady state [%]": _ci_text(
                 s["savings_pct_iqm"], s["savings_pct_ci_low"], s["savings_pct_ci_high"], 2
             ),
-            gap_name: _ci_text(s["gap_pct_iqm"], s["gap_pct_ci_low"], s["gap_pct_ci_high"], 2),
+            "capture [%]": _ci_text(s["capture_pct_iqm"], s["capture_pct_ci_low"], s["capture_pct_ci_high"], 1),
         }
         for c in PATH_CONSTRAINTS:
             col = f"viol_{c.name}_integral"
             row[f"{c.name} violation [{c.unit}·h/day]"] = float(cells[col].mean()) / 3600.0
-        row["|terminal dev| [%]"] = float(cells["terminal_dev_pct"].abs().mean())
+        row["|terminal tank dev| [%]"] = float(cells["terminal_dev_pct"].abs().mean())
+        row["|terminal sump dev| [mol]"] = float(cells["terminal_sump_dev_mol"].abs().mean())
         row["solver failures [steps]"] = int(cells["solver_failures"].sum())
-        row["days beating eNMPC"] = int(beaters.get(controller, 0)) if has_reference else "–"
+        row["days beating the bound"] = int(beaters.get(controller, 0)) if has_bound else "–"
         rows.append(row)
     return pd.DataFrame(rows).set_index("controller")
 
 
 def savings_pivot(table: pd.DataFrame) -> pd.DataFrame:
-    """Savings vs steady state [%] per day (rows) and controller (columns), mean over seeds."""
+    """Savings vs the economic steady state [%] per day (rows) and controller (columns), mean over seeds, with the
+    day's opportunity (reference − bound adjusted cost, mean over seeds) and whether it is suspicious."""
     ok = table[table["status"] == "ok"]
     if ok.empty:
         return pd.DataFrame()
     pivot = ok.pivot_table(index="scenario", columns="controller", values="savings_pct", aggfunc="mean")
     pivot = pivot.loc[:, ordered_controllers(pivot.columns)]
+    opportunity = (table["reference_cost"] - table["bound_cost"]).groupby(table["scenario"]).mean()
+    pivot.insert(len(pivot.columns), "opportunity", opportunity.reindex(pivot.index).to_numpy())
     flagged = set(ok.loc[ok["suspicious"].astype(bool), "scenario"])
     pivot.insert(len(pivot.columns), "suspicious", [s in flagged for s in pivot.index])
     pivot.columns.name = None
@@ -616,24 +620,27 @@ def savings_pivot(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def suspicious_days(table: pd.DataFrame) -> pd.DataFrame:
-    """Days on which a controller beat eNMPC (the perfect-information bound): who beat it, by how much."""
+    """Days on which a controller beat the bound (eNMPC with perfect information): who, by how much.
+
+    A cell beats the bound when its adjusted cost is below the day's bound cost by more than the tolerance of
+    `benchmark.metrics.derive_relative_kpis` (which flags the day ``suspicious``); the bound's own cells do not.
+    """
     ok = table[(table["status"] == "ok") & table["suspicious"].astype(bool)]
-    rows = []
-    for day, cells in ok.groupby("scenario"):
-        ref = cells.loc[cells["controller"] == REFERENCE_CONTROLLER, "cost"].min()
-        beaters = cells[(cells["controller"] != REFERENCE_CONTROLLER) & (cells["cost"] < ref)]
-        for _, b in beaters.iterrows():
-            rows.append(
-                {
-                    "day": day,
-                    "controller": b["controller"],
-                    "seed": b["seed"],
-                    "cost": b["cost"],
-                    "eNMPC cost": ref,
-                    "gap [%]": b["gap_pct"],
-                }
-            )
-    return pd.DataFrame(rows)
+    bound = ok["bound_cost"].astype(float)
+    tolerance = BOUND_TOLERANCE * np.maximum(1.0, bound.abs())
+    beaters = ok[(ok["controller"] != REFERENCE_CONTROLLER) & (ok["adjusted_cost"] < bound - tolerance)]
+    rows = [
+        {
+            "day": b["scenario"],
+            "controller": b["controller"],
+            "seed": b["seed"],
+            "adjusted cost": b["adjusted_cost"],
+            "bound cost": b["bound_cost"],
+            "capture [%]": b["capture_pct"],
+        }
+        for _, b in beaters.iterrows()
+    ]
+    return pd.DataFrame(rows, columns=["day", "controller", "seed", "adjusted cost", "bound cost", "capture [%]"])
 
 
 def _styled(frame: pd.DataFrame, caption: str, precision: int = 3, highlight: str | None = None):
@@ -660,7 +667,8 @@ def _styled(frame: pd.DataFrame, caption: str, precision: int = 3, highlight: st
 
 def decision_times(trajectories: pd.DataFrame) -> pd.DataFrame:
     """Per controller: the per-decision wall time of act() (for RL agents: policy inference, plus the tracking
-    LMPC for rl_lmpc), in ms."""
+    LMPC for rl_lmpc), in ms; ``solves`` counts the decisions that solved something (the others looked a stored
+    plan up), and the median over those is given apart."""
     if trajectories.empty:
         return pd.DataFrame()
     kinds = {"direct_rl": "policy inference", "rl_lmpc": "policy inference + tracking LMPC"}
@@ -672,10 +680,19 @@ def decision_times(trajectories: pd.DataFrame) -> pd.DataFrame:
         if t.size == 0:
             continue
         n_days = max(1, len(cells[["scenario", "seed"]].drop_duplicates()))
+        solved = (
+            np.array([True if pd.isna(v) else bool(v) for v in cells["solved"]], dtype=bool)
+            if "solved" in cells
+            else np.ones(len(cells), dtype=bool)
+        )
+        t_solved = cells["solve_time_s"].to_numpy(dtype=float)[solved]
+        t_solved = t_solved[np.isfinite(t_solved)]
         rows.append(
             {
                 "controller": controller,
                 "decisions": t.size,
+                "solves": int(solved.sum()),
+                "median over solves [ms]": 1e3 * np.median(t_solved) if t_solved.size else math.nan,
                 "median [ms]": 1e3 * np.median(t),
                 "p95 [ms]": 1e3 * np.percentile(t, 95),
                 "max [ms]": 1e3 * t.max(),
@@ -838,6 +855,12 @@ def _fmt_time(epoch: object) -> str:
         return "unknown"
 
 
+def experiment_role(exp: dict, role: str, default: str | None) -> str | None:
+    """The controller a run's experiment names for ``role`` (a stored None: the run skipped it)."""
+    spec = exp.get(role, default)
+    return spec.get("name", default) if isinstance(spec, dict) else spec
+
+
 def header_section(data: ReportData) -> list[Item]:
     m, table = data.manifest, data.table
     exp = m.get("experiment", {}) if isinstance(m.get("experiment"), dict) else {}
@@ -853,6 +876,8 @@ def header_section(data: ReportData) -> list[Item]:
         f"seeds: {exp.get('seeds', '?')}; forecast: {exp.get('forecast', '?')}",
         f"- cells: **{len(table)}** ({n_ok} ok, {len(table) - n_ok} failed) on "
         f"{table['scenario'].nunique() if len(table) else 0} days",
+        f"- reference: `{experiment_role(exp, 'reference', 'steady_state')}` (operating point "
+        f"{exp.get('operating_point', '?')}); bound: `{experiment_role(exp, 'bound', REFERENCE_CONTROLLER) or 'none'}`",
         f"- code version `{m.get('code_version', '?')}`, git revision `{m.get('git') or 'unknown'}`",
         f"- machine: {machine.get('platform', '?')}, {machine.get('cpus', '?')} CPUs, "
         f"Python {machine.get('python', '?')}; "
@@ -927,8 +952,8 @@ def kpi_section(data: ReportData) -> list[Item]:
     items: list[Item] = [
         _styled(
             summary,
-            "KPIs per controller across the run's days: IQM [95 % CI]; "
-            "violations, terminal deviation: mean per day",
+            "KPIs per controller across the run's days: IQM [95 % CI] (CI only with at least 10 days); "
+            "violations, terminal deviations: mean per day",
             precision=3,
         )
     ]
@@ -936,26 +961,26 @@ def kpi_section(data: ReportData) -> list[Item]:
     items.append(
         _styled(
             pivot,
-            "Savings vs steady state [%] per day (mean over seeds); red rows: suspicious "
-            "days (a controller beat eNMPC)",
+            f"Savings vs the economic steady state [%] per day (mean over seeds) and the day's opportunity "
+            f"[{currency}]; red rows: suspicious days (a controller beat the bound)",
             precision=2,
             highlight="suspicious",
         )
     )
     beaten = suspicious_days(data.table)
     if beaten.empty:
-        has_ref = ((data.table["controller"] == REFERENCE_CONTROLLER) & (data.table["status"] == "ok")).any()
+        has_bound = bool(data.table["bound_cost"].notna().any())
         items.append(
-            "No suspicious days: no controller beat eNMPC."
-            if has_ref
-            else "No eNMPC cells in this run: gaps are to the cheapest controller of each day, and "
-            "suspicious days (beating the perfect-information bound) cannot be checked."
+            "No suspicious days: no controller beat the bound."
+            if has_bound
+            else "No perfect-information bound (eNMPC) in this run: capture is undefined, and suspicious days "
+            "(beating the bound) cannot be checked."
         )
     else:
         items.append(
             _styled(
                 beaten,
-                "Suspicious days: these cells beat eNMPC (a poor local optimum of the NLP, "
+                "Suspicious days: these cells beat the bound (a poor local optimum of its NLP, "
                 "or a model/plant difference was exploited)",
                 precision=2,
             ).hide(axis="index")

@@ -297,7 +297,7 @@ def _observation_of(params, day):
     from benchmark.episode import initial_state
     from benchmark.plant import evaluate_outputs
 
-    state, inputs = initial_state(params, day.demand_mol_s, day.initial_tank_mol)
+    state, inputs = initial_state(params, day)
     return Observation(0, 0.0, evaluate_outputs(params, state, inputs), state, inputs, day.forecast(0, 144))
 
 

@@ -12,8 +12,15 @@ from benchmark.cli import main
 def test_plant_json_has_the_stable_names(capsys):
     assert main(["plant", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert set(data) == {"nominal", "corners"} and len(data["corners"]) == 8
+    assert set(data) == {"nominal", "economic", "corners"} and len(data["corners"]) == 8
     assert data["nominal"]["outputs"]["p_top_bar"] == pytest.approx(7.91, abs=0.05)
+    economic, nominal = data["economic"], data["nominal"]
+    assert set(economic["inputs"]) == set(nominal["inputs"]) and set(economic["outputs"]) == set(nominal["outputs"])
+    # Cheaper than nominal at the same production, inside every path bound, its sump holdup stated.
+    assert economic["outputs"]["p_net_w"] < nominal["outputs"]["p_net_w"]
+    assert economic["outputs"]["product_mol_s"] == pytest.approx(nominal["outputs"]["product_mol_s"], abs=1e-6)
+    assert economic["outputs"]["impurity_ppm"] <= 1500.0 and 2.0 <= economic["outputs"]["dt_irc_k"] <= 5.0
+    assert 5_000.0 <= economic["sump_holdup_mol"] <= 15_000.0
 
 
 def test_list_scenarios_shows_sets_with_statistics(capsys):
@@ -45,8 +52,8 @@ def test_malformed_price_file_names_file_and_line(capsys, tmp_path):
 
 def test_run_prints_its_id_last_and_show_export_work(capsys, tmp_path):
     store = str(tmp_path / "s.db")
-    assert main(["run", "--controller", "steady_state", "--scenarios", "default", "--jobs", "1", "--store", store,
-                 "--run-id", "mine"]) == 0
+    assert main(["run", "--controller", "steady_state", "--scenarios", "epex3", "--jobs", "1", "--no-bound",
+                 "--store", store, "--run-id", "mine"]) == 0
     assert capsys.readouterr().out.strip().splitlines()[-1] == "run: mine"
     assert main(["show", "mine", "--store", store]) == 0
     assert "epex_da/2024-12-12" in capsys.readouterr().out

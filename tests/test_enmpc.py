@@ -20,8 +20,16 @@ from baselines.enmpc import (
 from baselines.steady_state import SteadyStateController
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import ControllerConfig, Observation, make_controller
-from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode, step_cost
-from benchmark.plant import INPUT_NAMES, OUTPUT_NAMES, PlantParameters, Stepper, evaluate_outputs
+from benchmark.episode import STEPS_PER_DAY, run_episode, step_cost
+from benchmark.plant import (
+    INPUT_NAMES,
+    OUTPUT_NAMES,
+    PlantParameters,
+    Stepper,
+    evaluate_outputs,
+    operating_point,
+    plant_functions,
+)
 from benchmark.scenarios import get_set
 
 PARAMS = PlantParameters()
@@ -30,12 +38,16 @@ SHORT = 8  # intervals of the fast open-loop tests (2 h)
 # compression plus liquefaction ≈36 kJ/mol against ≈16 kJ/mol saved by producing less later).
 SHIFT_PRICES = np.array([20.0] * 4 + [200.0] * 4)
 REL_TOL = 1e-3  # path constraints on the simulated plant, relative to the bound
+SUMP = plant_functions(PARAMS).layout.sump  # state index of the sump holdup
+# The sump's end on the simulated plant against its planned (= day-start) value: the collocation's prediction of the
+# sump misses by ≈3 mol after the ≈2000-mol swings of a 2-h shift or a full day (measured), 0.02 % of the holdup.
+SUMP_PLANT_TOL_MOL = 25.0
 
 
 def _start(scenario=None):
     demand = PARAMS.demand_mol_s if scenario is None else scenario.demand_mol_s
     tank = PARAMS.tank_initial_mol if scenario is None else scenario.initial_tank_mol
-    return initial_state(PARAMS, demand, tank)
+    return operating_point(PARAMS, "economic", demand, tank)
 
 
 def _replay(inputs, state=None):
@@ -82,10 +94,16 @@ def test_unknown_option_is_rejected_with_the_valid_names():
 
 
 @pytest.mark.parametrize("bad", [{"terminal": "loose"}, {"degree": 0}, {"horizon": 97}, {"tol": 0.0},
-                                 {"derivatives": "finite"}, {"move_weight": -1.0}])
+                                 {"derivatives": "finite"}, {"move_weight": -1.0}, {"terminal_sump": "end"}])
 def test_invalid_option_values_are_rejected(bad):
     with pytest.raises(ValueError):
         EnmpcOptions.from_mapping(bad)
+
+
+@pytest.mark.parametrize(("option", "valid"), [("terminal_sump", "'start', 'free'"), ("terminal", "'hard', 'soft'")])
+def test_invalid_terminal_modes_name_the_valid_ones(option, valid):
+    with pytest.raises(ValueError, match=rf"{option} must be one of \({valid}\), got 'bogus'"):
+        EnmpcOptions(**{option: "bogus"})
 
 
 def test_options_from_mapping_normalise_ipopt_passthrough():
@@ -117,15 +135,17 @@ def test_radau_collocation_is_exact_on_polynomials_of_its_degree(degree):
         np.testing.assert_allclose(b @ tau[1:] ** k, 1.0 / (k + 1), atol=1e-12)
 
 
-@pytest.mark.parametrize("terminal", ["hard", "soft"])
-def test_structured_derivatives_equal_casadi_automatic_ones(terminal):
-    structured = EnmpcProblem(PARAMS, EnmpcOptions(terminal=terminal), 2)
-    automatic = EnmpcProblem(PARAMS, EnmpcOptions(terminal=terminal, derivatives="mx"), 2)
+@pytest.mark.parametrize(("terminal", "terminal_sump"), [("hard", "start"), ("soft", "start"), ("soft", "free")])
+def test_structured_derivatives_equal_casadi_automatic_ones(terminal, terminal_sump):
+    options = EnmpcOptions(terminal=terminal, terminal_sump=terminal_sump)
+    structured = EnmpcProblem(PARAMS, options, 2)
+    automatic = EnmpcProblem(PARAMS, dataclasses.replace(options, derivatives="mx"), 2)
+    assert structured.n_global == {"hard": 0, "soft": 2 if terminal_sump == "start" else 1}[terminal]
     state, inputs = _start()
     rng = np.random.default_rng(1)
     w = structured.initial_guess(state.x, state.z, inputs) * (1 + 0.01 * rng.standard_normal(structured.n_w))
     u_prev = (inputs - structured.u_lo) / (structured.u_hi - structured.u_lo)
-    p = np.concatenate([state.x / structured.x_scale, [30.0, -10.0], 0.9 * u_prev, [18.24, 1.7e6, 20.0]])
+    p = np.concatenate([state.x / structured.x_scale, [30.0, -10.0], 0.9 * u_prev, [18.24, 1.7e6, 9.5e3, 20.0]])
     lam_g = rng.standard_normal(structured._nlp["g"].numel())
     for name, args in (("nlp_jac_g", [w, p]), ("nlp_grad_f", [w, p]), ("nlp_hess_l", [w, p, 0.7, lam_g])):
         ours = structured._solver("cold").get_function(name)(*args)
@@ -172,7 +192,9 @@ def test_finer_collocation_brings_the_prediction_closer_to_the_plant(shift_solut
 
     coarse_imp, coarse_energy = mismatch(shift_solution)
     fine_imp, fine_energy = mismatch(fine)
-    assert fine_imp < 0.5 * coarse_imp
+    # Two elements leave ≈1.8 ppm after the plan's big air step whatever the plan (measured on four plans), so
+    # the impurity gain is smaller when one element already does well: 3.3 -> 1.7 ppm on this sump-closing plan.
+    assert fine_imp < 0.6 * coarse_imp
     assert fine_energy < 0.5 * coarse_energy
     assert fine.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-3)
 
@@ -198,7 +220,9 @@ def test_coarse_and_steady_starts_reach_the_same_optimum(shift_solution):
     assert steady.success and steady.initial_guess == "steady" and steady.coarse_iterations == 0
     assert steady.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-6)
     lo, hi = PARAMS.bounds.as_arrays()
-    np.testing.assert_allclose((steady.inputs - shift_solution.inputs) / (hi - lo), 0.0, atol=1e-4)
+    # One optimum, left at different points of a flat direction by Ipopt's tol 1e-6 (measured on the sump-closing
+    # plan: xi_top apart by 1.2e-4 of its range, costs by 1e-8; by 2e-9 at tol 1e-8).
+    np.testing.assert_allclose((steady.inputs - shift_solution.inputs) / (hi - lo), 0.0, atol=5e-4)
 
 
 def test_soft_terminal_is_exact_with_its_default_weight_and_matters_without_it(shift_solution):
@@ -206,6 +230,7 @@ def test_soft_terminal_is_exact_with_its_default_weight_and_matters_without_it(s
     soft = enmpc_problem(PARAMS, EnmpcOptions(terminal="soft"), SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs)
     assert soft.success
     assert soft.output("n_tank_mol")[-1] == pytest.approx(TERMINAL_TANK_MOL, abs=1.0)
+    assert soft.output("sump_holdup_mol")[-1] == pytest.approx(state.x[SUMP], abs=1.0)  # soft like the tank
     assert soft.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-5)
     free = enmpc_problem(PARAMS, EnmpcOptions(terminal="soft", terminal_weight=0.0), SHORT)
     loose = free.solve(state.x, state.z, SHIFT_PRICES, inputs)
@@ -216,15 +241,38 @@ def test_soft_terminal_is_exact_with_its_default_weight_and_matters_without_it(s
 
 
 def test_warm_start_from_the_shifted_solution_converges_in_few_iterations(shift_solution):
-    state, _ = _start()
+    day_start, _ = _start()
+    state = day_start
     stepper = Stepper(PARAMS)
     for u in shift_solution.inputs[:4]:
         state = stepper.step(state, u).state
     tail = enmpc_problem(PARAMS, EnmpcOptions(), SHORT - 4)
     warm = tail.solve(state.x, state.z, SHIFT_PRICES[4:], shift_solution.inputs[3],
-                      warm_start=shift_solution.warm_start.shifted(4))
+                      warm_start=shift_solution.warm_start.shifted(4), target_sump_mol=day_start.x[SUMP])
     assert warm.success and warm.iterations <= 10 and warm.initial_guess == "warm"
     np.testing.assert_allclose(warm.inputs, shift_solution.inputs[4:], atol=1e-4 * 20)
+    # The re-solve closes the day's sump balance, not its own: it starts ≈2000 mol away from the day-start value.
+    assert abs(state.x[SUMP] - day_start.x[SUMP]) > 500.0
+    assert warm.states[-1, SUMP] == pytest.approx(day_start.x[SUMP], rel=1e-6)
+
+
+def test_planned_terminal_sump_returns_to_its_start_value(shift_solution):
+    state, inputs = _start()
+    sump = shift_solution.states[:, SUMP]
+    assert sump[-1] == pytest.approx(state.x[SUMP], rel=1e-6)
+    assert sump.min() < state.x[SUMP] - 1_000.0  # the sump does move within the horizon
+    outputs, _ = _replay(shift_solution.inputs)
+    assert outputs[-1]["sump_holdup_mol"] == pytest.approx(state.x[SUMP], abs=SUMP_PLANT_TOL_MOL)
+    # Without the condition the plan sells sump liquid it does not pay for: it ends lower and costs less.
+    free = enmpc_problem(PARAMS, EnmpcOptions(terminal_sump="free"), SHORT).solve(
+        state.x, state.z, SHIFT_PRICES, inputs)
+    assert free.success and free.states[-1, SUMP] < state.x[SUMP] - 500.0
+    assert free.predicted_cost < shift_solution.predicted_cost
+    # An explicit target (a re-solve's day-start value) replaces the start of the solve.
+    target = state.x[SUMP] - 300.0
+    moved = enmpc_problem(PARAMS, EnmpcOptions(), SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs,
+                                                               target_sump_mol=target)
+    assert moved.success and moved.states[-1, SUMP] == pytest.approx(target, rel=1e-6)
 
 
 def test_solve_rejects_prices_of_the_wrong_length():
@@ -259,6 +307,9 @@ def test_closed_loop_equals_open_loop_plan_with_a_perfect_forecast(volatile_day)
     np.testing.assert_allclose((applied - plan.inputs) / (hi - lo), 0.0, atol=1e-4)
     assert tr.step_cost.sum() == pytest.approx(plan.predicted_cost, rel=1e-5)
     assert tr.n_tank_mol.iloc[-1] == pytest.approx(TERMINAL_TANK_MOL, rel=1e-6)
+    # Re-solves at 4 and 8 target the day-start sump (else they would leave the open-loop plan above).
+    assert plan.states[-1, SUMP] == pytest.approx(state.x[SUMP], rel=1e-6)
+    assert tr.sump_holdup_mol.iloc[-1] == pytest.approx(state.x[SUMP], abs=SUMP_PLANT_TOL_MOL)
 
 
 def test_noisy_forecast_is_replanned_on_what_the_controller_sees(volatile_day, monkeypatch):
@@ -388,6 +439,9 @@ def test_full_day_closed_loop_on_real_prices(day_runs, set_name):
     worst = _violations(tr)
     assert all(v <= REL_TOL for v in worst.values()), worst
     assert tr.n_tank_mol.iloc[-1] == pytest.approx(TERMINAL_TANK_MOL, rel=5e-3)
+    sump_start = _start(scenario)[0].x[SUMP]
+    sump_dev = float(tr.sump_holdup_mol.iloc[-1] - sump_start)
+    assert abs(sump_dev) <= SUMP_PLANT_TOL_MOL  # the day's sump balance closes on the plant, too
     cost = float(tr.step_cost.sum())
     steady_cost = float(steady.trajectory.step_cost.sum())
     assert cost <= steady_cost
@@ -399,7 +453,31 @@ def test_full_day_closed_loop_on_real_prices(day_runs, set_name):
           f"saving {steady_cost - cost:.2f} ({100 * (steady_cost - cost) / abs(steady_cost):.1f} %); first solve "
           f"{controller.history[0].iterations} it / {controller.history[0].solve_time_s:.1f} s, re-solves "
           f"median {np.median([h.solve_time_s for h in controller.history[1:]]):.2f} s; worst violation "
-          f"{max(worst.values()):.1e}")
+          f"{max(worst.values()):.1e}; sump end - start {sump_dev:+.1f} mol; day {enmpc.wall_time_s:.0f} s")
+
+
+@pytest.mark.slow
+def test_a_free_sump_ends_the_day_elsewhere_and_cheaper(day_runs):
+    """What the terminal sump condition costs: the same day closed loop with ``terminal_sump="free"``."""
+    scenario, _, enmpc, _ = day_runs(DAYS[0])
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"terminal_sump": "free"}))
+    free = run_episode(controller, scenario, PARAMS)
+    assert free.status == "ok", free.error
+    assert all(h.success for h in controller.history), [h.status for h in controller.history]
+    sump_start = _start(scenario)[0].x[SUMP]
+    held = float(enmpc.trajectory.sump_holdup_mol.iloc[-1] - sump_start)
+    loose = float(free.trajectory.sump_holdup_mol.iloc[-1] - sump_start)
+    assert abs(held) <= SUMP_PLANT_TOL_MOL
+    # The liquid the condition makes the day pay for (measured: +499 mol, the free sump ends on its 15 000-mol bound,
+    # 500 mol above the economic start; -1 970 and -2 213 mol on the default and negative-price days).
+    assert abs(loose) > 10 * SUMP_PLANT_TOL_MOL
+    cost, free_cost = float(enmpc.trajectory.step_cost.sum()), float(free.trajectory.step_cost.sum())
+    # A constraint more can only cost (up to closed-loop round-off, far below the measured differences).
+    assert free_cost <= cost + 1e-4 * abs(cost)
+    print(f"\n{scenario.name} [{DAYS[0]}]: sump end - start {held:+.1f} mol (start) vs {loose:+.1f} mol (free); "
+          f"cost {cost:.3f} vs {free_cost:.3f} {scenario.currency} ({cost - free_cost:+.3f}, "
+          f"{100 * (cost - free_cost) / abs(free_cost):+.2f} %); day {enmpc.wall_time_s:.0f} s vs "
+          f"{free.wall_time_s:.0f} s")
 
 
 @pytest.mark.slow

@@ -18,7 +18,7 @@ from baselines.lmpc import (
 from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.controller import ControllerConfig, make_controller
 from benchmark.episode import run_episode
-from benchmark.plant import PlantParameters, Stepper, evaluate_outputs, steady_state
+from benchmark.plant import PlantParameters, Stepper, economic_steady_state, evaluate_outputs, steady_state
 from benchmark.scenarios import get_set
 
 PARAMS = PlantParameters()
@@ -41,8 +41,8 @@ def lmpc() -> Lmpc:
 
 
 def closed_loop(lmpc: Lmpc, stepper: Stepper, setpoints, on_step=None) -> dict[str, np.ndarray]:
-    """Plant + LMPC from the nominal steady state with the setpoint held per interval (no preview)."""
-    state, inputs = steady_state(PARAMS)
+    """Plant + LMPC from the LMPC's reference steady state with the setpoint held per interval (no preview)."""
+    state, inputs = lmpc.reference_state, lmpc.reference_inputs
     outputs, solutions = [], []
     for sp in setpoints:
         if on_step is not None:
@@ -94,11 +94,16 @@ def test_product_range_ends_are_feasible_steady_states():
 def test_cvxpy_problem_is_dpp(lmpc):
     problem, params, _ = lmpc.cvxpy_problem()
     assert problem.is_dpp()
-    assert set(params) == {"g_track", "f_track", "g_soft", "soft_lo", "soft_hi", "v_prev"}
+    assert set(params) == {"g_track", "f_track", "g_soft", "soft_lo", "soft_hi", "v_prev", "v_target"}
 
 
 def test_backends_agree_on_every_qp_of_a_day(lmpc, stepper):
-    """Direct PIQP and cvxpy+PIQP solve the same QP: inputs agree to 1e-6 of the input range on all 96 QPs."""
+    """Direct PIQP and cvxpy+PIQP solve the same QP: inputs agree to 5e-4 of the input range on all 96 QPs.
+
+    At the economic point the turbine split and the reflux fraction sit on their bounds; there the two
+    interior-point formulations stop at different distances from the bound (measured ≤ 2.2e-4 of the range;
+    away from active bounds they agree to < 1e-6).
+    """
     setpoints = np.repeat([18.24, 15.0, 22.0, 16.0, product_range(PARAMS)[1], 13.0], 16)
     worst = []
 
@@ -111,7 +116,7 @@ def test_backends_agree_on_every_qp_of_a_day(lmpc, stepper):
 
     closed_loop(lmpc, stepper, setpoints, on_step=compare)
     assert len(worst) == 96
-    assert max(worst) <= 1e-6, f"worst relative input difference {max(worst):.2e}"
+    assert max(worst) <= 5e-4, f"worst relative input difference {max(worst):.2e}"
 
 
 def test_holds_demand_for_a_day_without_violations():
@@ -139,11 +144,12 @@ def test_tracks_setpoint_steps_on_the_real_plant():
     assert max(settle) <= SETTLE_BOUND_INTERVALS, settle
     assert table1_violations(traj) == {c.name: 0 for c in PATH_CONSTRAINTS}
     assert not traj["solver_failed"].any()
-    # Between steps the other outputs return near their nominal values (impurity, sump held; dT follows the
-    # load).
+    # Back at demand the other outputs return near the economic steady state's (impurity, sump held; dT follows
+    # the load).
+    target = economic_steady_state(PARAMS).outputs
     tail = traj.iloc[SEGMENT * len(STEPS) + 8:]
-    assert np.all(np.abs(tail["impurity_ppm"] - 618.3) < 60.0)
-    assert np.all(np.abs(tail["sump_holdup_mol"] - 10_000.0) < 500.0)
+    assert np.all(np.abs(tail["impurity_ppm"] - target["impurity_ppm"]) < 60.0)
+    assert np.all(np.abs(tail["sump_holdup_mol"] - target["sump_holdup_mol"]) < 500.0)
 
 
 def test_tracks_the_ends_of_the_product_range(lmpc, stepper):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import re
 import sys
 
@@ -13,27 +14,30 @@ import pytest
 from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.controller import register_controller
 from benchmark.experiment import ControllerSpec, Experiment
-from benchmark.metrics import add_gaps, iqm
+from benchmark.metrics import derive_relative_kpis, iqm
 from benchmark.runner import run_experiment
-from benchmark.scenarios import get_set
+from benchmark.scenarios import get_set, set_day_types
 from benchmark.store import Store
 from benchmark.tables import kpi_table
-from reports import figures
-from reports.build import build_report, make_notebook
+from reports import capture, figures
+from reports.build import SECTIONS, build_report, make_notebook
+from reports.readme import END, HEADLINE_COLUMNS, START, headline_table, update_readme
 
 register_controller("shifter", "fixture_controllers:OverProducer")
 register_controller("blowup", "fixture_controllers:Raiser")  # fails at step 3
 
-FIGURES = ("learning_curves", "day_power", "day_constraints", "compute")
+FIGURES = ("capture_strip", "learning_curves", "day_power", "day_constraints", "compute")
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Store:
-    """Run 'full': steady state, an over-producer and a controller that fails at step 3 on the 3 default days,
-    plus direct_rl curves for 3 seeds. Run 'bare': the steady state alone, no curves."""
+    """Run 'full': steady state, an over-producer and a controller that fails at step 3 on the 3 epex3 days,
+    plus direct_rl curves for 3 seeds. The over-producer is also the run's bound (eNMPC would take minutes a day):
+    it costs more than the steady state, so no day has an opportunity and the steady state "beats the bound"
+    on every day. Run 'bare': the steady state alone, no bound, no curves."""
     store = Store(tmp_path_factory.mktemp("report") / "s.db")
     specs = (ControllerSpec("steady_state"), ControllerSpec("shifter"), ControllerSpec("blowup"))
-    full = Experiment("full", specs, scenarios=("default",))
+    full = Experiment("full", specs, scenarios=("epex3",), bound=ControllerSpec("shifter"))
     assert run_experiment(full, store, "full", jobs=1, progress=False).failed == 3
     rng = np.random.default_rng(0)
     for seed in range(3):
@@ -48,7 +52,7 @@ def store(tmp_path_factory) -> Store:
             }
         )
         store.write_learning_curve("full", "direct_rl", seed, curve)
-    bare = Experiment("bare", (ControllerSpec("steady_state"),), scenarios=("default",))
+    bare = Experiment("bare", (ControllerSpec("steady_state"),), scenarios=("epex3",), bound=None)
     run_experiment(bare, store, "bare", jobs=1, progress=False)
     return store
 
@@ -67,7 +71,12 @@ def _assert_clean(out_dir) -> None:
     assert nb.metadata.kernelspec.name == "python3" and nb.metadata.language_info.name == "python"
 
 
-def test_report_of_a_run_with_curves_has_every_figure_and_the_kpi_table(store, tmp_path):
+def _headings(text: str) -> list[int]:
+    """Where each section heading sits in the report's text, in the order of SECTIONS."""
+    return [text.index(heading) for heading, _, _ in SECTIONS]
+
+
+def test_report_of_a_run_with_curves_leads_with_capture_and_has_every_figure(store, tmp_path):
     html_path = build_report(store.path, "full", out_dir=tmp_path / "out")
     assert html_path == tmp_path / "out" / "report.html"
     html = html_path.read_text()
@@ -78,17 +87,28 @@ def test_report_of_a_run_with_curves_has_every_figure_and_the_kpi_table(store, t
     for name in FIGURES:
         png = (tmp_path / "out" / f"fig_{name}.png").read_bytes()
         assert png.startswith(b"\x89PNG")
+    # The first figure of the report is the per-day capture strip.
+    assert base64.b64decode(images[0]) == (tmp_path / "out" / "fig_capture_strip.png").read_bytes()
     text = _text(html)
-    assert "KPIs per controller" in text and "Savings vs steady state [%] per day" in text
+    # Header first, then the capture section, then the others in order.
+    positions = _headings(text)
+    assert SECTIONS[0][0].startswith("1. Capture") and positions == sorted(positions)
+    assert text.index("cells: 9 (6 ok, 3 failed) on 3 days") < positions[0]
+    capture_part = text[positions[0] : positions[1]]
+    for column in capture.CAPTURE_COLUMNS:
+        assert column in capture_part
+    assert "bound (100 %): shifter" in capture_part and "Reference (0 %): steady_state" in capture_part
+    assert "per market and per day type" in capture_part and "epex_da (0/3 d)" in capture_part
+    assert "3 days, 0 with opportunity" in capture_part
+    assert "KPIs per controller" in text and "Savings vs the economic steady state [%] per day" in text
+    assert "capture [%]" in text[positions[4] :] and "gap to" not in text
     for controller in ("steady_state", "shifter"):
-        assert controller in text
+        assert controller in capture_part
     assert "No RL learning curves" not in text
-    # The header names the run's cells, and the kernel ran this interpreter.
-    assert "cells: 9 (6 ok, 3 failed) on 3 days" in text
     assert "Failed cells (3)" in text and "controller blew up on purpose" in text
     assert sys.executable in text
     # Default day: the most volatile of the run (largest price spread), computed here from the scenarios.
-    volatile = max(get_set("default"), key=lambda s: float(np.ptp(s.prices)))
+    volatile = max(get_set("epex3"), key=lambda s: float(np.ptp(s.prices)))
     assert f"Day {volatile.name} " in text
 
 
@@ -96,11 +116,17 @@ def test_report_of_a_bare_run_says_what_is_missing(store, tmp_path):
     html = build_report(store.path, "bare", out_dir=tmp_path / "bare").read_text()
     _assert_clean(tmp_path / "bare")
     text = _text(html)
+    positions = _headings(text)
+    assert positions == sorted(positions)
+    capture_part = text[positions[0] : positions[1]]
+    assert "no perfect-information bound in this run, so capture is undefined" in capture_part
+    assert "This run has no bound cells, so there is no per-day capture to show" in capture_part
     assert "No RL learning curves in this run: run python -m benchmark train" in text
     assert "No RL training records in this run" in text
-    assert "No eNMPC cells in this run" in text
+    assert "No perfect-information bound (eNMPC) in this run" in text
     assert "KPIs per controller" in text
     assert not (tmp_path / "bare" / "fig_learning_curves.png").exists()
+    assert not (tmp_path / "bare" / "fig_capture_strip.png").exists()
     assert (tmp_path / "bare" / "fig_day_power.png").exists()
 
 
@@ -124,7 +150,13 @@ def test_notebook_is_parameterised_and_thin(tmp_path):
     )
     assert nb.metadata.kernelspec.language == "python"
     code = [c.source for c in nb.cells if c.cell_type == "code"]
-    assert all(len(src.splitlines()) <= 6 for src in code)  # logic lives in reports/figures.py
+    assert all(len(src.splitlines()) <= 6 for src in code)  # logic lives in reports/
+    # After the header cell, the first section is capture; its heading comes before every other one.
+    headings = [c.source.splitlines()[0] for c in nb.cells if c.cell_type == "markdown" and c.source.startswith("## ")]
+    assert headings[0] == "## 1. Capture of the perfect-information saving" and len(headings) == len(SECTIONS)
+    header = next(i for i, c in enumerate(nb.cells) if "header_section" in c.source)
+    first_section = next(i for i, c in enumerate(nb.cells) if "_section(" in c.source and i > header)
+    assert "capture.capture_section(data)" in nb.cells[first_section].source
 
 
 # --------------------------------------------------------------------------------------------- pure pieces
@@ -189,17 +221,22 @@ def test_constraint_figure_draws_every_bound(store):
     assert low < 0.864 and high > 3.456
 
 
-def test_kpi_summary_counts_days_a_controller_beat_enmpc(store):
+def test_kpi_summary_counts_days_a_controller_beat_the_bound(store):
+    # The bound of run 'full' is the over-producer: the steady state is cheaper on every day.
     table = kpi_table(store, "full")
-    # Call the over-producer "enmpc": the steady state is then cheaper than the bound on every day.
-    table = add_gaps(table.assign(controller=table["controller"].replace({"shifter": "enmpc"})))
     summary = figures.kpi_summary(table, "EUR")
-    assert summary.loc["steady_state", "days beating eNMPC"] == 3
-    assert summary.loc["enmpc", "days beating eNMPC"] == 0
-    assert "gap to eNMPC [%]" in summary
-    assert len(figures.suspicious_days(table)) == 3
+    assert summary.loc["steady_state", "days beating the bound"] == 3
+    assert summary.loc["shifter", "days beating the bound"] == 0
+    assert "capture [%]" in summary and not [c for c in summary if "gap" in c]
+    assert (summary["capture [%]"] == "–").all()  # no day has an opportunity
+    beaten = figures.suspicious_days(table)
+    assert len(beaten) == 3 and set(beaten["controller"]) == {"steady_state"}
+    assert (beaten["adjusted cost"] < beaten["bound cost"]).all()
     pivot = figures.savings_pivot(table)
     assert pivot["suspicious"].all() and (pivot["steady_state"] == 0.0).all()
+    assert (pivot["opportunity"] < 0).all()  # the over-producer costs more than the reference
+    bare = figures.kpi_summary(kpi_table(store, "bare"), "EUR")
+    assert bare.loc["steady_state", "days beating the bound"] == "–"
 
 
 def test_day_figures_show_every_controller_and_mark_an_unfinished_day(store):
@@ -210,3 +247,197 @@ def test_day_figures_show_every_controller_and_mark_an_unfinished_day(store):
         assert labels[:3] == ["steady_state", "blowup (stopped at step 3)", "shifter"]
         assert all(ax.get_xlabel() == "" or "[h]" in ax.get_xlabel() for ax in fig.axes)
         assert all("[" in ax.get_ylabel() for ax in fig.axes)  # every panel states its unit
+
+
+# --------------------------------------------------------------------------------------------- capture
+
+_DAYS = {t: name for name, t in set_day_types("epex3").items()}  # day type -> epex_da scenario name
+V, N, C = _DAYS["volatile"], _DAYS["negative"], _DAYS["calm"]
+X = "mymarket/2024-01-01"  # no bundled market: no day type, no currency
+
+
+def _fake_table(cells, refs) -> pd.DataFrame:
+    """A KPI table as kpi_table derives it, from (controller, scenario, seed, adjusted cost[, status]) cells and
+    scenario -> (reference, nominal, bound) costs. Every day has 20 MWh at a mean |price| of 50: 1000 at stake,
+    so a day has an opportunity when the bound saves at least 5."""
+    rows = []
+    for controller, scenario, seed, adjusted, *status in cells:
+        row = {
+            "controller": controller,
+            "scenario": scenario,
+            "scenario_hash": scenario,
+            "seed": seed,
+            "status": status[0] if status else "ok",
+            "cost": adjusted,
+            "adjusted_cost": adjusted,
+            "mean_abs_price": 50.0,
+            "terminal_dev_pct": 0.0,
+            "terminal_sump_dev_mol": 0.0,
+            "solver_failures": 0,
+            "solve_p50_s": 0.001,
+        }
+        for c in PATH_CONSTRAINTS:
+            row[f"viol_{c.name}_time_s"] = row[f"viol_{c.name}_integral"] = 0.0
+        rows.append(row)
+    references = pd.DataFrame(
+        [(h, ref, nom, bound, 20.0) for h, (ref, nom, bound) in refs.items()],
+        columns=["scenario_hash", "reference_cost", "nominal_cost", "bound_cost", "reference_energy_mwh"],
+    ).set_index("scenario_hash")
+    return derive_relative_kpis(pd.DataFrame(rows), references)
+
+
+@pytest.fixture(scope="module")
+def fake() -> pd.DataFrame:
+    """Four days: V (bound saves 100), N (40), C (2: no opportunity), X (no bound). lmpc captures 50 % of V and
+    nothing of N; direct_rl has three seeds (40, 60, 80 % of V) and loses 300 on N (capture −750 %)."""
+    refs = {V: (1000.0, 1100.0, 900.0), N: (1000.0, 1100.0, 960.0), C: (1000.0, 1100.0, 998.0),
+            X: (1000.0, 1100.0, np.nan)}
+    cells = [("steady_state", d, 0, 1000.0) for d in (V, N, C, X)]
+    cells += [("enmpc", V, 0, 900.0), ("enmpc", N, 0, 960.0), ("enmpc", C, 0, 998.0)]
+    cells += [("lmpc", V, 0, 950.0), ("lmpc", N, 0, 1000.0), ("lmpc", C, 0, 999.0), ("lmpc", X, 0, 990.0)]
+    for seed, cost in enumerate((960.0, 940.0, 920.0)):
+        cells += [("direct_rl", V, seed, cost), ("direct_rl", N, seed, 1300.0), ("direct_rl", C, seed, 1000.0)]
+    cells += [("blowup", V, 0, np.nan, "failed")]
+    return _fake_table(cells, refs)
+
+
+def test_day_opportunities_are_sorted_and_say_why_capture_is_missing(fake):
+    days = capture.day_opportunities(fake)
+    assert list(days.index) == [V, N, C, X]  # largest opportunity first, the day without a bound last
+    assert days["opportunity"].iloc[:3].tolist() == pytest.approx([100.0, 40.0, 2.0])
+    assert days["status"].tolist() == ["opportunity", "opportunity", "no opportunity", "no bound"]
+    assert days.loc[V, "day_type"] == "volatile" and days.loc[X, "day_type"] == capture.NO_DAY_TYPE
+    assert days.loc[V, "currency"] == "EUR" and days.loc[X, "market"] == "mymarket"
+
+
+def test_capture_strip_has_one_row_per_day_and_marks_days_without_opportunity(fake):
+    fig = capture.capture_strip_figure(fake)
+    ax, ax_o = fig.axes[:2]
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert len(labels) == 4 and labels[0].startswith(V.split("/")[1]) and "volatile" in labels[0]
+    assert labels[3] == "2024-01-01 (mymarket)"
+    notes = [t.get_text() for t in ax.texts]
+    assert "no opportunity (2.00 EUR)" in notes and "no bound on this day: capture undefined" in notes
+    # Grey bands only on the two rows without capture (rows 2 and 3), across both panels.
+    bands = sorted(round(p.get_y() + p.get_height() / 2, 3) for p in ax.patches)
+    assert bands == [2.0, 3.0]
+    assert len(ax_o.patches) == 2 + 3  # the two bands and the bars of the three days with a known bound
+    low, high = capture.CAPTURE_RANGE
+    points = {}
+    for line in ax.get_lines():
+        x, y = line.get_xdata(), line.get_ydata()
+        if line.get_marker() in ("o", "<", ">") and len(x) == 1:
+            points.setdefault(round(float(y[0])), []).append((float(x[0]), line.get_marker()))
+    # Row 0 (V): steady state 0, lmpc 50, direct_rl seed mean 60, eNMPC 100.
+    assert sorted(x for x, _ in points[0]) == pytest.approx([0.0, 50.0, 60.0, 100.0])
+    # Row 1 (N): direct_rl's −750 % sits on the left edge, pointing out, with its value printed.
+    assert (low, "<") in points[1] and "-750" in notes
+    assert all(low <= x <= high for row in points.values() for x, _ in row)
+    assert 2 not in points and 3 not in points  # no capture on the grey rows
+    # direct_rl has three seeds on V: a line over their range (40 … 80 %).
+    ranges = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == 2 and ln.get_linestyle() == "-"
+              and abs(float(np.mean(ln.get_ydata()))) < 0.5]
+    assert [sorted(ln.get_xdata().tolist()) for ln in ranges] == [pytest.approx([40.0, 80.0])]
+
+
+def test_capture_table_per_controller(fake):
+    frame = capture.capture_table(fake)
+    assert list(frame.columns) == list(capture.CAPTURE_COLUMNS)
+    assert list(frame.index) == ["steady_state", "lmpc", "enmpc", "direct_rl"]  # the failed-only one is left out
+    col = "capture IQM [95 % CI] (%)"
+    assert frame.loc["enmpc", col] == "100.0 (n < 10)" and frame.loc["steady_state", col] == "0.0 (n < 10)"
+    assert frame.loc["lmpc", col] == "25.0 (n < 10)"  # IQM of 50 and 0
+    assert frame.loc["direct_rl", col] == "-345.0 (n < 10)"  # IQM of the seed mean 60 and −750
+    assert frame.loc["lmpc", "days with opportunity / days"] == "2 / 4"
+    assert frame.loc["direct_rl", "days with opportunity / days"] == "2 / 3"
+    # Pooled over days: lmpc saves 50 + 0 + 1 + 10 of 4 × 1000 at stake.
+    assert capture.controller_summary(fake).loc["lmpc", "pooled_savings_pct"] == pytest.approx(100 * 61 / 4000)
+    assert frame.loc["enmpc", "pooled savings vs economic steady state (%)"] == "4.73"  # 142 of 3000
+    assert frame.loc["lmpc", "savings vs nominal, IQM (%)"] == "10.55 (n < 10)"  # IQM of 15, 10, 10.1, 11
+
+
+def test_capture_groups_per_market_and_day_type(fake):
+    groups = capture.group_capture(fake)
+    assert list(groups.columns) == [
+        ("market", "epex_da (2/3 d)"), ("market", "mymarket (0/1 d)"), ("day type", "volatile (1/1 d)"),
+        ("day type", "negative (1/1 d)"), ("day type", "calm (0/1 d)"), ("day type", "no day type (0/1 d)"),
+    ]
+    assert groups.loc["lmpc", ("market", "epex_da (2/3 d)")] == pytest.approx(25.0)
+    assert groups.loc["direct_rl", ("day type", "volatile (1/1 d)")] == pytest.approx(60.0)
+    assert groups.loc["direct_rl", ("day type", "negative (1/1 d)")] == pytest.approx(-750.0)
+    assert groups[("day type", "calm (0/1 d)")].isna().all()
+    assert groups[("market", "mymarket (0/1 d)")].isna().all()
+
+
+def test_no_bound_leaves_capture_empty_without_error():
+    table = _fake_table([("steady_state", X, 0, 1000.0), ("lmpc", X, 0, 990.0)], {X: (1000.0, 1100.0, np.nan)})
+    frame = capture.capture_table(table)
+    assert (frame["capture IQM [95 % CI] (%)"] == "–").all()
+    assert (frame["days with opportunity / days"] == "0 / 1").all()
+    assert frame.loc["lmpc", "savings vs economic steady state, IQM (%)"] == "1.00 (n < 10)"
+    groups = capture.group_capture(table)
+    assert groups.isna().all().all()
+    assert capture.day_opportunities(table)["status"].tolist() == ["no bound"]
+
+
+def test_decision_time_over_solves_leaves_look_ups_out(fake):
+    # eNMPC solves every fourth step (2 s) and looks its plan up in between (1 ms).
+    traj = pd.DataFrame(
+        {
+            "controller": "enmpc",
+            "scenario": np.repeat([V, N, C], 8),
+            "seed": 0,
+            "solve_time_s": np.tile([2.0, 0.001, 0.001, 0.001], 6),
+            "solved": np.tile([True, False, False, False], 6),
+        }
+    )
+    summary = capture.controller_summary(fake, traj)
+    assert summary.loc["enmpc", "median_solve_ms"] == pytest.approx(2000.0)
+    assert summary.loc["lmpc", "median_solve_ms"] == pytest.approx(1.0)  # no trajectories: the cells' medians
+
+
+def test_headline_table_has_the_new_columns_and_explains_each(store):
+    text = headline_table(store, "full")
+    lines = text.splitlines()
+    header = [h.strip().replace("\\|", "|") for h in re.split(r"(?<!\\)\|", lines[0])[1:-1]]
+    assert header == [
+        "controller", "days", "capture IQM [95 % CI] (%)", "pooled savings vs economic steady state (%)",
+        "savings vs nominal (%)", "days with opportunity", "violation time (h/day)",
+        "max |terminal tank dev| (%)", "|terminal sump dev| (mol)", "solver failures",
+        "median decision time over solves (ms)",
+    ]
+    rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[1:-1]] for r in lines[2:] if r.startswith("| ")}
+    assert set(rows) == {"steady_state", "shifter"}  # the failed-only controller has no row
+    for row in rows.values():
+        assert len(row) == len(header)
+        assert row[1] == "3" and row[2] == "–" and row[5] == "0 / 3"  # no day has an opportunity
+    assert rows["steady_state"][3] == "0.00"
+    # One legend line per column, in the table's order, under the table.
+    legend = [ln for ln in lines if ln.startswith("- **")]
+    assert len(legend) == len(header) == len(HEADLINE_COLUMNS)
+    for line, name in zip(legend, header, strict=True):
+        assert line.startswith(f"- **{name.replace('|', chr(92) + '|')}**: ") and len(line) > len(name) + 20
+    assert lines.index(legend[0]) > max(i for i, ln in enumerate(lines) if ln.startswith("| "))
+    assert "3 cell(s) failed" in text and "3 day(s) flagged suspicious" in text
+    # A run without a bound: an empty capture cell, not an error.
+    bare = [r for r in headline_table(store, "bare").splitlines() if r.startswith("| steady_state")]
+    assert [c.strip() for c in bare[0].split("|")[1:-1]][2] == "–"
+
+
+def test_update_readme_rewrites_only_the_headline_block(store, tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# Title\n\n{START}\nstale block\n{END}\n\nafter\n")
+    report_dir = tmp_path / "report"
+    report_dir.mkdir()
+    (report_dir / "fig_day_power.png").write_bytes(b"\x89PNG fake")
+    update_readme(str(store.path), "full", report_dir, readme, tmp_path / "docs")
+    text = readme.read_text()
+    assert text.startswith("# Title\n\n") and text.endswith(f"{END}\n\nafter\n") and "stale block" not in text
+    block = text.split(START, 1)[1].split(END, 1)[0]
+    assert "Reference (0 %): `steady_state` at the economic steady state" in block
+    assert "bound (100 %): `shifter` with perfect price information" in block
+    assert "| controller | days | capture IQM" in block and "- **solver failures**: " in block
+    assert "![price, net power and production" in block and "(docs/headline_day.png)" in block
+    assert (tmp_path / "docs" / "headline_day.png").read_bytes() == b"\x89PNG fake"
+    update_readme(str(store.path), "bare", report_dir, readme, tmp_path / "docs")
+    assert "no perfect-information bound in this run" in readme.read_text()

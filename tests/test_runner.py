@@ -41,7 +41,7 @@ def params() -> PlantParameters:
 
 @pytest.fixture(scope="module")
 def days():
-    return get_set("default")
+    return get_set("epex3")
 
 
 def _cell(name, scenario, params, tmp_path, **options):
@@ -52,7 +52,7 @@ def _cell(name, scenario, params, tmp_path, **options):
 
 def test_steady_state_saves_exactly_nothing_and_violates_nothing(params, days, tmp_path):
     store = Store(tmp_path / "s.db")
-    experiment = Experiment("t", (ControllerSpec("steady_state"),), scenarios=("default",))
+    experiment = Experiment("t", (ControllerSpec("steady_state"),), scenarios=("epex3",), bound=None)
     summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
     assert summary.finished == len(days) == 3
     table = kpi_table(store, "t")
@@ -77,7 +77,7 @@ def test_overproduction_fills_the_tank_by_the_integrated_surplus(params, days, t
 
     # Cost computed independently: replay the same inputs on a fresh stepper, energy from its quadrature.
     stepper = Stepper(params)
-    state, _ = initial_state(params, scenario.demand_mol_s, scenario.initial_tank_mol)
+    state, _ = initial_state(params, scenario)
     independent = 0.0
     for k in range(STEPS_PER_DAY):
         step = stepper.step(state, OVERPRODUCING_INPUTS, scenario.demand_mol_s)
@@ -115,7 +115,7 @@ def test_same_cell_twice_gives_identical_kpis(params, days, tmp_path):
 
 def test_rerun_with_same_id_skips_finished_cells(params, tmp_path):
     store = Store(tmp_path / "s.db")
-    experiment = Experiment("t", (ControllerSpec("overproducer"),), scenarios=("default",), seeds=(0,))
+    experiment = Experiment("t", (ControllerSpec("overproducer"),), scenarios=("epex3",), bound=None, seeds=(0,))
     first = run_experiment(experiment, store, "t", jobs=1, progress=False)
     assert first.computed == 3
     again = run_experiment(experiment.with_overrides(seeds=[0, 1]), store, "t", jobs=1, progress=False)
@@ -134,7 +134,7 @@ def test_a_recomputed_cell_replaces_the_old_one_in_its_run(params, days, tmp_pat
 
 def test_export_has_the_contract_columns(params, tmp_path):
     store = Store(tmp_path / "s.db")
-    experiment = Experiment("t", (ControllerSpec("overproducer"),), scenarios=("default",))
+    experiment = Experiment("t", (ControllerSpec("overproducer"),), scenarios=("epex3",), bound=None)
     run_experiment(experiment, store, "t", jobs=1, progress=False)
     kpis_path, traj_path, curves_path = export_run(store, "t", tmp_path / "out")
     kpis = pd.read_csv(kpis_path)
@@ -171,6 +171,7 @@ def test_killed_run_resumes_without_recomputing(tmp_path):
         'name = "killed"\nscenarios = ["monthly"]\nseeds = [0]\n'
         '[register]\nslow = "fixture_controllers:OverProducer"\n'
         "[controllers.slow]\ndelay_s = 0.01\n"
+        '[bound]\ncontroller = "none"\n'
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
     cmd = [sys.executable, "-m", "benchmark", "run", "--experiment", str(exp), "--controller", "slow",
@@ -194,7 +195,7 @@ def test_killed_run_resumes_without_recomputing(tmp_path):
 def test_dask_executor_gives_the_same_kpis_as_the_process_pool(tmp_path):
     distributed = pytest.importorskip("distributed")
     specs = (ControllerSpec("steady_state"), ControllerSpec("overproducer"))
-    experiment = Experiment("t", specs, scenarios=("default",))
+    experiment = Experiment("t", specs, scenarios=("epex3",), bound=None)
     pool_store, dask_store = Store(tmp_path / "pool.db"), Store(tmp_path / "dask.db")
     run_experiment(experiment, pool_store, "t", jobs=2, progress=False)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,

@@ -4,27 +4,37 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import warnings
 from datetime import date, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from benchmark.scenario_selection import DAY_TYPES, pick_day_types, shift_value
 from benchmark.scenarios import (
     DEFAULT_MARKET,
+    DEFAULT_SET_MARKETS,
     MARKETS,
     PRICE_DIR,
     SCENARIO_SETS,
     SPLITS,
+    MixedSet,
     PriceFileError,
+    PriceFileWarning,
     Scenario,
+    SkippedDays,
+    build_set,
     daily_grid,
+    day_type_of,
     get_set,
     list_sets,
     load_market_scenarios,
     load_price_file,
     market_days,
+    read_price_file,
     resolve_scenarios,
+    set_day_types,
     set_summary,
 )
 
@@ -207,7 +217,7 @@ def test_with_forecast_returns_modified_copy() -> None:
 
 def test_content_hash_is_stable_and_covers_every_field() -> None:
     base = make_scenario()
-    assert base.content_hash == make_scenario().content_hash == "b6d129a1e4d585d7"
+    assert base.content_hash == make_scenario().content_hash == "6ac2bb41a0a21bcb"
     assert len(base.content_hash) == 16
     assert base == make_scenario() and hash(base) == hash(make_scenario())
     changed = {
@@ -222,6 +232,7 @@ def test_content_hash_is_stable_and_covers_every_field() -> None:
         "demand_mol_s": 18.25,
         "initial_tank_mol": 1_000_000.0,
         "noise_eur_per_mwh_per_sqrt_h": 2.5,
+        "operating_point": "nominal",
     }
     assert set(changed) == {f.name for f in dataclasses.fields(Scenario)}
     hashes = {dataclasses.replace(base, **{key: value}).content_hash for key, value in changed.items()}
@@ -313,20 +324,111 @@ def test_monthly_set_takes_first_day_from_the_15th() -> None:
     ]
 
 
-def test_default_set_covers_three_regimes() -> None:
+def test_epex3_set_covers_three_regimes() -> None:
     test = get_set("test")
-    default = get_set("default")
-    assert len(default) == 3 and len({s.day for s in default}) == 3
+    epex3 = get_set("epex3")
+    assert len(epex3) == 3 and len({s.day for s in epex3}) == 3
     most_volatile = max(test, key=lambda s: (s.daily_spread, -s.day.toordinal()))
     most_negative = max(test, key=lambda s: (s.negative_quarter_hours, -s.day.toordinal()))
     calmest = min(test, key=lambda s: (s.daily_spread, s.day))
-    assert set(default) == {most_volatile, most_negative, calmest}
+    assert set(epex3) == {most_volatile, most_negative, calmest}
+    assert [s.day for s in epex3] == sorted(s.day for s in epex3)
+
+
+def pair_shift_value(prices: np.ndarray) -> float:
+    """shift_value written out pair by pair, independently of the vectorised one."""
+    ordered = sorted(float(p) for p in prices)
+    pairs = zip(reversed(ordered), ordered[: len(ordered) // 2], strict=False)
+    return sum(max(0.0, 17.7 * high - 37.4 * low) for high, low in pairs)
+
+
+def test_shift_value_pays_only_above_the_plants_price_ratio() -> None:
+    assert shift_value([10.0] * 48 + [30.0] * 48) == pytest.approx(48 * (17.7 * 30 - 37.4 * 10))
+    assert shift_value([10.0] * 48 + [21.0] * 48) == 0.0  # 21 / 10 < 37.4 / 17.7 = 2.11
+    assert shift_value([-10.0] * 48 + [0.0] * 48) == pytest.approx(48 * 374.0)  # paid to take power
+    mixed = np.array([5.0, 50.0, 7.0, 12.0, 100.0, -3.0])
+    # Pairs (100, -3), (50, 5), (12, 7): only the first two pay.
+    assert shift_value(mixed) == pytest.approx(17.7 * 100 + 37.4 * 3 + 17.7 * 50 - 37.4 * 5)
+    assert shift_value(np.full(96, 42.0)) == 0.0
+
+
+def day_with(day: int, low: float, high: float, n_high: int = 48) -> Scenario:
+    """A day of 2024-05 priced `low`, with its first `n_high` quarter hours at `high`."""
+    prices = np.full(96, low)
+    prices[:n_high] = high
+    return make_scenario(day=date(2024, 5, day), prices=prices)
+
+
+def test_pick_day_types_resolves_collisions_in_type_order() -> None:
+    spike = day_with(1, 10.0, 200.0, 48)  # largest spread and largest shift value
+    broad = day_with(2, 20.0, 150.0, 48)  # second on both
+    flat = day_with(3, 30.0, 31.0)
+    flatter = day_with(4, 30.0, 30.5)
+    negative = day_with(5, -5.0, 40.0, 90)  # six negative quarter hours
+    labels = {s.day.day: t for t, s in pick_day_types([spike, broad, flat, flatter, negative])}
+    assert labels == {1: "volatile", 5: "negative", 4: "calm", 2: "opportunity"}
+
+
+def test_pick_day_types_without_negative_prices_takes_another_opportunity_day() -> None:
+    days = [day_with(1, 10.0, 200.0), day_with(2, 20.0, 150.0), day_with(3, 20.0, 120.0), day_with(4, 30.0, 30.5)]
+    picks = [(t, s.day.day) for t, s in pick_day_types(days)]
+    assert picks == [("volatile", 1), ("opportunity", 2), ("calm", 4), ("opportunity", 3)]
+
+
+def test_default_set_spans_markets_and_day_types_of_the_test_split() -> None:
+    default = get_set("default")
+    assert len(default) >= 12 and len(set(default)) == len(default)
+    assert {s.market for s in default} == set(DEFAULT_SET_MARKETS)
+    assert len({MARKETS[m].file for m in DEFAULT_SET_MARKETS}) == 4  # one market per bundled file
+    for s in default:
+        split = SPLITS[s.market]
+        assert split.test_start <= s.day <= split.test_end
+    types = set_day_types("default")
+    assert set(types) == {s.name for s in default} and set(types.values()) == set(DAY_TYPES)
+    assert [s.name for s in build_set(SCENARIO_SETS["default"])] == [s.name for s in default]  # rebuilt afresh
+    assert [s.market for s in default] == sorted((s.market for s in default), key=DEFAULT_SET_MARKETS.index)
+
+
+@pytest.mark.parametrize("market", DEFAULT_SET_MARKETS)
+def test_default_set_follows_the_day_type_rule(market: str) -> None:
+    test = get_set(f"{market}:test")
+    picks = {day_type_of(s): s for s in get_set("default") if s.market == market}
+    assert len(picks) == 4 and all(s in set(test) for s in picks.values())
+    # The rule restated: volatile, negative, calm, opportunity in turn, each the best day not yet taken.
+    taken: set[date] = set()
+    rankings = {
+        "volatile": sorted(test, key=lambda s: (-s.daily_spread, s.day)),
+        "negative": sorted((s for s in test if np.any(s.prices < 0)), key=lambda s: (-np.sum(s.prices < 0), s.day)),
+        "calm": sorted(test, key=lambda s: (s.daily_spread, s.day)),
+        "opportunity": sorted(test, key=lambda s: (-pair_shift_value(s.prices), s.day)),
+    }
+    assert rankings["negative"], "every default market has a negative-price test day"
+    for day_type, ranked in rankings.items():
+        expected = next(s for s in ranked if s.day not in taken)
+        taken.add(expected.day)
+        assert picks[day_type] == expected, day_type
+
+
+def test_day_types_are_the_same_in_every_set() -> None:
+    default = get_set("default")
+    for day_type in DAY_TYPES:
+        assert get_set(f"mixed:{day_type}") == [s for s in default if day_type_of(s) == day_type]
+    assert set_day_types("epex3") == {s.name: day_type_of(s.name) for s in get_set("epex3")}
+    assert sorted(set_day_types("epex3").values()) == ["calm", "negative", "volatile"]
+    assert day_type_of("epex_da/2024-01-02") is None  # a test day of no type
+    assert day_type_of("mine/2024-07-07") is None  # not a bundled market
+    negative = get_set("mixed:negative")[0]
+    assert day_type_of(negative) == "negative"
+    assert day_type_of(dataclasses.replace(negative, prices=negative.prices + 1.0)) is None  # other prices
+    with pytest.raises(ValueError, match="unknown day type 'windy'"):
+        MixedSet("x", "x", ("epex_da",), ("windy",))
+    assert set_day_types("epex_da:train") == {}
 
 
 def test_set_building_is_deterministic_and_listed() -> None:
     names = list_sets()
     assert names == list(SCENARIO_SETS)
-    for required in ("default", "train", "test", "volatile", "negative", "calm", "monthly"):
+    for required in ("default", "epex3", "train", "test", "volatile", "negative", "calm", "monthly"):
         assert required in names
     for market in MARKETS:
         for kind in ("train", "test", "volatile", "negative", "calm", "monthly"):
@@ -335,12 +437,15 @@ def test_set_building_is_deterministic_and_listed() -> None:
 
 
 def test_set_summary_reports_statistics() -> None:
-    summary = set_summary("default")
-    prices = np.concatenate([s.prices for s in get_set("default")])
+    summary = set_summary("epex3")
+    prices = np.concatenate([s.prices for s in get_set("epex3")])
     assert summary["size"] == 3 and summary["market"] == "epex_da" and summary["currency"] == "EUR"
     assert summary["min"] == prices.min() and summary["max"] == prices.max()
     assert summary["negative_share"] == pytest.approx(np.mean(prices < 0))
     assert summary["first_day"] <= summary["last_day"]
+    mixed = set_summary("default")
+    assert set(str(mixed["market"]).split(",")) == set(DEFAULT_SET_MARKETS)
+    assert set(str(mixed["currency"]).split(",")) == {"EUR", "USD"}
 
 
 def test_unknown_set_error_lists_valid_names() -> None:
@@ -371,7 +476,8 @@ def test_user_quarter_hour_file_drops_partial_days(tmp_path: Path) -> None:
     start = START + timedelta(hours=6)  # first day is partial
     stamps = [start + timedelta(minutes=15 * k) for k in range(18 * 4 + 96)]
     lines = ["price,timestamp"] + [f"{0.5 * k},{t.isoformat(sep=' ')}" for k, t in enumerate(stamps)]
-    scenarios = load_price_file(write_csv(tmp_path / "qh.csv", lines))
+    with pytest.warns(PriceFileWarning, match=r"2024-03-05 \(partial, first value at 06:00\)"):
+        scenarios = load_price_file(write_csv(tmp_path / "qh.csv", lines))
     assert [s.day for s in scenarios] == [date(2024, 3, 6)]
     np.testing.assert_array_equal(scenarios[0].prices, 0.5 * np.arange(72, 168))
 
@@ -398,6 +504,8 @@ DAY = hourly_lines(START, [10.0] * 24)
         (["timestamp,price", *DAY[:6], "2024-03-05T06:00,nan", *DAY[7:]], 8, "not finite"),
         (["timestamp,price", *DAY[:6], "2024-03-05T06:00,inf", *DAY[7:]], 8, "not finite"),
         (["timestamp,price", *DAY[:6], "2024-03-05T06:00,", *DAY[7:]], 8, "price '' is not a number"),
+        (["timestamp,price", *DAY[:6], "2024-03-05T06:00,10000.5", *DAY[7:]], 8, "price 10000.5 is outside"),
+        (["timestamp,price", *DAY[:2], "2024-03-05T02:00,-12000", *DAY[3:]], 4, "price -12000 is outside"),
         (["timestamp,price", *DAY[:9], *DAY[10:]], 11, "gap in timestamps"),
         (["timestamp,price", *DAY[:9], DAY[8], *DAY[9:]], 11, "duplicate timestamp 2024-03-05T08:00"),
         (["timestamp,price", *DAY[:3], "2024-03-05T02:30,1", *DAY[3:]], 5, "irregular spacing"),
@@ -431,3 +539,109 @@ def test_gap_in_quarter_hour_file_is_reported(tmp_path: Path) -> None:
     lines = ["timestamp,price", *[f"{t.isoformat()},1.5" for t in stamps]]
     with pytest.raises(PriceFileError, match=r"line 52: gap in timestamps.*1 value\(s\) missing at 15 min"):
         load_price_file(write_csv(tmp_path / "gap.csv", lines))
+
+
+# --------------------------------------------------------------------------------------------- user files with holes
+
+
+def hourly_days(first: date, n_days: int, base: float) -> tuple[list[str], dict[date, list[float]]]:
+    """`n_days` complete hourly days from `first`, priced base + 100 * day index + hour, and their prices."""
+    prices = {first + timedelta(days=d): [base + 100.0 * d + h for h in range(24)] for d in range(n_days)}
+    lines = [line for day, p in prices.items() for line in hourly_lines(datetime.combine(day, datetime.min.time()), p)]
+    return lines, prices
+
+
+def test_two_weeks_with_missing_days_between_load_every_complete_day(tmp_path: Path) -> None:
+    week1, prices1 = hourly_days(date(2024, 3, 4), 7, 1000.0)
+    week2, prices2 = hourly_days(date(2024, 3, 18), 7, 3000.0)
+    path = write_csv(tmp_path / "weeks.csv", ["timestamp,price", *week1, *week2])
+    note = r"14 complete day\(s\) used; not used: 2024-03-11 \.\. 2024-03-17 \(no data\)$"
+    with pytest.warns(PriceFileWarning, match=note):
+        scenarios = load_price_file(path)
+    expected = {**prices1, **prices2}
+    assert [s.day for s in scenarios] == sorted(expected)
+    for s in scenarios:
+        np.testing.assert_array_equal(s.prices, np.repeat(expected[s.day], 4))
+    by_day = {s.day: s for s in scenarios}
+    # Neighbours across the hole are missing: the fall-backs apply, inside each week the real neighbours.
+    np.testing.assert_array_equal(by_day[date(2024, 3, 10)].lookahead_prices, by_day[date(2024, 3, 10)].prices[48:])
+    np.testing.assert_array_equal(by_day[date(2024, 3, 18)].previous_day_prices, by_day[date(2024, 3, 18)].prices)
+    np.testing.assert_array_equal(by_day[date(2024, 3, 19)].previous_day_prices, by_day[date(2024, 3, 18)].prices)
+    loaded = read_price_file(path)
+    assert loaded.skipped == (SkippedDays(date(2024, 3, 11), date(2024, 3, 17), "no data"),)
+    assert list(loaded.scenarios) == scenarios
+
+
+def test_partial_days_next_to_a_hole_and_at_the_ends_are_skipped_with_a_note(tmp_path: Path) -> None:
+    # Quarter hours from 2024-03-04 06:00 to 2024-03-06 11:45, then from 2024-03-09 13:00 to 2024-03-11 00:45.
+    first = [datetime(2024, 3, 4, 6) + timedelta(minutes=15 * k) for k in range(4 * (18 + 24 + 12))]
+    second = [datetime(2024, 3, 9, 13) + timedelta(minutes=15 * k) for k in range(4 * (11 + 24 + 1))]
+    lines = ["timestamp,price", *[f"{t.isoformat()},{t.hour + t.minute / 60}" for t in first + second]]
+    loaded = read_price_file(write_csv(tmp_path / "qh.csv", lines))
+    assert [s.day for s in loaded.scenarios] == [date(2024, 3, 5), date(2024, 3, 10)]
+    np.testing.assert_array_equal(loaded.scenarios[0].prices, np.arange(96) / 4)
+    assert [str(s) for s in loaded.skipped] == [
+        "2024-03-04 (partial, first value at 06:00)",
+        "2024-03-06 (partial, last value at 11:45)",
+        "2024-03-07 .. 2024-03-08 (no data)",
+        "2024-03-09 (partial, first value at 13:00)",
+        "2024-03-11 (partial, last value at 00:45)",
+    ]
+    with pytest.warns(PriceFileWarning) as record:
+        assert len(load_price_file(tmp_path / "qh.csv")) == 2
+    assert len(record) == 1 and str(record[0].message) == loaded.note
+    assert all(str(s) in loaded.note for s in loaded.skipped)
+
+
+def test_complete_file_loads_without_a_warning(tmp_path: Path) -> None:
+    lines, _ = hourly_days(date(2024, 3, 4), 3, 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(load_price_file(write_csv(tmp_path / "ok.csv", ["timestamp,price", *lines]))) == 3
+
+
+def test_daylight_saving_days_are_skipped_with_a_note(tmp_path: Path) -> None:
+    lines, _ = hourly_days(date(2024, 3, 30), 3, 0.0)  # 2024-03-31 loses 02:00, 2024-10-27 repeats it
+    spring = [line for line in lines if not line.startswith("2024-03-31T02:00")]
+    autumn_days, _ = hourly_days(date(2024, 10, 26), 3, 0.0)
+    repeat = autumn_days.index("2024-10-27T02:00,102.0")
+    autumn = [*autumn_days[: repeat + 1], "2024-10-27T02:00,2.5", *autumn_days[repeat + 1 :]]
+    loaded = read_price_file(write_csv(tmp_path / "dst.csv", ["timestamp,price", *spring, *autumn]))
+    assert [s.day for s in loaded.scenarios] == [date(2024, 3, 30), date(2024, 4, 1), date(2024, 10, 26),
+                                                  date(2024, 10, 28)]
+    reasons = {s.first: s.reason for s in loaded.skipped if s.reason != "no data"}
+    assert reasons == {
+        date(2024, 3, 31): "daylight saving, 23 h: no 02:00 hour",
+        date(2024, 10, 27): "daylight saving, 25 h: the 02:00 hour twice",
+    }
+
+
+def test_quarter_hour_daylight_saving_repeat_is_a_whole_hour(tmp_path: Path) -> None:
+    day = [datetime(2024, 10, 27) + timedelta(minutes=15 * k) for k in range(96)]
+    hour = day[8:12]  # 02:00 .. 02:45
+    stamps = [datetime(2024, 10, 26) + timedelta(minutes=15 * k) for k in range(96)] + day[:12] + hour + day[12:]
+    lines = ["timestamp,price", *[f"{t.isoformat()},1" for t in stamps]]
+    loaded = read_price_file(write_csv(tmp_path / "dst.csv", lines))
+    assert [s.day for s in loaded.scenarios] == [date(2024, 10, 26)]
+    assert "25 h" in loaded.skipped[0].reason
+    half = ["timestamp,price", *[f"{t.isoformat()},1" for t in day[:12] + hour[:2] + day[12:]]]
+    with pytest.raises(PriceFileError) as err:  # half an hour repeated is no clock change
+        load_price_file(write_csv(tmp_path / "half.csv", half))
+    assert err.value.line == 14 and "duplicate timestamp 2024-10-27T02:00" in str(err.value)
+
+
+def test_gap_inside_a_day_of_a_file_with_holes_is_an_error(tmp_path: Path) -> None:
+    week1, _ = hourly_days(date(2024, 3, 4), 7, 0.0)
+    week2, _ = hourly_days(date(2024, 3, 18), 7, 0.0)
+    hole = week2.index("2024-03-20T10:00,210.0")
+    lines = ["timestamp,price", *week1, *week2[:hole], *week2[hole + 2 :]]  # 10:00 and 11:00 missing
+    line = 1 + len(week1) + hole + 1  # header, week 1, week 2 up to the hole, then the row after it
+    with pytest.raises(PriceFileError, match=rf"line {line}: gap in timestamps: 2024-03-20T12:00(:00)? follows") as err:
+        load_price_file(write_csv(tmp_path / "hole.csv", lines))
+    assert "2 value(s) missing at 1 h spacing" in str(err.value) and "hole.csv" in str(err.value)
+
+
+def test_prices_at_the_plausibility_limit_are_accepted(tmp_path: Path) -> None:
+    prices = [10_000.0, -10_000.0] + [0.0] * 22
+    (scenario,) = load_price_file(write_csv(tmp_path / "edge.csv", ["timestamp,price", *hourly_lines(START, prices)]))
+    assert scenario.prices.max() == 10_000.0 and scenario.prices.min() == -10_000.0

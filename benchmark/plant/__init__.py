@@ -1,5 +1,12 @@
 """The one nitrogen ASU plant model shared by every controller."""
 
+from benchmark.plant.economic import (
+    EconomicPoint,
+    TargetCalculator,
+    economic_steady_state,
+    operating_point,
+    target_calculator,
+)
 from benchmark.plant.model import OUTPUT_NAMES, QUADRATURE_NAMES, PlantFunctions, StateLayout, plant_functions
 from benchmark.plant.parameters import INPUT_NAMES, NOMINAL_INPUTS, InputBounds, PlantParameters
 from benchmark.plant.simulator import (
@@ -25,6 +32,7 @@ __all__ = [
     "OUTPUT_NAMES",
     "QUADRATURE_NAMES",
     "DiscreteLinearModel",
+    "EconomicPoint",
     "InputBounds",
     "LinearModel",
     "PlantError",
@@ -34,11 +42,15 @@ __all__ = [
     "StateLayout",
     "StepResult",
     "Stepper",
+    "TargetCalculator",
     "check_inputs",
     "consistent_algebraics",
+    "economic_steady_state",
     "evaluate_outputs",
     "inputs_from_mapping",
     "linearise",
+    "operating_point",
     "plant_functions",
     "steady_state",
+    "target_calculator",
 ]

@@ -9,6 +9,7 @@ import itertools
 from collections.abc import Mapping
 
 from benchmark.constraints import PATH_CONSTRAINTS
+from benchmark.plant.economic import economic_steady_state
 from benchmark.plant.parameters import INPUT_NAMES, PlantParameters
 from benchmark.plant.simulator import evaluate_outputs, steady_state
 
@@ -45,7 +46,10 @@ _COLUMNS: dict[str, tuple[str, str, float, str]] = {
 def _point(params: PlantParameters, demand: float, **column_inputs: float) -> dict:
     """Steady state for the given column inputs (default: nominal) and its outputs."""
     state, inputs = steady_state(params, demand_mol_s=demand, **column_inputs)
-    outputs = evaluate_outputs(params, state, inputs, demand)
+    return _summary(inputs, evaluate_outputs(params, state, inputs, demand))
+
+
+def _summary(inputs, outputs: Mapping[str, float]) -> dict:
     return {
         "inputs": {name: float(v) for name, v in zip(INPUT_NAMES, inputs, strict=True)},
         "outputs": {name: float(outputs[name]) for name in OVERVIEW_OUTPUTS},
@@ -55,7 +59,7 @@ def _point(params: PlantParameters, demand: float, **column_inputs: float) -> di
 def plant_overview(params: PlantParameters, demand_mol_s: float | None = None) -> dict:
     """Steady states at the nominal inputs and at the 8 corners of the (n_MAC, xi_tur, xi_top) box.
 
-    Returns ``{"nominal": POINT, "corners": [POINT, ...]}`` with
+    Returns ``{"nominal": POINT, "economic": POINT, "corners": [POINT, ...]}`` with
     POINT = ``{"inputs": {...}, "outputs": {...}}``; inputs are keyed by ``INPUT_NAMES``, outputs by
     ``OVERVIEW_OUTPUTS``. Corners are ordered as ``itertools.product`` over
     (n_MAC lower/upper, xi_tur lower/upper, xi_top lower/upper).
@@ -74,7 +78,10 @@ def plant_overview(params: PlantParameters, demand_mol_s: float | None = None) -
         _point(params, demand, n_mac_mol_s=n_mac, xi_tur=xi_tur, xi_top=xi_top)
         for n_mac, xi_tur, xi_top in itertools.product(b.n_mac_mol_s, b.xi_tur, b.xi_top)
     ]
-    return {"nominal": _point(params, demand), "corners": corners}
+    economic = economic_steady_state(params, None, demand)
+    return {"nominal": _point(params, demand), "economic": {**_summary(economic.inputs, economic.outputs),
+                                                            "sump_holdup_mol": economic.sump_holdup_mol},
+            "corners": corners}
 
 
 def _violations(outputs: Mapping[str, float]) -> str:
@@ -88,7 +95,7 @@ def format_overview(overview: Mapping) -> str:
 
     The last column names the path constraints a steady state violates (nothing enforces them at a corner).
     """
-    points = [("nominal", overview["nominal"])]
+    points = [("nominal", overview["nominal"]), ("economic", overview["economic"])]
     points += [(f"corner {k + 1}", p) for k, p in enumerate(overview["corners"])]
     names = [*INPUT_NAMES, *OVERVIEW_OUTPUTS]
     header = ["point", *(_COLUMNS[n][0] for n in names), "violates"]
@@ -105,4 +112,5 @@ def format_overview(overview: Mapping) -> str:
         return "  ".join([cells[0].ljust(widths[0]), *numbers, cells[-1]]).rstrip()
 
     rule = "-" * len(line(header))
-    return "\n".join([line(header), line(units), rule, line(body[0]), rule, *(line(r) for r in body[1:])])
+    return "\n".join([line(header), line(units), rule, *(line(r) for r in body[:2]), rule,
+                      *(line(r) for r in body[2:])])

@@ -58,7 +58,7 @@ def test_bench_policy_decision(benchmark, params, day, tmp_path):
     path.write_bytes(result.best_policy)
     controller = make_controller(ControllerConfig("direct_rl", params, {"policy_path": str(path)}))
     controller.reset(day)
-    state, inputs = initial_state(params, day.demand_mol_s, day.initial_tank_mol)
+    state, inputs = initial_state(params, day)
     obs = Observation(0, 0.0, evaluate_outputs(params, state, inputs), state, inputs, day.forecast(0, 144))
     action = benchmark(controller.act, obs)
     assert action.inputs.shape == (4,) and action.stats["inference_time_s"] > 0

@@ -21,7 +21,7 @@ _COLD: dict[str, object] = {}  # cold solutions, reused as the warm start of the
 
 def _day(set_name: str):
     scenario = get_set(set_name)[0]
-    state, inputs = initial_state(PARAMS, scenario.demand_mol_s, scenario.initial_tank_mol)
+    state, inputs = initial_state(PARAMS, scenario)
     return scenario, state, inputs
 
 
