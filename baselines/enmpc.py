@@ -25,7 +25,7 @@ differentiate it takes 11–15 s per horizon length, for about the same evaluati
 Terminal conditions (see ``EnmpcOptions``): the tank ends at ``TERMINAL_TANK_MOL`` and the column sump at its
 day-start holdup. Both are integrators, so without a terminal condition the day's plan would store or spend their
 contents unpaid (measured with a free sump on the first default day: it ended 2 530 mol above a nominal start of
-10 000 mol, 1 970 mol below an economic start of 14 500 mol; earlier runs saw 2 500-5 000 mol above).
+10 000 mol, 1 970 mol below an economic start of 14 500 mol).
 
 Cold solves start from an implicit-Euler solve of the same problem (see ``EnmpcOptions.initialisation``).
 """
@@ -46,6 +46,7 @@ import numpy as np
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import Action, ControllerConfig, Observation
+from benchmark.episode import initial_state
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     INPUT_NAMES,
@@ -712,8 +713,7 @@ class EnmpcController:
 
     def reset(self, scenario: Scenario) -> None:
         self._demand = scenario.demand_mol_s
-        _, self._fallback = steady_state(self.params, demand_mol_s=scenario.demand_mol_s,
-                                         tank_mol=scenario.initial_tank_mol)
+        _, self._fallback = initial_state(self.params, scenario)
         self.history = []
         self._plan = None
         self._plan_start = 0

@@ -18,7 +18,6 @@ from benchmark.metrics import (
     EXTRA_KPI_COLUMNS,
     KPI_COLUMNS,
     MIN_DAYS_FOR_CI,
-    add_gaps,
     aggregate,
     bootstrap_ci,
     cell_kpis,
@@ -266,13 +265,6 @@ def test_beating_the_bound_flags_the_whole_day_and_derived_columns_are_recompute
     # The bound itself below its own cost (another solve of it) does not flag: only other controllers can.
     own = derive_relative_kpis(_cells([("enmpc", "c", 0, 790.0)]), _refs(c=(1000.0, np.nan, 800.0)))
     assert not own["suspicious"].any()
-
-
-def test_legacy_add_gaps_still_scores_against_enmpc():
-    table = add_gaps(_cells([("enmpc", "a", 0, 100.0), ("lmpc", "a", 0, 110.0), ("lmpc", "b", 0, 80.0),
-                             ("sbm", "b", 0, 90.0)]))
-    gap = _by(table, "gap_pct")
-    assert gap[("lmpc", "a")] == pytest.approx(10.0) and gap[("sbm", "b")] == pytest.approx(12.5)
 
 
 # --- statistics across days and seeds ----------------------------------------------------------------------------
