@@ -457,10 +457,11 @@ def overview(params):
 
 
 def test_overview_has_the_documented_structure(params, nominal, overview):
-    assert set(overview) == {"nominal", "corners"}
+    assert set(overview) == {"nominal", "economic", "corners"}
     assert len(overview["corners"]) == 8
-    for point in [overview["nominal"], *overview["corners"]]:
-        assert set(point) == {"inputs", "outputs"}
+    assert set(overview["economic"]) == {"inputs", "outputs", "sump_holdup_mol"}
+    for point in [overview["nominal"], overview["economic"], *overview["corners"]]:
+        assert {"inputs", "outputs"} <= set(point)
         assert set(point["inputs"]) == {"n_mac_mol_s", "xi_tur", "xi_top", "f_drain_mol_s"}
         assert set(point["outputs"]) == {"impurity_ppm", "dt_irc_k", "p_top_bar", "t_top_k", "product_mol_s",
                                          "p_comp_w", "p_liq_w", "p_tur_w", "p_net_w"}

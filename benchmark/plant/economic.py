@@ -157,6 +157,7 @@ class TargetCalculator:
         self.demand_mol_s = params.demand_mol_s if demand_mol_s is None else float(demand_mol_s)
         self.tank_mol = params.tank_initial_mol if tank_mol is None else float(tank_mol)
         self.reference = economic_steady_state(params, None, self.demand_mol_s, self.tank_mol)
+        self._infeasible: set[float] = set()
 
     def point(self, production_mol_s: float) -> EconomicPoint:
         """The exact economic steady state at this production (cached per process)."""
@@ -168,11 +169,21 @@ class TargetCalculator:
         k = np.floor(production_mol_s / self.GRID_MOL_S)
         lo, hi = round(k * self.GRID_MOL_S, 9), round((k + 1) * self.GRID_MOL_S, 9)
         weight = (production_mol_s - lo) / (hi - lo)
-        try:
-            return self.point(lo), self.point(hi), float(weight)
-        except PlantError:  # a neighbour beyond the feasible range's end: the exact point itself
+        a, b = self._grid_point(lo), self._grid_point(hi)
+        if a is None or b is None:  # a neighbour beyond the feasible range's end: the exact point itself
             exact = self.point(production_mol_s)
             return exact, exact, 0.0
+        return a, b, float(weight)
+
+    def _grid_point(self, production_mol_s: float) -> EconomicPoint | None:
+        """The grid point, or None where no feasible steady state exists (remembered: Ipopt needs many
+        iterations to prove infeasibility, and RL agents probe the range's ends every step)."""
+        if production_mol_s not in self._infeasible:
+            try:
+                return self.point(production_mol_s)
+            except PlantError:
+                self._infeasible.add(production_mol_s)
+        return None
 
     def inputs(self, production_mol_s: float) -> np.ndarray:
         a, b, w = self._bracket(production_mol_s)
