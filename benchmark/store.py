@@ -268,10 +268,12 @@ class Store:
             self.require_run(run_id)
             query += " JOIN run_cells c ON c.cell_hash = r.cell_hash WHERE c.run_id = ?"
             args.append(run_id)
+        if hashes is not None:  # selected in SQL: reading every stored result to keep a few is wasted I/O
+            wanted = sorted(set(hashes))
+            query += (" AND" if run_id is not None else " WHERE") + " r.cell_hash IN (SELECT value FROM json_each(?))"
+            args.append(json.dumps(wanted))
         with closing(self._connect()) as con:
             frame = pd.read_sql_query(query + " ORDER BY r.controller, r.scenario, r.seed", con, params=args)
-        if hashes is not None:
-            frame = frame[frame["cell_hash"].isin(set(hashes))]
         kpis = pd.DataFrame([json.loads(k) for k in frame["kpis"]], index=frame.index)
         return pd.concat([frame.drop(columns=["kpis"]), kpis], axis=1)
 

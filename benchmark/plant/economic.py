@@ -21,7 +21,7 @@ import numpy as np
 
 from benchmark.constraints import path_constraint
 from benchmark.plant.model import OUTPUT_NAMES, plant_functions
-from benchmark.plant.parameters import INPUT_NAMES, PlantParameters
+from benchmark.plant.parameters import PlantParameters
 from benchmark.plant.simulator import PlantError, PlantState, evaluate_outputs, steady_state
 
 # Back-offs from the path bounds at steady state: a reference that sat exactly on a bound would be violated by
@@ -220,11 +220,3 @@ def operating_point(params: PlantParameters, kind: str, demand_mol_s: float, tan
     if kind == "nominal":
         return steady_state(params, demand_mol_s=demand_mol_s, tank_mol=tank_mol)
     raise ValueError(f"unknown operating point {kind!r}; valid: economic, nominal")
-
-
-def economic_point_summary(point: EconomicPoint) -> dict[str, dict[str, float]]:
-    """``{"inputs": {...}, "outputs": {...}}`` keyed like the overview's points."""
-    return {
-        "inputs": {name: float(v) for name, v in zip(INPUT_NAMES, point.inputs, strict=True)},
-        "outputs": dict(point.outputs),
-    }
