@@ -373,8 +373,8 @@ class Lmpc:
         y_ref = evaluate_outputs(params, self.reference_state, self.reference_inputs, self.demand_mol_s)
         # Model-space targets at the reference; per setpoint they come from the target calculator.
         self.targets = to_model_outputs(np.array([y_ref[n] for n in CONTROLLED_OUTPUTS]))
-        self._calculator = (target_calculator(params, self.demand_mol_s) if operating_point == "economic"
-                            else None)
+        self.calculator = (target_calculator(params, self.demand_mol_s) if operating_point == "economic"
+                           else None)
         lower, upper = params.bounds.as_arrays()
         self.input_lower, self.input_upper = lower, upper
         self.input_range = upper - lower
@@ -448,14 +448,14 @@ class Lmpc:
     def _targets(self, setpoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Model-space output targets per step (horizon × 4) and scaled input targets per move block."""
         n, nc = self.options.horizon, self.options.control_horizon
-        if self._calculator is None:
+        if self.calculator is None:
             refs = np.tile(self.targets, (n, 1))
             v_target = np.zeros(nc * 4)
         else:
-            refs = np.array([to_model_outputs(np.array([self._calculator.outputs(sp)[name]
+            refs = np.array([to_model_outputs(np.array([self.calculator.outputs(sp)[name]
                                                         for name in CONTROLLED_OUTPUTS])) for sp in setpoints])
             # Block i holds the input from step i on (the last block to the horizon's end).
-            block_inputs = [self._calculator.inputs(setpoints[i]) for i in range(nc)]
+            block_inputs = [self.calculator.inputs(setpoints[i]) for i in range(nc)]
             v_target = np.concatenate([(u - self.reference_inputs) / self.input_range for u in block_inputs])
         refs[:, 0] = setpoints
         return refs.ravel(), v_target

@@ -39,7 +39,7 @@ from baselines import lmpc as lmpc_module
 from baselines.lmpc import Lmpc, LmpcOptions, output_limits, product_range
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import Action, ControllerConfig, Observation
-from benchmark.plant import PlantParameters, Stepper
+from benchmark.plant import PlantParameters, Stepper, TargetCalculator
 from benchmark.scenarios import Scenario
 
 STEPS_PER_DAY = 96
@@ -322,6 +322,13 @@ class SbmOptions:
     product (≈36 kJ/mol · price ≈ 0.004 currency/mol at 400 /MWh), so the soft terminal constraint is exact.
     move_weight: 1e-4 currency per (mol/s)² of setpoint move: breaks ties in flat price stretches without
     moving the economic optimum.
+    terminal_sump_steps, terminal_sump_tol_mol: the column sump is an integrator the LMPC moves with the
+    setpoint (below ≈16.8 mol/s the economic targets need a lower holdup, down to ≈11 700 mol), so a day that
+    ends at low production ends with its sump spent. The last ``terminal_sump_steps`` setpoints (default 8:
+    the sump refills from its lowest target in ≈2 h) are kept where the economic sump is within
+    ``terminal_sump_tol_mol`` (default 250 mol, 2.5 % of the sump band) of the day-start holdup; 0 turns the
+    condition off. Applies where the LMPC tracks economic targets (at the nominal operating point the sump
+    target is constant).
     ipopt_tol, ipopt_max_iter: Ipopt tolerance and iteration limit.
     cache_dir: where the identified SBM is stored ("" = $ASU_BENCH_CACHE or results/cache).
     lmpc: options of the tracking LMPC (a mapping of LmpcOptions fields).
@@ -331,6 +338,8 @@ class SbmOptions:
     ramp_mol_s: float = 3.0
     terminal_weight: float = 0.1
     move_weight: float = 1e-4
+    terminal_sump_steps: int = 8
+    terminal_sump_tol_mol: float = 250.0
     ipopt_tol: float = 1e-8
     ipopt_max_iter: int = 1000
     cache_dir: str = ""
@@ -343,6 +352,11 @@ class SbmOptions:
             raise ValueError(f"SBM ramp_mol_s must be > 0, got {self.ramp_mol_s!r}")
         if not (self.terminal_weight > 0 and self.move_weight >= 0):
             raise ValueError("SBM terminal_weight must be > 0 and move_weight >= 0")
+        if not (isinstance(self.terminal_sump_steps, int) and 0 <= self.terminal_sump_steps <= STEPS_PER_DAY):
+            raise ValueError(f"SBM terminal_sump_steps must be an integer in [0, {STEPS_PER_DAY}], "
+                             f"got {self.terminal_sump_steps!r}")
+        if not self.terminal_sump_tol_mol > 0:
+            raise ValueError(f"SBM terminal_sump_tol_mol must be > 0, got {self.terminal_sump_tol_mol!r}")
         if not (self.ipopt_tol > 0 and self.ipopt_max_iter >= 1):
             raise ValueError("SBM ipopt_tol must be > 0 and ipopt_max_iter >= 1")
 
@@ -387,8 +401,12 @@ def ipopt_solver():
 
 
 def schedule_model(model: SbmModel, prices, tank_mol: float, production_history, setpoint_history,
-                   options: SbmOptions) -> pyo.ConcreteModel:
-    """The scheduling NLP (tank in kmol for scaling); histories are most recent last."""
+                   options: SbmOptions, final_setpoint_floor: tuple[int, float] | None = None
+                   ) -> pyo.ConcreteModel:
+    """The scheduling NLP (tank in kmol for scaling); histories are most recent last.
+
+    ``final_setpoint_floor`` = (n, q): the last n setpoints of the horizon are at least q (the sump return).
+    """
     prices = np.asarray(prices, dtype=float)
     n = len(prices)
     lo, hi = model.production_range
@@ -429,6 +447,10 @@ def schedule_model(model: SbmModel, prices, tank_mol: float, production_history,
         m.K, rule=lambda _, k: pyo.inequality(dt_lo, _poly(model.dt_irc, m.p[k]), dt_hi)
     )
     m.terminal = pyo.Constraint(expr=m.tank[n] - TERMINAL_TANK_MOL * kmol == m.dev_up - m.dev_down)
+    if final_setpoint_floor is not None:
+        count, floor = final_setpoint_floor
+        for k in range(max(0, n - count), n):
+            m.sp[k].setlb(max(lo, min(hi, floor)))
     energy = INTERVAL_S / 3.6e9  # W over one interval -> MWh
     m.cost = pyo.Expression(expr=sum(float(prices[k]) * model.power_w(m.p[k]) * energy for k in m.K))
     m.objective = pyo.Objective(
@@ -441,10 +463,12 @@ def schedule_model(model: SbmModel, prices, tank_mol: float, production_history,
 
 
 def plan_schedule(model: SbmModel, prices, tank_mol: float, production_history, setpoint_history,
-                  options: SbmOptions, start_step: int = 0) -> Schedule:
+                  options: SbmOptions, start_step: int = 0, final_setpoint_floor: tuple[int, float] | None = None
+                  ) -> Schedule:
     """Solve the scheduling NLP; a failed solve returns ok=False (the caller keeps its previous plan)."""
     started = time.perf_counter()
-    m = schedule_model(model, prices, tank_mol, production_history, setpoint_history, options)
+    m = schedule_model(model, prices, tank_mol, production_history, setpoint_history, options,
+                       final_setpoint_floor)
     solver = ipopt_solver()
     solver.options.update({"tol": options.ipopt_tol, "max_iter": options.ipopt_max_iter, "print_level": 0})
     try:
@@ -467,6 +491,20 @@ def plan_schedule(model: SbmModel, prices, tank_mol: float, production_history, 
         ok=True,
         solve_time_s=time.perf_counter() - started,
     )
+
+
+def sump_return_floor(calculator: TargetCalculator, start_sump_mol: float, tol_mol: float, dt_floor_k: float,
+                      lowest_mol_s: float) -> float | None:
+    """Lowest setpoint from which every economic target down from the demand has its sump within ``tol_mol``
+    of ``start_sump_mol`` and a ΔT_IRC the LMPC can hold (at least its backed-off floor ``dt_floor_k``: below
+    it the LMPC trades the sump target for the ΔT margin); None if the demand's own target fails already."""
+    floor = None
+    for q in np.arange(calculator.demand_mol_s, lowest_mol_s - 1e-9, -calculator.GRID_MOL_S):
+        target = calculator.outputs(float(q))
+        if abs(target["sump_holdup_mol"] - start_sump_mol) > tol_mol or target["dt_irc_k"] < dt_floor_k:
+            break
+        floor = float(q)
+    return floor
 
 
 def _failed_schedule(start_step: int, status: str, solve_time_s: float) -> Schedule:
@@ -496,6 +534,7 @@ class SbmController:
         self._demand = float("nan")
         self._productions: list[float] = []
         self._setpoints: list[float] = []
+        self._final_floor: tuple[int, float] | None = None
 
     def reset(self, scenario: Scenario) -> None:
         demand = float(scenario.demand_mol_s)
@@ -508,6 +547,16 @@ class SbmController:
         self.plans = []
         self._productions = []
         self._setpoints = []
+        self._final_floor = None
+
+    def _sump_return(self, start_sump_mol: float) -> tuple[int, float] | None:
+        calculator = self._lmpc.calculator
+        if calculator is None or self.options.terminal_sump_steps == 0:
+            return None
+        dt_floor = output_limits()["dt_irc_k"][0] + self.options.lmpc.dt_backoff_k
+        floor = sump_return_floor(calculator, start_sump_mol, self.options.terminal_sump_tol_mol, dt_floor,
+                                  self.model.production_range[0])
+        return None if floor is None else (self.options.terminal_sump_steps, floor)
 
     def _histories(self, measured_production: float) -> tuple[list[float], list[float]]:
         order = self.model.order
@@ -522,13 +571,15 @@ class SbmController:
         measured = float(observation.outputs["product_mol_s"])  # production of the interval just finished
         if step > 0:
             self._productions.append(measured)
+        else:
+            self._final_floor = self._sump_return(float(observation.outputs["sump_holdup_mol"]))
         remaining = STEPS_PER_DAY - step
         plan_failed, plan_status, plan_time = False, "", 0.0
         if remaining > 0 and (self.schedule is None or step % self.options.replan_every == 0):
             p_hist, s_hist = self._histories(measured)
             tank = observation.outputs["n_tank_mol"]
             plan = plan_schedule(self.model, observation.forecast[:remaining], tank, p_hist, s_hist,
-                                 self.options, start_step=step)
+                                 self.options, start_step=step, final_setpoint_floor=self._final_floor)
             plan_time, plan_status = plan.solve_time_s, plan.status
             if plan.ok:
                 self.schedule = plan

@@ -16,11 +16,12 @@ from baselines.sbm import (
     closed_loop_experiment,
     plan_schedule,
     sbm_model,
+    sump_return_floor,
 )
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import ControllerConfig, make_controller
 from benchmark.episode import run_episode
-from benchmark.plant import PlantParameters
+from benchmark.plant import PlantParameters, economic_steady_state, target_calculator
 from benchmark.scenarios import get_set
 
 PARAMS = PlantParameters()
@@ -105,6 +106,34 @@ def test_schedule_is_optimal_and_feasible_in_the_sbm_prediction(model, volatile_
     assert plan.production[order[:24]].mean() > plan.production[order[-24:]].mean() + 3.0
 
 
+def test_final_setpoint_floor_holds_the_last_setpoints_up(model, volatile_day):
+    prices = volatile_day.forecast(0, 96)
+    prices[-12:] += 500.0  # an expensive evening: unconstrained, the plan would produce little there
+    free = plan_schedule(model, prices, volatile_day.initial_tank_mol, [DEMAND], [DEMAND], SbmOptions())
+    floored = plan_schedule(model, prices, volatile_day.initial_tank_mol, [DEMAND], [DEMAND], SbmOptions(),
+                            final_setpoint_floor=(8, 17.5))
+    assert free.ok and floored.ok
+    assert free.setpoints[-8:].min() < 17.0
+    assert floored.setpoints[-8:].min() >= 17.5 - 1e-6
+    assert floored.setpoints[:-8].min() < 17.5  # only the last eight are bounded
+    assert floored.cost > free.cost
+
+
+def test_sump_return_floor_is_the_lowest_setpoint_that_returns_the_sump():
+    calculator = target_calculator(PARAMS)
+    start = calculator.reference.sump_holdup_mol
+    dt_floor = 2.15
+    floor = sump_return_floor(calculator, start, 250.0, dt_floor, 12.42)
+    assert floor is not None and 12.42 < floor < DEMAND
+    for q in np.arange(floor, DEMAND, 0.1):
+        target = calculator.outputs(float(q))
+        assert abs(target["sump_holdup_mol"] - start) <= 250.0 and target["dt_irc_k"] >= dt_floor
+    below = calculator.outputs(floor - calculator.GRID_MOL_S)
+    assert abs(below["sump_holdup_mol"] - start) > 250.0 or below["dt_irc_k"] < dt_floor
+    # A start the demand's own target cannot reach gives no floor.
+    assert sump_return_floor(calculator, start - 5000.0, 250.0, dt_floor, 12.42) is None
+
+
 def test_closed_loop_saves_money_on_a_volatile_day(cache_dir, volatile_day):
     costs, trajectories = {}, {}
     for name, options in (("steady_state", {}), ("sbm", {"cache_dir": cache_dir})):
@@ -117,6 +146,10 @@ def test_closed_loop_saves_money_on_a_volatile_day(cache_dir, volatile_day):
     saving = 1.0 - costs["sbm"] / costs["steady_state"]
     assert saving > 0.03, costs  # measured 8.7 % on this day
     assert abs(traj["n_tank_mol"].iloc[-1] - TERMINAL_TANK_MOL) < 0.01 * TERMINAL_TANK_MOL
+    # The sump, spent at low production, is back at its day-start holdup (the economic reference's) at the end.
+    start_sump = economic_steady_state(PARAMS).sump_holdup_mol
+    assert abs(traj["sump_holdup_mol"].iloc[-1] - start_sump) < SbmOptions().terminal_sump_tol_mol
+    assert traj["sump_holdup_mol"].min() < start_sump - 1000.0  # it was spent during the day
     for c in PATH_CONSTRAINTS:
         assert c.violation(traj[c.output]).max() == 0.0, c.name
     assert not traj["solver_failed"].any()
@@ -185,6 +218,9 @@ def test_real_ipopt_failure_falls_back_to_demand(cache_dir, volatile_day):
         ({"replan_evry": 2}, "valid options"),
         ({"replan_every": 0}, "replan_every"),
         ({"ramp_mol_s": -1.0}, "ramp_mol_s"),
+        ({"terminal_sump_steps": -1}, "terminal_sump_steps"),
+        ({"terminal_sump_steps": 2.5}, "terminal_sump_steps"),
+        ({"terminal_sump_tol_mol": 0.0}, "terminal_sump_tol_mol"),
         ({"lmpc": {"horizn": 3}}, "valid options"),
     ],
 )
