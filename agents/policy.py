@@ -1,13 +1,15 @@
 """A trained RL policy as a suite `Controller`: the registered factories `direct_rl` and `rl_lmpc`.
 
-The controller builds the policy's observation from the controller `Observation` with `agents.envs.observe` (the
-function the environment uses), asks the policy for its deterministic action and maps it with the environment's
-own `ActionMap` (for RL-LMPC: a product setpoint tracked by the controller's own LMPC). ``Action.stats`` reports
-``inference_time_s``, the policy forward pass alone.
+The controller builds the policy's observation from the controller `Observation` with the environment's own
+`ObservationEncoder` (and its own previous action, as the environment does), asks the policy for its
+deterministic action and maps it with the environment's own `ActionMap` (for RL-LMPC: a product setpoint tracked
+by the controller's own LMPC). ``Action.stats`` reports ``inference_time_s``, the policy forward pass alone. A
+stored policy is played with the observation, action and LMPC options it was trained with (its metadata).
 
 Where the policy comes from, in this order:
 - ``options["policy_path"]``: an SB3 zip saved by `model.save` (``options["algo"]`` names its algorithm,
-  default DDPG), for use without a result store;
+  default TD3; ``options["env"]`` its observation and action options, default the suite's), for use without a
+  result store;
 - the result store ``config.store_path``, run ``config.run_id``: the best checkpoint that training stored for
   this agent and ``config.seed`` (with its algorithm and, for RL-LMPC, the LMPC options it was trained with).
 Option ``lmpc`` (a table of `LmpcOptions` fields) overrides the stored LMPC options of an RL-LMPC policy.
@@ -27,19 +29,19 @@ import numpy as np
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from agents.envs import ActionMap, make_action_map, observe
-from agents.training import load_model
+from agents.envs import ActionMap, EnvOptions, ObservationEncoder, make_action_map
+from agents.sb3 import DEFAULT_ALGO, load_model
 from benchmark.controller import Action, ControllerConfig, Observation
 from benchmark.scenarios import Scenario
 
-POLICY_OPTIONS = ("policy_path", "algo", "lmpc")
-DEFAULT_ALGO = "DDPG"
+POLICY_OPTIONS = ("policy_path", "algo", "lmpc", "env")
 
 
 class PolicyController:
-    """Plays a trained SB3 policy through an `ActionMap`."""
+    """Plays a trained SB3 policy through an `ActionMap`, observing as its environment did."""
 
-    def __init__(self, name: str, model: BaseAlgorithm, action_map: ActionMap) -> None:
+    def __init__(self, name: str, model: BaseAlgorithm, action_map: ActionMap,
+                 env_options: EnvOptions | Mapping[str, Any] | None = None) -> None:
         self.name = name
         self.model = model
         self.action_map = action_map
@@ -49,15 +51,23 @@ class PolicyController:
                 f"the loaded policy has {n} action(s) but {name} needs {action_map.n_actions}: "
                 "was it trained for the other agent?"
             )
+        self.encoder = ObservationEncoder(EnvOptions.from_mapping(env_options), action_map.n_actions)
+        size = int(np.prod(model.observation_space.shape))
+        if size != len(self.encoder.names):
+            raise ValueError(f"the loaded policy observes {size} values but these options give "
+                             f"{len(self.encoder.names)}: play it with the observation options it was trained with")
+        self._previous_action = np.zeros(action_map.n_actions)
 
     def reset(self, scenario: Scenario) -> None:
         self.action_map.reset(scenario)
+        self._previous_action = np.zeros(self.action_map.n_actions)
 
     def act(self, observation: Observation) -> Action:
-        x = observe(observation)
+        x = self.encoder(observation, self._previous_action)
         started = time.perf_counter()
         action, _ = self.model.policy.predict(x, deterministic=True)
         inference = time.perf_counter() - started
+        self._previous_action = np.clip(np.asarray(action, dtype=float).ravel(), -1.0, 1.0)
         mapped = self.action_map(action, observation)
         stats = {"inference_time_s": inference}
         stats.update({k: float(v) for k, v in mapped.info.items() if isinstance(v, int | float)})
@@ -102,10 +112,13 @@ def load_trained(config: ControllerConfig, agent: str) -> tuple[bytes, str, dict
 def _make(config: ControllerConfig, agent: str) -> PolicyController:
     _check_options(config.options, agent)
     policy, algo, meta = load_trained(config, agent)
-    lmpc = config.options.get("lmpc", meta.get("config", {}).get("lmpc_options"))
+    trained = meta.get("config", {})
+    lmpc = config.options.get("lmpc", trained.get("lmpc_options"))
+    env_options = EnvOptions.from_mapping(config.options.get("env", trained.get("env_options")))
     torch.set_num_threads(1)
     model = load_model(policy, algo)
-    return PolicyController(agent, model, make_action_map(agent, config.params, lmpc))
+    action_map = make_action_map(agent, config.params, lmpc, env_options.action)
+    return PolicyController(agent, model, action_map, env_options)
 
 
 def direct_rl_controller(config: ControllerConfig) -> PolicyController:

@@ -1,34 +1,48 @@
-"""The RL reward of the seed: electricity cost plus penalties for the constraint table, as pure functions.
+"""RL rewards as pure functions: the suite's economic reward (default) and the seed paper's.
 
-Per control interval, in currency (the scenario's, e.g. EUR) before scaling:
+**Economic reward** (``kind = "economic"``, `EconomicReward`), per control interval, in currency before scaling:
 
-    r = -price · (P_comp + P_liq - P_tur) · Δt                       economic term (interval-average powers)
-        - Σ_c λ_c · g_c(y) / range_c                                 path penalties, c in PATH_CONSTRAINTS
-        - λ_T · (h / range_tank)²   if t_end > t_a                   terminal constraint relaxed to a path penalty
+    r = price · (P_ref − P_net) · Δt                                   saving against the economic steady state
+        − Σ_c min(cap, λ_c · g_c(y) / range_c)                          path penalties, capped per step
+        + [last interval]  h · e · p̄ / 3.6e9 − w_T · (h / h_tol)²       terminal: the scorer's valuation + a tolerance
+        + γ · Φ(s') − Φ(s),  Φ(s) = −w_T · (h(s) / h_tol)²,  Φ = 0 at the end    potential-based shaping
 
-where g_c is the distance of output y outside [lower, upper] (`PathConstraint.violation`), range_c = upper - lower
-(so a weight means "currency per whole constraint range" whatever the unit), h = N_tank - TERMINAL_TANK_MOL and
-t_end the time at the end of the interval. The agent sees ``reward_scale · r``.
+with P_ref the net power of the economic steady state at the day's demand, h = N_tank − TERMINAL_TANK_MOL, e the
+marginal energy of stored product at that steady state (`TargetCalculator.marginal_energy_j_per_mol`) and p̄ the
+day's mean price. Without the penalties and the tolerance term the return is the day's saving on adjusted cost,
+exactly what the benchmark scores (`benchmark.metrics.adjusted_cost`); the constant shift by P_ref leaves the
+optimal policy unchanged and removes the price variance a steady policy would otherwise see (a per-step spread 5×
+the controllable part on the seed's validation days). The shaping (Ng, Harada & Russell 1999) telescopes: with the
+algorithm's γ the discounted shaped return differs from the unshaped one by −Φ(s_0) alone, so the optimal policy
+is unchanged, while the agent sees the tank's terminal target every step instead of 20 h later. A plant failure
+ends the episode with −``failure_penalty`` (and the shaping to the end state), bounded whatever the time left.
 
-Default weights and why (nominal plant: 0.2955 MW, so a step at 100 EUR/MWh costs ≈7.4 EUR):
-- ``reward_scale`` 0.1 per currency unit: a typical step is then ≈ -0.7, O(1) as the critic's default learning rate
-  expects, and a day ≈ -70.
-- ``path_weight`` 100 currency per constraint range: 1 K below the 2 K ΔT_IRC limit costs 33 EUR per step, ≈4 times
-  the whole electricity bill of that step, so a violation never pays; yet it stays linear, as in the seed, so a
-  far-off exploratory state does not swamp the critic.
-- ``terminal_weight`` 10 000 currency, ``terminal_start_h`` 20 h: the tank then counts for the last 16 intervals.
-  The cheapest way to move product is ≈16 kJ/mol (air compression saved at low load), ≈4.4e-4 EUR/mol at
-  100 EUR/MWh; with 16 active steps the penalty's marginal cost 2·16·λ_T·h/range² matches that at h ≈ 9 000 mol,
-  0.5 % of the target level, tight enough that a day's end sits on the target. Starting at 20 h leaves the agent
-  the evening peak (17-20 h) to discharge the tank before it must refill it.
-- ``failure_penalty`` 2 000 currency per interval left when the plant integration fails: above the worst step
-  seen with random or extreme constant inputs (≈1 500 EUR of penalties), so ending a day early never pays.
+Defaults and why (economic steady state: 268.9 kW; a day at 100 EUR/MWh costs ≈ 645 EUR and its load-shifting
+opportunity is 0–60 EUR):
+- ``reward_scale`` 0.1 per currency unit: a step's saving is then O(0.1–1).
+- ``path_weight`` 100 currency per constraint range, ``path_cap`` 50 per constraint and step: 0.1 K below the
+  ΔT_IRC floor costs 3.3 EUR a step, more than any step's saving, yet an exploratory excursion costs at most 50
+  per step instead of the unbounded thousands that swamped the seed reward's critic.
+- ``terminal_tolerance_mol`` 34 560 (2 % of the target) and ``terminal_weight`` 20: a 2 % miss costs 20 EUR on
+  top of its valuation (≈ 34 EUR at 100 EUR/MWh), a 5 % miss 125 EUR, more than a day's opportunity.
+- ``failure_penalty`` 1 000 currency: above any day's possible saving, so failing never pays.
+- ``gamma`` 0.99: set by training to the algorithm's discount (the shaping must use the same).
+
+**Seed reward** (``kind = "seed"``, `SeedReward`): the seed paper's, unchanged:
+
+    r = −price · (P_comp + P_liq − P_tur) · Δt − Σ_c λ_c · g_c(y) / range_c − λ_T · (h / range_tank)² [t_end > t_a]
+
+with defaults ``reward_scale`` 0.1, ``path_weight`` 100, ``terminal_weight`` 10 000 per (tank range)² for the
+intervals ending after ``terminal_start_h`` 20 h, and ``failure_penalty`` 2 000 currency per interval left.
+
+g_c is the distance of output y outside [lower, upper] (`PathConstraint.violation`) and range_c = upper − lower, so
+a weight means "currency per whole constraint range" whatever the unit. The agent sees ``reward_scale · r``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
@@ -40,13 +54,50 @@ from benchmark.episode import step_cost
 from benchmark.plant import CONTROL_INTERVAL_S
 
 TANK_CONSTRAINT = path_constraint("tank")
+REWARD_KINDS = ("economic", "seed")
 _CONSTRAINT_NAMES = tuple(c.name for c in PATH_CONSTRAINTS)
+J_PER_MWH = 3.6e9
 
 
 @dataclass(frozen=True)
-class RewardConfig:
-    """Weights of the reward (see the module docstring for each default and why)."""
+class DayContext:
+    """What the economic reward needs to know about the day: the reference's power and the tank's valuation."""
 
+    reference_power_w: float  # net power of the economic steady state at the day's demand
+    terminal_value_j_per_mol: float  # marginal energy of stored product at that steady state
+    mean_price: float  # the day's mean price [currency/MWh]
+
+
+@dataclass(frozen=True)
+class RewardTerms:
+    """One interval's reward, term by term, in currency (``total`` is scaled: what the agent receives)."""
+
+    economic: float  # seed: −price · P_net · Δt; economic: price · (P_ref − P_net) · Δt
+    path: Mapping[str, float]  # penalty per path constraint (>= 0)
+    terminal: float  # penalty: seed λ_T term; economic tolerance term minus the inventory's value
+    shaping: float  # γΦ(s') − Φ(s) (0 for the seed)
+    cost: float  # electricity cost of the interval
+    total: float  # reward_scale · (economic − Σ path − terminal + shaping)
+
+    @property
+    def penalty(self) -> float:
+        return float(sum(self.path.values()) + self.terminal)
+
+
+def _check_weights(values: Mapping[str, float], path_weights: Mapping[str, float]) -> None:
+    unknown = sorted(set(path_weights) - set(_CONSTRAINT_NAMES))
+    if unknown:
+        raise ValueError(f"unknown path constraint(s) {unknown} in path_weights; valid: {list(_CONSTRAINT_NAMES)}")
+    for name, value in {**values, **{f"path_weights[{k!r}]": v for k, v in path_weights.items()}}.items():
+        if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
+            raise ValueError(f"reward {name} must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class SeedReward:
+    """The seed paper's reward (module docstring)."""
+
+    kind: str = "seed"
     reward_scale: float = 0.1  # reward units per currency unit
     path_weight: float = 100.0  # currency per constraint range, for every path constraint ...
     path_weights: Mapping[str, float] = field(default_factory=dict)  # ... unless overridden here by name
@@ -55,52 +106,117 @@ class RewardConfig:
     failure_penalty: float = 2_000.0  # currency per interval left (including the failed one)
 
     def __post_init__(self) -> None:
-        unknown = sorted(set(self.path_weights) - set(_CONSTRAINT_NAMES))
-        if unknown:
-            raise ValueError(f"unknown path constraint(s) {unknown} in path_weights; valid: {list(_CONSTRAINT_NAMES)}")
-        numbers = {
-            "reward_scale": self.reward_scale,
-            "path_weight": self.path_weight,
-            "terminal_weight": self.terminal_weight,
-            "failure_penalty": self.failure_penalty,
-            **{f"path_weights[{k!r}]": v for k, v in self.path_weights.items()},
-        }
-        for name, value in numbers.items():
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"reward {name} must be a finite number >= 0, got {value!r}")
+        _check_weights({"reward_scale": self.reward_scale, "path_weight": self.path_weight,
+                        "terminal_weight": self.terminal_weight, "failure_penalty": self.failure_penalty},
+                       self.path_weights)
         if not 0.0 <= self.terminal_start_h <= 24.0:
             raise ValueError(f"terminal_start_h must be in [0, 24] h, got {self.terminal_start_h!r}")
         # Frozen means frozen: a caller's dict must not change the weights later.
         object.__setattr__(self, "path_weights", MappingProxyType(dict(self.path_weights)))
 
-    @classmethod
-    def from_dict(cls, options: Mapping[str, Any]) -> RewardConfig:
-        valid = {f for f in cls.__dataclass_fields__}
-        unknown = sorted(set(options) - valid)
-        if unknown:
-            raise ValueError(f"unknown reward option(s) {unknown}; valid: {sorted(valid)}")
-        return cls(**options)
+    def weight(self, constraint: PathConstraint) -> float:
+        return float(self.path_weights.get(constraint.name, self.path_weight))
+
+    def step(self, price: float, powers_w: Mapping[str, float], tank_before_mol: float,
+             outputs: Mapping[str, float], time_end_h: float, last: bool, day: DayContext) -> RewardTerms:
+        """The reward of one interval: ``powers_w`` interval averages 'comp', 'liq', 'tur' [W]; ``outputs`` at
+        its end."""
+        economic = economic_reward(price, powers_w["comp"], powers_w["liq"], powers_w["tur"], CONTROL_INTERVAL_S)
+        path = path_penalties(outputs, self)
+        terminal = terminal_penalty(outputs["n_tank_mol"], time_end_h, self)
+        total = self.reward_scale * (economic - sum(path.values()) - terminal)
+        return RewardTerms(economic, path, terminal, 0.0, -economic, float(total))
+
+    def failure(self, intervals_left: int, tank_before_mol: float) -> float:
+        return failure_reward(intervals_left, self)
+
+
+@dataclass(frozen=True)
+class EconomicReward:
+    """The suite's reward (module docstring)."""
+
+    kind: str = "economic"
+    reward_scale: float = 0.1
+    path_weight: float = 100.0
+    path_weights: Mapping[str, float] = field(default_factory=dict)
+    path_cap: float = 50.0  # currency per constraint and interval
+    terminal_weight: float = 20.0  # currency at a miss of terminal_tolerance_mol
+    terminal_tolerance_mol: float = 0.02 * TERMINAL_TANK_MOL
+    failure_penalty: float = 1_000.0  # currency, once
+    gamma: float = 0.99  # the algorithm's discount, for the shaping
+    shaping: bool = True
+
+    def __post_init__(self) -> None:
+        _check_weights({"reward_scale": self.reward_scale, "path_weight": self.path_weight,
+                        "path_cap": self.path_cap, "terminal_weight": self.terminal_weight,
+                        "failure_penalty": self.failure_penalty}, self.path_weights)
+        if not self.terminal_tolerance_mol > 0:
+            raise ValueError(f"terminal_tolerance_mol must be > 0, got {self.terminal_tolerance_mol!r}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
+        object.__setattr__(self, "path_weights", MappingProxyType(dict(self.path_weights)))
 
     def weight(self, constraint: PathConstraint) -> float:
         return float(self.path_weights.get(constraint.name, self.path_weight))
 
+    def tolerance_penalty(self, tank_mol: float) -> float:
+        """w_T · (h / h_tol)² [currency]: what the last interval pays for ending at this tank level."""
+        h = (tank_mol - TERMINAL_TANK_MOL) / self.terminal_tolerance_mol
+        return self.terminal_weight * h * h
 
-@dataclass(frozen=True)
-class RewardTerms:
-    """One interval's reward, term by term, in currency (``total`` is scaled: what the agent receives)."""
+    def potential(self, tank_mol: float) -> float:
+        """Φ = −tolerance_penalty: the shaping's potential (0 with shaping off)."""
+        return -self.tolerance_penalty(tank_mol) if self.shaping else 0.0
 
-    economic: float  # -price · P_net · Δt
-    path: Mapping[str, float]  # penalty per path constraint (>= 0)
-    terminal: float  # >= 0
-    total: float  # reward_scale · (economic - Σ path - terminal)
+    def step(self, price: float, powers_w: Mapping[str, float], tank_before_mol: float,
+             outputs: Mapping[str, float], time_end_h: float, last: bool, day: DayContext) -> RewardTerms:
+        p_net = powers_w["comp"] + powers_w["liq"] - powers_w["tur"]
+        cost = step_cost(price, p_net, CONTROL_INTERVAL_S)
+        economic = step_cost(price, day.reference_power_w, CONTROL_INTERVAL_S) - cost
+        path = {name: min(self.path_cap, value) for name, value in path_penalties(outputs, self).items()}
+        tank = float(outputs["n_tank_mol"])
+        terminal = 0.0
+        if last:
+            dev = tank - TERMINAL_TANK_MOL
+            value = dev * day.terminal_value_j_per_mol * day.mean_price / J_PER_MWH if dev else 0.0
+            terminal = self.tolerance_penalty(tank) - value
+        after = 0.0 if last else self.gamma * self.potential(tank)
+        shaping = after - self.potential(tank_before_mol)
+        total = self.reward_scale * (economic - sum(path.values()) - terminal + shaping)
+        return RewardTerms(economic, path, terminal, shaping, cost, float(total))
 
-    @property
-    def cost(self) -> float:
-        return -self.economic
+    def failure(self, intervals_left: int, tank_before_mol: float) -> float:
+        if intervals_left < 1:
+            raise ValueError(f"intervals_left must be >= 1, got {intervals_left}")
+        return self.reward_scale * (-self.failure_penalty - self.potential(tank_before_mol))
 
-    @property
-    def penalty(self) -> float:
-        return float(sum(self.path.values()) + self.terminal)
+
+Reward = SeedReward | EconomicReward
+_REWARD_CLASSES: dict[str, type[SeedReward] | type[EconomicReward]] = {"economic": EconomicReward,
+                                                                       "seed": SeedReward}
+
+
+def reward_from_options(options: Mapping[str, Any] | Reward | None) -> Reward:
+    """A reward from a mapping (``kind`` "economic", the default, or "seed", plus that kind's fields)."""
+    if isinstance(options, SeedReward | EconomicReward):
+        return options
+    values = dict(options or {})
+    kind = values.get("kind", "economic")
+    if kind not in _REWARD_CLASSES:
+        raise ValueError(f"unknown reward kind {kind!r}; valid: {', '.join(REWARD_KINDS)}")
+    cls = _REWARD_CLASSES[kind]
+    valid = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - valid)
+    if unknown:
+        raise ValueError(f"unknown {kind} reward option(s) {unknown}; valid: {sorted(valid)}")
+    return cls(**values)
+
+
+def reward_record(reward: Reward) -> dict[str, Any]:
+    """A reward as plain data (what `reward_from_options` reads back)."""
+    record = {f.name: getattr(reward, f.name) for f in fields(reward)}
+    record["path_weights"] = dict(reward.path_weights)
+    return record
 
 
 def economic_reward(price_per_mwh: float, p_comp_w: float, p_liq_w: float, p_tur_w: float, dt_s: float) -> float:
@@ -108,55 +224,41 @@ def economic_reward(price_per_mwh: float, p_comp_w: float, p_liq_w: float, p_tur
     return -step_cost(price_per_mwh, p_comp_w + p_liq_w - p_tur_w, dt_s)
 
 
-def path_penalties(outputs: Mapping[str, float], config: RewardConfig) -> dict[str, float]:
-    """λ_c · g_c(y) / range_c for every constraint of the table, in currency."""
+def path_penalties(outputs: Mapping[str, float], reward: Reward) -> dict[str, float]:
+    """λ_c · g_c(y) / range_c for every constraint of the table, in currency (uncapped)."""
     return {
-        c.name: config.weight(c) * float(c.violation(outputs[c.output])) / (c.upper - c.lower)
+        c.name: reward.weight(c) * float(c.violation(outputs[c.output])) / (c.upper - c.lower)
         for c in PATH_CONSTRAINTS
     }
 
 
-def terminal_penalty(n_tank_mol: float, time_end_h: float, config: RewardConfig) -> float:
-    """λ_T · (h / range_tank)² with h = N_tank - target, once the interval ends after t_a; else 0."""
-    if time_end_h <= config.terminal_start_h:
+def terminal_penalty(n_tank_mol: float, time_end_h: float, reward: SeedReward) -> float:
+    """The seed's λ_T · (h / range_tank)² with h = N_tank - target, once the interval ends after t_a; else 0."""
+    if time_end_h <= reward.terminal_start_h:
         return 0.0
     h = (n_tank_mol - TERMINAL_TANK_MOL) / (TANK_CONSTRAINT.upper - TANK_CONSTRAINT.lower)
-    return config.terminal_weight * h * h
+    return reward.terminal_weight * h * h
 
 
-def step_reward(
-    price_per_mwh: float,
-    powers_w: Mapping[str, float],
-    outputs: Mapping[str, float],
-    time_end_h: float,
-    dt_s: float,
-    config: RewardConfig,
-) -> RewardTerms:
-    """The reward of one interval: ``powers_w`` holds interval averages 'comp', 'liq', 'tur' [W];
-    ``outputs`` the plant outputs at the end of the interval."""
-    economic = economic_reward(price_per_mwh, powers_w["comp"], powers_w["liq"], powers_w["tur"], dt_s)
-    path = path_penalties(outputs, config)
-    terminal = terminal_penalty(outputs["n_tank_mol"], time_end_h, config)
-    total = config.reward_scale * (economic - sum(path.values()) - terminal)
-    return RewardTerms(economic=economic, path=path, terminal=terminal, total=float(total))
-
-
-def trajectory_return(trajectory: pd.DataFrame, config: RewardConfig, dt_s: float = CONTROL_INTERVAL_S) -> float:
-    """The scaled return an episode trajectory (`benchmark.episode` columns) would have earned in the env.
-
-    Gives any controller (e.g. the eNMPC) a return on the agents' scale, the reference of `sample_efficiency`.
-    """
-    total = 0.0
-    for row in trajectory.to_dict("records"):
-        powers = {"comp": row["p_comp_w"], "liq": row["p_liq_w"], "tur": row["p_tur_w"]}
-        time_end_h = (row["time_s"] + dt_s) / 3600.0
-        total += step_reward(row["price"], powers, row, time_end_h, dt_s, config).total
-    return total
-
-
-def failure_reward(intervals_left: int, config: RewardConfig) -> float:
-    """Scaled reward of an interval whose plant integration failed, ending the day with ``intervals_left``
-    intervals unplayed (counting the failed one)."""
+def failure_reward(intervals_left: int, reward: SeedReward) -> float:
+    """The seed's scaled reward of an interval whose plant integration failed, ``intervals_left`` intervals
+    unplayed (counting the failed one)."""
     if intervals_left < 1:
         raise ValueError(f"intervals_left must be >= 1, got {intervals_left}")
-    return -config.reward_scale * config.failure_penalty * intervals_left
+    return -reward.reward_scale * reward.failure_penalty * intervals_left
+
+
+def trajectory_rewards(trajectory: pd.DataFrame, reward: Reward, day: DayContext, initial_tank_mol: float
+                       ) -> np.ndarray:
+    """The scaled rewards an episode trajectory (`benchmark.episode` columns) would have earned in the env,
+    one per row; the last row of a full day is the last interval."""
+    rewards = []
+    tank_before = initial_tank_mol
+    n = len(trajectory)
+    for i, row in enumerate(trajectory.to_dict("records")):
+        powers = {"comp": row["p_comp_w"], "liq": row["p_liq_w"], "tur": row["p_tur_w"]}
+        time_end_h = (row["time_s"] + CONTROL_INTERVAL_S) / 3600.0
+        last = i == n - 1 and time_end_h >= 24.0 - 1e-9
+        rewards.append(reward.step(row["price"], powers, tank_before, row, time_end_h, last, day).total)
+        tank_before = row["n_tank_mol"]
+    return np.asarray(rewards)

@@ -1,161 +1,83 @@
-"""Training of the RL agents with Stable-Baselines3, learning curves, best-policy checkpoints, sample efficiency.
+"""Training of the RL agents with Stable-Baselines3: learning curves in capture, best-policy checkpoints, sample
+efficiency that cannot flatter.
 
-`train` builds the agent's environment, trains any continuous-action SB3 algorithm by name with SB3's default
-hyperparameters, and every ``eval_every`` steps plays the deterministic policy on fixed validation days. The
-checkpoint with the best validation return is kept as the bytes of an SB3 zip (`BaseAlgorithm.save`), so it can
-go into the result store (`save_to_store`) and be reloaded by `agents.policy`. Ctrl-C stops training and returns
-the best checkpoint so far with ``interrupted=True``.
+`train` builds the agent's environment (`agents.envs`, reward of `agents.rewards`), trains any continuous-action
+SB3 algorithm by name (TD3 by default) with the hyperparameter table of `agents.sb3`, and every ``eval_every``
+steps plays the deterministic policy on the validation days through the suite's own episode loop and scorer
+(`agents.validation.score_days`): the curve is validation capture, 0 % for the economic steady state and 100 % for
+the eNMPC bound. The policy evaluated at T steps is the one a stop at T would return.
 
-Choices and why:
-- DDPG and TD3 explore with `NormalActionNoise` σ = 0.1 (on the [-1, 1] action scale): SB3 gives DDPG no noise
-  by default, which leaves a deterministic actor nothing to explore with; 0.1 is the value of SB3's own examples.
-- One torch thread by default: small networks do not gain from more on 2 cores, and one thread makes the same
-  seed give the same curve.
-- Validation days `VALIDATION_DAYS`: three fixed training-period days (15 March, 15 July, 15 November 2023:
-  spring, summer weekend, autumn; daily spreads 108, 89 and 59 EUR/MWh around the train median of 89), not test
-  days, so model selection never sees the test set. They are left out of the default training days.
+Checkpoints: only evaluations after ``learning_starts`` are candidates (before it the policy is its random
+initialisation; the step-0 evaluation starts the curve but is never shipped). The best candidate by validation
+capture (pooled savings when there is no bound) is kept as the bytes of an SB3 zip, ties keeping the earliest;
+the final policy's score is reported beside it. Ctrl-C stops training and returns the best checkpoint so far with
+``interrupted=True``.
+
+Sample efficiency (`steps_to_fraction`): the first evaluation at which the rolling mean of three consecutive
+evaluations reaches a capture level (50 %, 80 %); a seed that never gets there is counted at the budget and
+flagged censored, never dropped.
+
+One torch thread by default: small networks do not gain from more on 2 cores, and one thread makes the same seed
+give the same curve.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
+import math
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
-from datetime import date
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import torch
-from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.utils import set_random_seed
 from tqdm import tqdm
 
-from agents.envs import AGENTS, AsuEnv, make_env
-from agents.rewards import RewardConfig
+from agents import validation
+from agents.envs import AGENTS, EnvOptions, day_context, make_action_map, make_env
+from agents.policy import PolicyController
+from agents.rewards import (
+    EconomicReward,
+    Reward,
+    SeedReward,
+    reward_from_options,
+    reward_record,
+    trajectory_rewards,
+)
+from agents.sb3 import (
+    ACTION_NOISE_SIGMA,
+    DEFAULT_ALGO,
+    action_noise,
+    algorithm_class,
+    hyperparameters,
+    learning_starts,
+    model_bytes,
+)
 from benchmark import metrics
-from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.plant import PlantParameters
-from benchmark.scenarios import Scenario, get_set
+from benchmark.scenarios import Scenario, get_set, resolve_scenarios
 
-# Continuous-action algorithms (DQN needs discrete actions, so it is not offered).
-ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"A2C": A2C, "DDPG": DDPG, "PPO": PPO, "SAC": SAC, "TD3": TD3}
-NOISY_ALGORITHMS = ("DDPG", "TD3")
-ACTION_NOISE_SIGMA = 0.1
-VALIDATION_DAYS = (date(2023, 3, 15), date(2023, 7, 15), date(2023, 11, 15))
-CURVE_KEYS = ("timesteps", "eval_return")  # the rest of a curve's columns are extras; wall times vary by run
-
-
-def algorithm_class(name: str) -> type[BaseAlgorithm]:
-    try:
-        return ALGORITHMS[name.upper()]
-    except KeyError:
-        raise ValueError(f"unknown RL algorithm {name!r}; valid names: {', '.join(ALGORITHMS)}") from None
-
-
-def load_model(policy: bytes, algo: str) -> BaseAlgorithm:
-    """An SB3 model from the bytes of its saved zip (on CPU)."""
-    return algorithm_class(algo).load(io.BytesIO(policy), device="cpu")
-
-
-def model_bytes(model: BaseAlgorithm) -> bytes:
-    buffer = io.BytesIO()
-    model.save(buffer)
-    return buffer.getvalue()
+CURVE_KEYS = ("timesteps", "eval_capture_pct")  # the rest of a curve's columns are extras; wall times vary by run
+CAPTURE_LEVELS = (50.0, 80.0)
+ROLLING_EVALUATIONS = 3
+SAMPLING = ("opportunity", "uniform")
+TRAINING_PERIOD = "train"
 
 
 def validation_scenarios() -> list[Scenario]:
-    """The default validation days (see the module docstring)."""
-    by_day = {s.day: s for s in get_set("train")}
-    missing = [d for d in VALIDATION_DAYS if d not in by_day]
-    if missing:
-        raise ValueError(f"validation day(s) {missing} are not complete days of the 'train' set")
-    return [by_day[d] for d in VALIDATION_DAYS]
+    """The default validation days (`agents.validation.validation_days` of the training period)."""
+    return validation.validation_days(get_set(TRAINING_PERIOD))
 
 
 def training_scenarios() -> list[Scenario]:
-    """The default training days: the 'train' set without the validation days."""
-    return [s for s in get_set("train") if s.day not in VALIDATION_DAYS]
-
-
-# --------------------------------------------------------------------------------------------- evaluation
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """Means over the evaluation days of one deterministic pass."""
-
-    eval_return: float  # scaled reward per day
-    eval_cost: float  # electricity cost per day [currency]
-    eval_violation: float  # Σ over path constraints of ∫ g/range dt [range·h] per day
-    eval_terminal_dev_mol: float  # |N_tank(24 h) - target| per day
-    eval_plant_failures: int  # days that ended in a plant failure (sum over days)
-    eval_solver_failures: int  # intervals whose action map (the LMPC) reported a failed solve (sum over days)
-    per_constraint_h: Mapping[str, float] = field(default_factory=dict)  # ∫ g dt [unit·h] per day
-
-    def row(self) -> dict[str, float]:
-        row = {
-            "eval_return": self.eval_return,
-            "eval_cost": self.eval_cost,
-            "eval_violation": self.eval_violation,
-            "eval_terminal_dev_mol": self.eval_terminal_dev_mol,
-            "eval_plant_failures": self.eval_plant_failures,
-            "eval_solver_failures": self.eval_solver_failures,
-        }
-        row.update({f"eval_viol_{k}": v for k, v in self.per_constraint_h.items()})
-        return row
-
-
-Predict = Callable[[np.ndarray], np.ndarray]
-
-
-def evaluate(predict: Predict, env: AsuEnv, scenarios: Sequence[Scenario]) -> Evaluation:
-    """Play ``predict`` (observation -> action) once on each scenario."""
-    returns, costs, violations, terminal_devs, failures, solver_failures = [], [], [], [], 0, 0
-    per_constraint = {c.name: 0.0 for c in PATH_CONSTRAINTS}
-    for scenario in scenarios:
-        obs, _ = env.reset(options={"scenario": scenario})
-        total = cost = violation = 0.0
-        tank = TERMINAL_TANK_MOL
-        done = False
-        while not done:
-            obs, reward, done, truncated, info = env.step(predict(obs))
-            done = done or truncated
-            total += reward
-            solver_failures += int(info["solver_failed"])
-            if info["plant_failed"]:
-                failures += 1
-                continue
-            cost += info["cost"]
-            dt_h = env.stepper.dt_s / 3600.0
-            for c in PATH_CONSTRAINTS:
-                g = float(c.violation(info["outputs"][c.output]))
-                per_constraint[c.name] += g * dt_h / len(scenarios)
-                violation += g / (c.upper - c.lower) * dt_h
-            tank = info["outputs"]["n_tank_mol"]
-        returns.append(total)
-        costs.append(cost)
-        violations.append(violation)
-        terminal_devs.append(abs(tank - TERMINAL_TANK_MOL))
-    return Evaluation(
-        eval_return=float(np.mean(returns)),
-        eval_cost=float(np.mean(costs)),
-        eval_violation=float(np.mean(violations)),
-        eval_terminal_dev_mol=float(np.mean(terminal_devs)),
-        eval_plant_failures=failures,
-        eval_solver_failures=solver_failures,
-        per_constraint_h=per_constraint,
-    )
-
-
-def deterministic_predict(model: BaseAlgorithm) -> Predict:
-    return lambda obs: model.predict(obs, deterministic=True)[0]
+    """The default training days: the training period without the validation days."""
+    return validation.training_days(get_set(TRAINING_PERIOD))
 
 
 # --------------------------------------------------------------------------------------------- training
@@ -170,32 +92,39 @@ class TrainingResult:
     seed: int
     steps: int  # budget asked for
     timesteps: int  # steps actually taken (fewer when interrupted)
-    curve: pd.DataFrame  # one row per evaluation: timesteps, eval_return, extras (see Evaluation), wall times
-    best_policy: bytes  # SB3 zip of the best checkpoint by eval_return
+    curve: pd.DataFrame  # one row per evaluation: timesteps, eval_capture_pct, eval_return, extras, wall times
+    best_policy: bytes  # SB3 zip of the best candidate checkpoint
     final_policy: bytes  # SB3 zip of the policy when training stopped
     best_timesteps: int
-    best_return: float
+    best_score: float  # validation capture of the best checkpoint (pooled savings without a bound)
+    final_score: float  # the same of the final policy
     interrupted: bool
     wall_time_s: float
     eval_time_s: float
     validation_days: tuple[str, ...]
-    config: Mapping[str, Any]  # hyperparameters and settings, for the record
+    config: Mapping[str, Any]  # everything needed to replay or repeat the run
+
+
+def selection_score(row: Mapping[str, float]) -> float:
+    """What checkpoints are ranked by: validation capture, or pooled savings when there is no bound."""
+    capture = row.get("eval_capture_pct", math.nan)
+    return float(capture if np.isfinite(capture) else row.get("eval_savings_pct", math.nan))
 
 
 class _EvalCallback(BaseCallback):
-    """Evaluates every ``eval_every`` steps and keeps the best checkpoint; drives the progress bar.
+    """Evaluates every ``eval_every`` steps and keeps the best candidate checkpoint; drives the progress bar.
 
     Evaluations run at the start of a rollout, after the gradient steps of the steps collected so far, so the
     policy evaluated at T steps is the one a stop at T would return. (On-policy algorithms evaluate at the first
     rollout boundary at or after each multiple of ``eval_every``.)
     """
 
-    def __init__(self, eval_env: AsuEnv, scenarios: Sequence[Scenario], eval_every: int, bar: tqdm) -> None:
+    def __init__(self, make_controller, evaluate, eval_every: int, bar: tqdm) -> None:
         super().__init__()
-        self.eval_env, self.scenarios, self.eval_every, self.bar = eval_env, scenarios, eval_every, bar
+        self.make_controller, self.evaluate, self.eval_every, self.bar = make_controller, evaluate, eval_every, bar
         self.rows: list[dict[str, float]] = []
         self.best_policy: bytes | None = None
-        self.best_return = -np.inf
+        self.best_score = -np.inf
         self.best_timesteps = 0
         self.eval_time_s = 0.0
         self._next_eval = 0
@@ -203,23 +132,25 @@ class _EvalCallback(BaseCallback):
 
     def evaluate_now(self) -> None:
         t0 = time.perf_counter()
-        result = evaluate(deterministic_predict(self.model), self.eval_env, self.scenarios)
+        score = self.evaluate(self.make_controller(self.model))
         self.eval_time_s += time.perf_counter() - t0
-        self._next_eval = (self.model.num_timesteps // self.eval_every + 1) * self.eval_every
-        row = {"timesteps": int(self.model.num_timesteps), **result.row()}
+        steps = int(self.model.num_timesteps)
+        self._next_eval = (steps // self.eval_every + 1) * self.eval_every
+        candidate = steps > learning_starts(self.model)
+        row = {"timesteps": steps, **score.row(), "candidate": candidate}
         row["wall_time_s"] = time.perf_counter() - self._started
         row["train_time_s"] = row["wall_time_s"] - self.eval_time_s
         self.rows.append(row)
-        if result.eval_return > self.best_return:  # strict: the earliest of equal checkpoints is kept
-            self.best_return = result.eval_return
-            self.best_timesteps = int(self.model.num_timesteps)
+        value = selection_score(row)
+        if candidate and value > self.best_score:  # strict: the earliest of equal checkpoints is kept
+            self.best_score, self.best_timesteps = value, steps
             self.best_policy = model_bytes(self.model)
-        self.bar.set_postfix(best=f"{self.best_return:.1f}", last=f"{result.eval_return:.1f}")
+        self.bar.set_postfix(best=f"{self.best_score:.1f}", last=f"{value:.1f}")
 
     def _on_training_start(self) -> None:
         self._started = time.perf_counter()
         if not self.rows:
-            self.evaluate_now()  # the untrained policy: the start of the curve
+            self.evaluate_now()  # the untrained policy: the start of the curve, never a candidate
 
     def _on_rollout_start(self) -> None:
         if self.model.num_timesteps >= self._next_eval:
@@ -230,9 +161,17 @@ class _EvalCallback(BaseCallback):
         return True
 
 
+def _reward_with_gamma(reward: Mapping[str, Any] | Reward | None, gamma: float) -> Reward:
+    """The economic reward's shaping must discount with the algorithm's γ."""
+    values = reward_record(reward) if isinstance(reward, SeedReward | EconomicReward) else dict(reward or {})
+    if values.get("kind", "economic") == "economic":
+        values["gamma"] = gamma
+    return reward_from_options(values)
+
+
 def train(
     agent: str = "direct_rl",
-    algo: str = "DDPG",
+    algo: str = DEFAULT_ALGO,
     steps: int = 10_000,
     seed: int = 0,
     train_scenarios: Sequence[Scenario] | None = None,
@@ -240,17 +179,30 @@ def train(
     eval_every: int = 1_000,
     *,
     params: PlantParameters | None = None,
-    reward_config: RewardConfig | None = None,
+    reward: Mapping[str, Any] | Reward | None = None,
+    env_options: Mapping[str, Any] | EnvOptions | None = None,
     lmpc_options: Any = None,
     algo_kwargs: Mapping[str, Any] | None = None,
+    preset: str = "tuned",
     action_noise_sigma: float = ACTION_NOISE_SIGMA,
+    sampling: str = "opportunity",
+    bound: bool = True,
+    train_days: str = "",
+    validation_days: str = "",
+    operating_point: str = "economic",
+    references: Sequence[validation.DayReference] | None = None,
+    cache_dir: str | None = None,
     torch_threads: int = 1,
     progress: bool | None = None,
 ) -> TrainingResult:
     """Train ``agent`` ('direct_rl' | 'rl_lmpc') with SB3 ``algo`` for ``steps`` environment steps.
 
-    Defaults: training days `training_scenarios()`, validation days `validation_scenarios()`; ``algo_kwargs``
-    override SB3's defaults; ``progress`` None shows a bar only on a terminal.
+    Defaults: training days `training_scenarios()` (or the scenario set ``train_days``) drawn by ``sampling``
+    ("opportunity": `validation.day_weights`; "uniform"), validation days `validation_scenarios()` (or the set
+    ``validation_days``) with references from `validation.day_references`, all started at ``operating_point``
+    (``bound`` False: no eNMPC bound, checkpoints ranked by pooled savings); ``preset`` and ``algo_kwargs`` give
+    the SB3 hyperparameters (`agents.sb3`); ``reward`` and ``env_options`` the reward and observation/action
+    options; ``progress`` None shows a bar only on a terminal.
     """
     if agent not in AGENTS:
         raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
@@ -258,37 +210,59 @@ def train(
     algo = cls.__name__
     if steps < 1 or eval_every < 1:
         raise ValueError(f"steps and eval_every must be >= 1, got steps={steps}, eval_every={eval_every}")
+    if sampling not in SAMPLING:
+        raise ValueError(f"unknown sampling {sampling!r}; valid: {', '.join(SAMPLING)}")
     params = params or PlantParameters()
-    reward_config = reward_config or RewardConfig()
-    train_scenarios = training_scenarios() if train_scenarios is None else list(train_scenarios)
-    eval_scenarios = validation_scenarios() if eval_scenarios is None else list(eval_scenarios)
+    kwargs = hyperparameters(algo, preset, dict(algo_kwargs or {}))
+    model_gamma = float(kwargs.get("gamma", 0.99))
+    reward_fn = _reward_with_gamma(reward, model_gamma)
+    options = EnvOptions.from_mapping(env_options)
+    if train_scenarios is None:
+        train_scenarios = resolve_scenarios(train_days) if train_days else training_scenarios()
+    if eval_scenarios is None:
+        eval_scenarios = resolve_scenarios(validation_days) if validation_days else validation_scenarios()
+    # Every episode starts at the experiment's operating point, validation and its references too.
+    train_scenarios = [replace(s, operating_point=operating_point) for s in train_scenarios]
+    eval_scenarios = [replace(s, operating_point=operating_point) for s in eval_scenarios]
     if not eval_scenarios:
         raise ValueError("training needs at least one validation scenario")
-    kwargs = dict(algo_kwargs or {})
+    if references is None:
+        references = validation.day_references(params, eval_scenarios, bound, cache_dir)
+    weights = validation.day_weights(train_scenarios) if sampling == "opportunity" else None
+
+    def episode_return(trajectory: pd.DataFrame, scenario: Scenario) -> float:
+        day = day_context(params, scenario)
+        return float(trajectory_rewards(trajectory, reward_fn, day, scenario.initial_tank_mol).sum())
+
+    def evaluate(controller: PolicyController) -> validation.ValidationScore:
+        return validation.score_days(controller, params, eval_scenarios, references, episode_return)
+
+    def policy_controller(model: BaseAlgorithm) -> PolicyController:
+        return PolicyController(agent, model, make_action_map(agent, params, lmpc_options, options.action), options)
 
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(torch_threads)
     try:
         set_random_seed(seed)
-        env = make_env(agent, params, train_scenarios, reward_config, lmpc_options)
-        eval_env = make_env(agent, params, eval_scenarios, reward_config, lmpc_options)
-        n_actions = env.action_space.shape[0]
-        if algo in NOISY_ALGORITHMS and "action_noise" not in kwargs:
-            kwargs["action_noise"] = NormalActionNoise(np.zeros(n_actions), action_noise_sigma * np.ones(n_actions))
+        env = make_env(agent, params, train_scenarios, reward_fn, lmpc_options, options, weights)
+        noise = action_noise(algo, env.action_space.shape[0], action_noise_sigma)
+        if noise is not None and "action_noise" not in kwargs:
+            kwargs["action_noise"] = noise
         model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
         show = sys.stderr.isatty() if progress is None else progress
         started = time.perf_counter()
         interrupted = False
         with tqdm(total=steps, desc=f"{agent} {algo} seed {seed}", disable=not show, leave=False) as bar:
-            callback = _EvalCallback(eval_env, eval_scenarios, eval_every, bar)
+            callback = _EvalCallback(policy_controller, evaluate, eval_every, bar)
             try:
                 model.learn(total_timesteps=steps, callback=callback)
                 if callback.rows[-1]["timesteps"] != model.num_timesteps:
                     callback.evaluate_now()  # the final policy (after its last gradient step) ends the curve
             except KeyboardInterrupt:
                 interrupted = True
-        if callback.best_policy is None:  # interrupted before the first evaluation finished
+        if callback.best_policy is None:  # no candidate yet (interrupted, or a budget within learning_starts)
             callback.best_policy, callback.best_timesteps = model_bytes(model), int(model.num_timesteps)
+            callback.best_score = selection_score(callback.rows[-1]) if callback.rows else math.nan
         wall = time.perf_counter() - started
     finally:
         torch.set_num_threads(previous_threads)
@@ -299,31 +273,45 @@ def train(
         "seed": seed,
         "steps": steps,
         "eval_every": eval_every,
-        "action_noise_sigma": action_noise_sigma if algo in NOISY_ALGORITHMS else None,
-        "algo_kwargs": {k: repr(v) for k, v in (algo_kwargs or {}).items()},
-        "reward": {k: getattr(reward_config, k) for k in RewardConfig.__dataclass_fields__},
+        "preset": preset,
+        "hyperparameters": {k: v if isinstance(v, int | float | str | bool) else repr(v) for k, v in kwargs.items()},
+        "action_noise_sigma": action_noise_sigma if noise is not None else None,
+        "reward": reward_record(reward_fn),
+        "env_options": options.record(),
+        "sampling": sampling,
+        "bound": bound,
+        "operating_point": operating_point,
         "torch_threads": torch_threads,
         "lmpc_options": _lmpc_options_record(lmpc_options) if agent == "rl_lmpc" else None,
         "n_train_scenarios": len(train_scenarios),
     }
-    config["reward"]["path_weights"] = dict(reward_config.path_weights)
+    curve = pd.DataFrame(callback.rows)
     return TrainingResult(
         agent=agent,
         algo=algo,
         seed=seed,
         steps=steps,
         timesteps=int(model.num_timesteps),
-        curve=pd.DataFrame(callback.rows),
+        curve=curve,
         best_policy=callback.best_policy,
         final_policy=model_bytes(model),
         best_timesteps=callback.best_timesteps,
-        best_return=float(callback.best_return),
+        best_score=float(callback.best_score),
+        final_score=selection_score(callback.rows[-1]),
         interrupted=interrupted,
         wall_time_s=wall,
         eval_time_s=callback.eval_time_s,
         validation_days=tuple(s.name for s in eval_scenarios),
         config=config,
     )
+
+
+def prepare_validation(bound: bool = True, validation_days: str = "", operating_point: str = "economic",
+                       jobs: int = 1, params: PlantParameters | None = None) -> None:
+    """Compute and cache the validation days' references before parallel trainings all need them at once."""
+    scenarios = resolve_scenarios(validation_days) if validation_days else validation_scenarios()
+    scenarios = [replace(s, operating_point=operating_point) for s in scenarios]
+    validation.day_references(params or PlantParameters(), scenarios, bound, jobs=jobs)
 
 
 def _lmpc_options_record(options: Any) -> dict[str, Any]:
@@ -349,7 +337,8 @@ def save_to_store(store: Any, run_id: str, result: TrainingResult) -> None:
     store.write_learning_curve(run_id, result.agent, result.seed, result.curve)
     meta = {
         "best_timesteps": result.best_timesteps,
-        "best_return": result.best_return,
+        "best_capture_pct": result.best_score,
+        "final_capture_pct": result.final_score,
         "timesteps": result.timesteps,
         "interrupted": result.interrupted,
         "wall_time_s": result.wall_time_s,
@@ -363,55 +352,41 @@ def save_to_store(store: Any, run_id: str, result: TrainingResult) -> None:
 # --------------------------------------------------------------------------------------------- sample efficiency
 
 
-def steps_to_fraction(
-    timesteps: Sequence[float], returns: Sequence[float], target: float, fraction: float = 0.9
-) -> float:
-    """First timestep whose return has closed ``fraction`` of the gap from the curve's first return to ``target``.
-
-    Returns are negative costs, so "90 % of the target" is read as 90 % of the improvement: the threshold is
-    R0 + fraction·(target - R0) with R0 the return of the untrained policy (the curve's first point). If the
-    target is no better than R0 the answer is the first timestep; NaN if the curve never reaches the threshold.
-    """
+def steps_to_fraction(timesteps: Sequence[float], captures: Sequence[float], level_pct: float, budget: float,
+                      window: int = ROLLING_EVALUATIONS) -> tuple[float, bool]:
+    """(steps, censored): the first timestep at which the rolling mean of ``window`` consecutive evaluations
+    (the current and the previous ones) reaches ``level_pct`` capture; (budget, True) if it never does."""
     t = np.asarray(timesteps, dtype=float)
-    r = np.asarray(returns, dtype=float)
-    if t.shape != r.shape or t.size == 0:
-        raise ValueError(f"timesteps and returns must be non-empty and of equal length, got {t.shape}, {r.shape}")
-    if not 0.0 < fraction <= 1.0:
-        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
-    threshold = r[0] + fraction * (target - r[0])
-    reached = np.flatnonzero(r >= threshold)
-    return float(t[reached[0]]) if reached.size else float("nan")
+    c = np.asarray(captures, dtype=float)
+    if t.shape != c.shape or t.size == 0:
+        raise ValueError(f"timesteps and captures must be non-empty and of equal length, got {t.shape}, {c.shape}")
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    rolling = pd.Series(c).rolling(window, min_periods=window).mean().to_numpy()
+    reached = np.flatnonzero(rolling >= level_pct)
+    return (float(t[reached[0]]), False) if reached.size else (float(budget), True)
 
 
-def sample_efficiency(
-    curve: pd.DataFrame, reference_return: float | None = None, fraction: float = 0.9
-) -> dict[str, float]:
-    """Steps to ``fraction`` of the final return and (if given) of a reference (e.g. eNMPC) return."""
-    t, r = curve["timesteps"].to_numpy(), curve["eval_return"].to_numpy()
-    out = {"steps_to_final": steps_to_fraction(t, r, float(r[-1]), fraction)}
-    if reference_return is not None:
-        out["steps_to_reference"] = steps_to_fraction(t, r, float(reference_return), fraction)
+def sample_efficiency(curve: pd.DataFrame, budget: float, levels: Sequence[float] = CAPTURE_LEVELS
+                      ) -> dict[str, float | bool]:
+    """Steps to each capture level (`steps_to_fraction`), with its censored flag."""
+    out: dict[str, float | bool] = {}
+    for level in levels:
+        steps, censored = steps_to_fraction(curve["timesteps"], curve["eval_capture_pct"], level, budget)
+        out[f"steps_to_{level:g}"] = steps
+        out[f"steps_to_{level:g}_censored"] = censored
     return out
 
 
-def iqm(values: Sequence[float]) -> float:
-    """Interquartile mean: the mean of the middle 50 % (25 % trimmed at each end)."""
-    if np.asarray(values).size == 0:
-        raise ValueError("the IQM of no values is undefined")
-    return metrics.iqm(values)
-
-
-def iqm_ci(
-    values: Sequence[float], confidence: float = 0.95, n_resamples: int = 2_000, seed: int = 0
-) -> tuple[float, float, float]:
+def iqm_ci(values: Sequence[float], confidence: float = 0.95, n_resamples: int = 2_000, seed: int = 0
+           ) -> tuple[float, float, float]:
     """(IQM, lower, upper): percentile bootstrap CI across seeds; NaN bounds with fewer than two values.
 
-    A seed that never reached its threshold (NaN) should be passed as the step budget (right-censored) rather
-    than dropped, so a failing seed counts against the method.
+    Seeds that never reached a level enter at the budget (censored), so a failing seed counts against the method.
     """
     v = np.asarray(values, dtype=float)
     if v.size == 0:
         raise ValueError("the IQM of no values is undefined")
     if np.any(np.isnan(v)):
-        raise ValueError("NaN in values: pass seeds that never reached the threshold as the step budget")
+        raise ValueError("NaN in values: pass seeds that never reached the level as the step budget")
     return metrics.iqm_interval(v, confidence, n_resamples, seed)

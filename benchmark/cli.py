@@ -7,16 +7,18 @@ import importlib
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pandas as pd
 
 from benchmark.controller import TRAINED_CONTROLLERS, available_controller_names, controller_names
-from benchmark.experiment import Experiment, load_experiment
+from benchmark.experiment import Experiment, TrainingSpec, load_experiment
 from benchmark.store import DEFAULT_STORE, Store
 
 # Commands that live in packages `benchmark` must not import statically (dependencies point one way).
 _TRAIN = "agents.training:train_and_store"
+_PREPARE_VALIDATION = "agents.training:prepare_validation"
 _REPORT = "reports.build:build_report"
 _README = "reports.readme:update_readme"
 
@@ -79,10 +81,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train RL agents and store curves and best policies")
     train.add_argument("--agent", required=True, choices=("direct_rl", "rl_lmpc"))
-    train.add_argument("--algo", default="DDPG", help="any stable-baselines3 algorithm name")
-    train.add_argument("--steps", type=int, default=10_000)
+    train.add_argument("--experiment", default="default",
+                       help="TOML file or bundled profile whose [training] table is used (default: default)")
+    train.add_argument("--algo", help="any stable-baselines3 algorithm name (default: the experiment's, TD3)")
+    train.add_argument("--steps", type=int, help="training steps (default: the experiment's, 10000)")
     train.add_argument("--seeds", type=int, default=1, help="number of seeds: 0..K-1")
-    train.add_argument("--eval-every", type=int, default=1_000)
+    train.add_argument("--eval-every", type=int, help="steps between validations (default: the experiment's)")
     train.add_argument("--run-id", default="default")
     train.add_argument("--jobs", type=int, default=2, help="seeds trained in parallel processes")
     store_arg(train)
@@ -110,31 +114,44 @@ def _experiment_from_args(args: argparse.Namespace) -> Experiment:
     return experiment.with_overrides(controllers, scenarios or None, args.seeds, no_bound=args.no_bound)
 
 
-def _train_job(job: tuple[str, str, int, int, int, str, str]) -> None:
-    agent, algo, steps, seed, eval_every, store_path, run_id = job
-    _hook(_TRAIN)(agent=agent, algo=algo, steps=steps, seed=seed, store=Store(store_path), run_id=run_id,
-                  eval_every=eval_every)
+def _train_job(job: TrainingJob) -> None:
+    kwargs = job.spec.train_kwargs()
+    _hook(_TRAIN)(agent=job.agent, algo=kwargs.pop("algo"), steps=job.spec.steps, seed=job.seed,
+                  store=Store(job.store_path), run_id=job.run_id, operating_point=job.operating_point, **kwargs)
 
 
 def _ensure_policies(experiment: Experiment, store: Store, run_id: str, jobs: int) -> None:
     """Train the run's RL agents that have no stored policy (run --all then works on a fresh clone)."""
-    t = experiment.training
     todo = [
-        (spec.name, t.algo, t.steps, seed, t.eval_every, str(store.path), run_id)
+        TrainingJob(spec.name, seed, experiment.training, experiment.operating_point, str(store.path), run_id)
         for spec in experiment.controllers
         if spec.name in TRAINED_CONTROLLERS
         for seed in experiment.seeds_for(spec)
         if store.load_policy(run_id, spec.name, seed) is None
     ]
-    if not todo:
-        return
-    _train_all(todo, jobs)
+    if todo:
+        _train_all(todo, jobs)
 
 
-def _train_all(todo: list[tuple[str, str, int, int, int, str, str]], jobs: int) -> None:
+@dataclass(frozen=True)
+class TrainingJob:
+    agent: str
+    seed: int
+    spec: TrainingSpec
+    operating_point: str
+    store_path: str
+    run_id: str
+
+
+def _train_all(todo: list[TrainingJob], jobs: int) -> None:
     """Train independent (agent, seed) jobs, in parallel processes when jobs > 1; each stores its own result."""
-    names = ", ".join(f"{job[0]} seed {job[3]}" for job in todo)
-    print(f"training {len(todo)} policies ({todo[0][1]}, {todo[0][2]} steps each): {names}", file=sys.stderr)
+    spec, operating_point = todo[0].spec, todo[0].operating_point
+    print(f"validation references: {'steady state and eNMPC bound' if spec.bound else 'steady state'} on the "
+          "validation days (computed once, then cached)", file=sys.stderr)
+    _hook(_PREPARE_VALIDATION)(bound=spec.bound, validation_days=spec.validation_days,
+                               operating_point=operating_point, jobs=jobs)
+    names = ", ".join(f"{job.agent} seed {job.seed}" for job in todo)
+    print(f"training {len(todo)} policies ({spec.algo}, {spec.steps} steps each): {names}", file=sys.stderr)
     if jobs <= 1 or len(todo) == 1:
         for job in todo:
             _train_job(job)
@@ -238,7 +255,13 @@ def cmd_plant(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     store = Store(args.store)
     store.ensure_run(args.run_id, {"created_by": "train"}, replace_manifest=False)
-    _train_all([(args.agent, args.algo, args.steps, seed, args.eval_every, str(store.path), args.run_id)
+    experiment = load_experiment(args.experiment)
+    spec = experiment.training
+    overrides = {"algo": args.algo, "steps": args.steps, "eval_every": args.eval_every}
+    spec = replace(spec, **{k: v for k, v in overrides.items() if v is not None})
+    if args.seeds < 1:
+        raise ValueError(f"--seeds is a number of seeds (trains 0..K-1) and must be >= 1, got {args.seeds}")
+    _train_all([TrainingJob(args.agent, seed, spec, experiment.operating_point, str(store.path), args.run_id)
                 for seed in range(args.seeds)], args.jobs)
     print(f"run: {args.run_id}")
     return 0

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 
 from benchmark.controller import Action, Controller, Observation
+from benchmark.metrics import cell_kpis
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     INPUT_NAMES,
@@ -19,6 +20,8 @@ from benchmark.plant import (
     check_inputs,
     evaluate_outputs,
     operating_point,
+    plant_functions,
+    target_calculator,
 )
 from benchmark.scenarios import Scenario
 
@@ -110,6 +113,16 @@ def run_episode(
         detail = "".join(traceback.format_exception_only(type(err), err)).strip()
         return EpisodeResult(_frame(rows), "failed", f"step {len(rows)}: {detail}", time.perf_counter() - started)
     return EpisodeResult(_frame(rows), "ok", None, time.perf_counter() - started)
+
+
+def score_episode(trajectory: pd.DataFrame, scenario: Scenario, params: PlantParameters) -> dict[str, float]:
+    """Per-cell KPIs of a complete day (`benchmark.metrics.cell_kpis`); the tank's terminal deviation is priced at
+    the economic steady state's marginal energy of stored product (the same value whatever the operating point, so
+    adjusted costs compare across runs), the sump's measured from the day's start."""
+    calculator = target_calculator(params, scenario.demand_mol_s, scenario.initial_tank_mol)
+    start, _ = initial_state(params, scenario)
+    return cell_kpis(trajectory, CONTROL_INTERVAL_S, terminal_value_j_per_mol=calculator.marginal_energy_j_per_mol(),
+                     initial_sump_mol=float(start.x[plant_functions(params).layout.sump]))
 
 
 def _row(k, dt_s, price, inputs, result, action: Action, solve_time: float) -> dict:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -23,11 +23,54 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class TrainingSpec:
-    """How `run` trains RL agents that have no stored policy in the run."""
+    """How `run` (and `train --experiment`) trains RL agents: the ``[training]`` table of an experiment file.
+
+    ``algo`` any SB3 algorithm (TD3 default); ``preset`` "tuned" (the table of `agents.sb3`) or "sb3" (SB3's
+    defaults); ``algo_kwargs`` single SB3 constructor arguments over the preset; ``reward`` the reward's kind and
+    weights (`agents.rewards`); ``env`` observation and action options (`agents.envs.EnvOptions`); ``lmpc`` the
+    RL-LMPC's LMPC options; ``sampling`` "opportunity" (over-sample days with more to gain) or "uniform";
+    ``bound`` False validates against savings instead of the eNMPC bound; ``train_days`` / ``validation_days``
+    scenario sets replacing the default training period and its held-out validation days.
+    """
 
     steps: int = 10_000
-    algo: str = "DDPG"
+    algo: str = "TD3"
     eval_every: int = 1_000
+    preset: str = "tuned"
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
+    reward: dict[str, Any] = field(default_factory=dict)
+    env: dict[str, Any] = field(default_factory=dict)
+    lmpc: dict[str, Any] = field(default_factory=dict)
+    sampling: str = "opportunity"
+    bound: bool = True
+    train_days: str = ""
+    validation_days: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "eval_every"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"[training] {name} must be an integer >= 1, got {value!r}")
+        for name in ("algo_kwargs", "reward", "env", "lmpc"):
+            if not isinstance(getattr(self, name), dict):
+                raise ValueError(f"[training] {name} must be a table, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_mapping(cls, data: object, source: str) -> TrainingSpec:
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: [training] must be a table")
+        valid = [f.name for f in fields(cls)]
+        unknown = sorted(set(data) - set(valid))
+        if unknown:
+            raise ValueError(f"{source}: unknown [training] key(s) {unknown}; valid: {', '.join(valid)}")
+        return cls(**data)
+
+    def train_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of `agents.training.train` beyond agent, seed and steps."""
+        return {"algo": self.algo, "eval_every": self.eval_every, "preset": self.preset,
+                "algo_kwargs": self.algo_kwargs, "reward": self.reward, "env_options": self.env,
+                "lmpc_options": self.lmpc or None, "sampling": self.sampling, "bound": self.bound,
+                "train_days": self.train_days, "validation_days": self.validation_days}
 
 
 @dataclass(frozen=True)
@@ -103,7 +146,7 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         options = dict(options)
         seeds = options.pop("seeds", None)
         specs.append(ControllerSpec(name, options, tuple(seeds) if seeds is not None else None))
-    training = TrainingSpec(**data.get("training", {}))
+    training = TrainingSpec.from_mapping(data.get("training", {}), source)
     roles = {role: _role_spec(data[role], source, role) for role in ("reference", "bound") if role in data}
     return Experiment(
         name=data.get("name", Path(source).stem),

@@ -21,10 +21,9 @@ from typing import Any
 from tqdm import tqdm
 
 from benchmark.controller import ControllerConfig, controller_target, make_controller
-from benchmark.episode import STEPS_PER_DAY, empty_trajectory, initial_state, run_episode
+from benchmark.episode import STEPS_PER_DAY, empty_trajectory, run_episode, score_episode
 from benchmark.experiment import ControllerSpec, Experiment
-from benchmark.metrics import cell_kpis
-from benchmark.plant import CONTROL_INTERVAL_S, PlantParameters, plant_functions, target_calculator
+from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario, resolve_scenarios
 from benchmark.store import CellRecord, Store, dumps
 
@@ -97,17 +96,8 @@ def execute_cell(cell: Cell) -> CellRecord:
         return _record(cell, "failed", error, empty_trajectory(), {}, started)
     result = run_episode(controller, cell.scenario, cell.params)
     complete = result.status == "ok" and len(result.trajectory) == STEPS_PER_DAY
-    kpis = _score(result.trajectory, cell.scenario, cell.params) if complete else {}
+    kpis = score_episode(result.trajectory, cell.scenario, cell.params) if complete else {}
     return _record(cell, result.status, result.error, result.trajectory, kpis, started)
-
-
-def _score(trajectory, scenario: Scenario, params: PlantParameters) -> dict[str, float]:
-    """Per-cell KPIs; the tank's terminal deviation is priced at the economic steady state's marginal energy of
-    stored product (the same value whatever the operating point, so adjusted costs compare across runs)."""
-    calculator = target_calculator(params, scenario.demand_mol_s, scenario.initial_tank_mol)
-    start, _ = initial_state(params, scenario)
-    return cell_kpis(trajectory, CONTROL_INTERVAL_S, terminal_value_j_per_mol=calculator.marginal_energy_j_per_mol(),
-                     initial_sump_mol=float(start.x[plant_functions(params).layout.sump]))
 
 
 def _record(cell: Cell, status: str, error: str | None, trajectory, kpis: dict, started: float) -> CellRecord:
@@ -389,12 +379,14 @@ def run_experiment(
     store.ensure_run(run_id, manifest(experiment, params, jobs, executor_spec))
     cells = expand(experiment, params, store, run_id)
     hashes = {c.cell_hash for c in cells}
-    already = store.ok_cell_hashes(hashes)
+    before = store.ok_cell_hashes(hashes)
     interrupted = False
     try:
         with _sigterm_as_interrupt(), make_executor(executor_spec, jobs) as executor:
             scenarios = list({c.scenario.content_hash: c.scenario for c in cells}.values())
             run_roles(experiment, scenarios, params, store, run_id, executor, progress)
+            # After the roles: a play cell that is also a role cell (eNMPC is the bound) is not computed twice.
+            already = store.ok_cell_hashes(hashes)
             store.link_cells(run_id, already)
             todo = [c for c in cells if c.cell_hash not in already]
             run_cells(todo, store, run_id, executor, run_id, progress)
@@ -404,4 +396,4 @@ def run_experiment(
     table = table[table["cell_hash"].isin(hashes)]
     finished = int((table["status"] == "ok").sum())
     failed = int((table["status"] != "ok").sum())
-    return RunSummary(run_id, len(hashes), finished, finished + failed - len(already), failed, interrupted)
+    return RunSummary(run_id, len(hashes), finished, finished + failed - len(before), failed, interrupted)

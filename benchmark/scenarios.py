@@ -585,7 +585,7 @@ def _cached_set(name: str) -> tuple[Scenario, ...]:
 def _unknown_set(name: str) -> ValueError:
     return ValueError(
         f"unknown scenario set {name!r} (and no such file); valid set names: {', '.join(SCENARIO_SETS)}; "
-        "or give the path of a CSV file with columns timestamp,price"
+        "or one bundled day as market/YYYY-MM-DD, or the path of a CSV file with columns timestamp,price"
     )
 
 
@@ -595,10 +595,29 @@ def get_set(name: str) -> list[Scenario]:
     return list(_cached_set(name))
 
 
+def single_day(name: str) -> list[Scenario] | None:
+    """The bundled day named ``market/YYYY-MM-DD`` (a scenario's name), or None if ``name`` is not of that form."""
+    market, _, day_text = name.partition("/")
+    if market not in MARKETS or not day_text:
+        return None
+    try:
+        day = date.fromisoformat(day_text)
+    except ValueError:
+        return None
+    found = load_market_scenarios(market, day, day)
+    if not found:
+        raise ValueError(f"{market} has no complete day {day_text} in its bundled prices")
+    return found
+
+
 def resolve_scenarios(spec: str | Path) -> list[Scenario]:
-    """A registered set name, or the path of a user price CSV (see `load_price_file`)."""
+    """A registered set name, one bundled day by its scenario name (``epex_da/2023-07-15``), or the path of a
+    user price CSV (see `load_price_file`)."""
     if isinstance(spec, str) and spec in SCENARIO_SETS:
         return get_set(spec)
+    day = single_day(spec) if isinstance(spec, str) else None
+    if day is not None:
+        return day
     if Path(spec).is_file():
         return load_price_file(spec)
     raise _unknown_set(str(spec))

@@ -122,6 +122,24 @@ def test_rerun_with_same_id_skips_finished_cells(params, tmp_path):
     assert (again.total, again.finished, again.computed) == (6, 6, 3)
 
 
+def test_a_play_cell_that_is_also_the_bound_is_computed_once(params, tmp_path, monkeypatch):
+    import benchmark.runner as runner
+
+    played: list[str] = []
+    original = runner.execute_cell
+
+    def counting(cell):
+        played.append(cell.controller)
+        return original(cell)
+
+    monkeypatch.setattr(runner, "execute_cell", counting)
+    store = Store(tmp_path / "s.db")
+    experiment = Experiment("t", (ControllerSpec("lmpc"),), scenarios=("epex3",), bound=ControllerSpec("lmpc"))
+    summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    assert summary.finished == 3 and summary.computed == 3
+    assert played.count("lmpc") == 3  # the bound's cells are the play cells
+
+
 def test_a_recomputed_cell_replaces_the_old_one_in_its_run(params, days, tmp_path):
     store = Store(tmp_path / "s.db")
     store.ensure_run("t", {})

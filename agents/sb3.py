@@ -1,0 +1,90 @@
+"""The Stable-Baselines3 algorithms the suite trains, with one documented hyperparameter table per algorithm.
+
+`hyperparameters(algo, preset)` gives the keyword arguments of the SB3 constructor; an experiment's
+``[training] algo_kwargs`` override single entries. Preset "tuned" (the default) is the table below, in the style
+of the RL Baselines3 Zoo's continuous-control settings; preset "sb3" is SB3's own defaults (the seed paper's
+protocol: DDPG as it comes, plus σ = 0.1 action noise, which SB3 does not add by itself).
+
+| | TD3 (default) | DDPG | SAC |
+|---|---|---|---|
+| learning_starts | 1 000 | 1 000 | 1 000 |
+| batch_size | 256 | 256 | 256 |
+| gamma | 0.99 | 0.99 | 0.99 |
+| learning_rate | 1e-3 | 1e-3 | 3e-4 |
+| net_arch | [256, 256] | [256, 256] | [256, 256] |
+| buffer_size | 200 000 | 200 000 | 200 000 |
+| action noise | N(0, 0.1) | N(0, 0.1) | (entropy, auto) |
+
+Why: SB3's DDPG starts learning after 100 steps (one day of random actions), so its critic first fits a single
+day; 1 000 steps is ten days. γ = 0.99 gives a horizon of ≈ 100 steps, one day of 96 intervals, so the terminal
+condition is in sight from the start of the day (the shaping of `agents.rewards` uses this γ). TD3's twin critics
+and delayed actor updates (policy_delay 2, target noise 0.2: SB3's defaults) curb the Q over-estimation that made
+single-critic DDPG chase the immediate saving of under-producing. 200 000 transitions hold every step of a
+100 000-step budget's first two thirds.
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Any
+
+import numpy as np
+from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.noise import NormalActionNoise
+
+# Continuous-action algorithms (DQN needs discrete actions, so it is not offered).
+ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"A2C": A2C, "DDPG": DDPG, "PPO": PPO, "SAC": SAC, "TD3": TD3}
+DEFAULT_ALGO = "TD3"
+NOISY_ALGORITHMS = ("DDPG", "TD3")
+ACTION_NOISE_SIGMA = 0.1
+PRESETS = ("tuned", "sb3")
+
+_OFF_POLICY = {"learning_starts": 1_000, "batch_size": 256, "gamma": 0.99, "buffer_size": 200_000,
+               "policy_kwargs": {"net_arch": [256, 256]}}
+TUNED: dict[str, dict[str, Any]] = {
+    "TD3": {**_OFF_POLICY, "learning_rate": 1e-3},
+    "DDPG": {**_OFF_POLICY, "learning_rate": 1e-3},
+    "SAC": {**_OFF_POLICY, "learning_rate": 3e-4},
+    "PPO": {},
+    "A2C": {},
+}
+
+
+def algorithm_class(name: str) -> type[BaseAlgorithm]:
+    try:
+        return ALGORITHMS[name.upper()]
+    except KeyError:
+        raise ValueError(f"unknown RL algorithm {name!r}; valid names: {', '.join(ALGORITHMS)}") from None
+
+
+def hyperparameters(algo: str, preset: str = "tuned", overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Constructor keyword arguments of ``algo`` (no action noise: `action_noise` adds it for the env)."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown hyperparameter preset {preset!r}; valid: {', '.join(PRESETS)}")
+    name = algorithm_class(algo).__name__
+    table = dict(TUNED[name]) if preset == "tuned" else {}
+    table.update(overrides or {})
+    return table
+
+
+def learning_starts(model: BaseAlgorithm) -> int:
+    """Steps before the first gradient step (0 for on-policy algorithms)."""
+    return int(getattr(model, "learning_starts", 0))
+
+
+def action_noise(algo: str, n_actions: int, sigma: float = ACTION_NOISE_SIGMA) -> NormalActionNoise | None:
+    if algorithm_class(algo).__name__ not in NOISY_ALGORITHMS:
+        return None
+    return NormalActionNoise(np.zeros(n_actions), sigma * np.ones(n_actions))
+
+
+def load_model(policy: bytes, algo: str) -> BaseAlgorithm:
+    """An SB3 model from the bytes of its saved zip (on CPU)."""
+    return algorithm_class(algo).load(io.BytesIO(policy), device="cpu")
+
+
+def model_bytes(model: BaseAlgorithm) -> bytes:
+    buffer = io.BytesIO()
+    model.save(buffer)
+    return buffer.getvalue()
