@@ -25,6 +25,7 @@ single-critic DDPG chase the immediate saving of under-producing. 200 000 transi
 
 from __future__ import annotations
 
+import copy
 import io
 from typing import Any
 
@@ -63,7 +64,8 @@ def hyperparameters(algo: str, preset: str = "tuned", overrides: dict[str, Any] 
     if preset not in PRESETS:
         raise ValueError(f"unknown hyperparameter preset {preset!r}; valid: {', '.join(PRESETS)}")
     name = algorithm_class(algo).__name__
-    table = dict(TUNED[name]) if preset == "tuned" else {}
+    # Deep: SB3 keeps policy_kwargs and SAC writes into it, which must not leak into the shared table.
+    table = copy.deepcopy(TUNED[name]) if preset == "tuned" else {}
     table.update(overrides or {})
     return table
 

@@ -8,7 +8,8 @@ steps plays the deterministic policy on the validation days through the suite's 
 the eNMPC bound. The policy evaluated at T steps is the one a stop at T would return.
 
 Checkpoints: only evaluations after ``learning_starts`` are candidates (before it the policy is its random
-initialisation; the step-0 evaluation starts the curve but is never shipped). The best candidate by validation
+initialisation; the step-0 evaluation starts the curve but is not shipped, unless a budget within learning_starts
+or an early Ctrl-C leaves no candidate at all). The best candidate by validation
 capture (pooled savings when there is no bound) is kept as the bytes of an SB3 zip, ties keeping the earliest;
 the final policy's score is reported beside it. Ctrl-C stops training and returns the best checkpoint so far with
 ``interrupted=True``.
@@ -60,6 +61,7 @@ from agents.sb3 import (
     model_bytes,
 )
 from benchmark import metrics
+from benchmark.episode import STEPS_PER_DAY
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario, get_set, resolve_scenarios
 
@@ -97,7 +99,7 @@ class TrainingResult:
     final_policy: bytes  # SB3 zip of the policy when training stopped
     best_timesteps: int
     best_score: float  # validation capture of the best checkpoint (pooled savings without a bound)
-    final_score: float  # the same of the final policy
+    final_score: float  # the same of the last evaluation (the final policy unless interrupted between evaluations)
     interrupted: bool
     wall_time_s: float
     eval_time_s: float
@@ -231,8 +233,14 @@ def train(
     weights = validation.day_weights(train_scenarios) if sampling == "opportunity" else None
 
     def episode_return(trajectory: pd.DataFrame, scenario: Scenario) -> float:
+        """The agent's return of a day; a day that ended early adds the reward's failure penalty."""
         day = day_context(params, scenario)
-        return float(trajectory_rewards(trajectory, reward_fn, day, scenario.initial_tank_mol).sum())
+        played = float(trajectory_rewards(trajectory, reward_fn, day, scenario.initial_tank_mol).sum())
+        left = STEPS_PER_DAY - len(trajectory)
+        if left <= 0:
+            return played
+        tank = float(trajectory["n_tank_mol"].iloc[-1]) if len(trajectory) else scenario.initial_tank_mol
+        return played + reward_fn.failure(left, tank)
 
     def evaluate(controller: PolicyController) -> validation.ValidationScore:
         return validation.score_days(controller, params, eval_scenarios, references, episode_return)
@@ -336,6 +344,7 @@ def save_to_store(store: Any, run_id: str, result: TrainingResult) -> None:
     """Write a training result into a `benchmark.store.Store`: the learning curve and the best checkpoint."""
     store.write_learning_curve(run_id, result.agent, result.seed, result.curve)
     meta = {
+        "selection": "capture" if result.config.get("bound", True) else "savings",
         "best_timesteps": result.best_timesteps,
         "best_capture_pct": result.best_score,
         "final_capture_pct": result.final_score,
@@ -369,10 +378,16 @@ def steps_to_fraction(timesteps: Sequence[float], captures: Sequence[float], lev
 
 def sample_efficiency(curve: pd.DataFrame, budget: float, levels: Sequence[float] = CAPTURE_LEVELS
                       ) -> dict[str, float | bool]:
-    """Steps to each capture level (`steps_to_fraction`), with its censored flag."""
+    """Steps to each capture level (`steps_to_fraction`) over the checkpoint candidates (evaluations after
+    learning_starts: an untrained policy's score says nothing about learning), with its censored flag."""
+    if "candidate" in curve:
+        curve = curve[curve["candidate"].astype(bool)]
     out: dict[str, float | bool] = {}
     for level in levels:
-        steps, censored = steps_to_fraction(curve["timesteps"], curve["eval_capture_pct"], level, budget)
+        if curve.empty:
+            steps, censored = float(budget), True
+        else:
+            steps, censored = steps_to_fraction(curve["timesteps"], curve["eval_capture_pct"], level, budget)
         out[f"steps_to_{level:g}"] = steps
         out[f"steps_to_{level:g}_censored"] = censored
     return out

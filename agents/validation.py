@@ -1,9 +1,11 @@
 """Training and validation days, and the validation score of a policy: capture through the suite's own scorer.
 
 Validation days (`validation_days`): ten days of the training period, held out from training, stratified so model
-selection sees every kind of day: 3 with negative prices, 4 volatile (the top third by daily spread) and 3 calm
-(the bottom third), each stratum's days taken at evenly spaced ranks through it (its 1/6, 3/6 and 5/6 quantiles
-for three), earlier strata first and no day twice. The test days (the benchmark's `default` set) are never seen.
+selection sees every kind of day: 3 from the days with negative prices, 4 from the volatile ones (the top third by
+daily spread) and 3 from the calm ones (the bottom third), each stratum's days taken at evenly spaced ranks through
+it (its 1/6, 3/6 and 5/6 quantiles for three), earlier strata first and no day twice (a volatile pick may have
+negative quarter hours too: on the 2023 EPEX days 5 of the 10 do). The test days (the benchmark's `default` set)
+are never seen.
 
 Training days (`training_days`) are the rest of the period; `day_weights` over-samples days with more to gain:
 a day is drawn with probability ∝ its `shift_value` (the price-only load-shifting proxy of
@@ -182,7 +184,7 @@ def score_days(controller: Controller, params: PlantParameters, scenarios: Seque
                references: Sequence[DayReference],
                episode_return: Callable[[pd.DataFrame, Scenario], float] | None = None) -> ValidationScore:
     """Play ``controller`` on each day and pool its scores against the days' references; ``episode_return``
-    (trajectory, day) → the agent's return of a finished day, averaged into ``return_``."""
+    (trajectory, day) → the agent's return of a day (finished or not), averaged into ``return_``."""
     saved, stake, opportunity = 0.0, 0.0, 0.0
     costs, violations, deviations, returns, failed, solver_failures = [], [], [], [], 0, 0
     for scenario, ref in zip(scenarios, references, strict=True):
@@ -191,6 +193,8 @@ def score_days(controller: Controller, params: PlantParameters, scenarios: Seque
         result = run_episode(controller, scenario, params)
         stake += ref.money_at_stake
         opportunity += ref.opportunity
+        if episode_return is not None:
+            returns.append(episode_return(result.trajectory, scenario))
         if result.status != "ok":
             failed += 1
             saved -= ref.money_at_stake
@@ -201,8 +205,6 @@ def score_days(controller: Controller, params: PlantParameters, scenarios: Seque
         violations.append(sum(v for k, v in kpis.items() if k.startswith("viol_") and k.endswith("_time_s")) / 3600)
         deviations.append(abs(kpis["terminal_dev_pct"]))
         solver_failures += int(kpis["solver_failures"])
-        if episode_return is not None:
-            returns.append(episode_return(result.trajectory, scenario))
     capture = 100.0 * saved / opportunity if np.isfinite(opportunity) and opportunity > 0 else math.nan
     return ValidationScore(capture_pct=capture, savings_pct=100.0 * saved / stake if stake > 0 else math.nan,
                            cost=_mean(costs), violation_h=_mean(violations), terminal_dev_pct=_mean(deviations),

@@ -56,9 +56,12 @@ steady state, as a share of its energy valued at the day's mean |price|.""",
     (
         "2. Learning curves of the RL agents",
         """\
-Evaluation return on the fixed validation days against training steps: thin lines are single seeds, the thick
-line is the interquartile mean (IQM) across seeds with its 95 % bootstrap band. A reference line is drawn only
-where it is comparable (see the notes under the figure).""",
+Validation capture against training steps: on ten held-out days of the training period, the share of the eNMPC
+bound's saving over the economic steady state the policy realised (0 % = the steady state, 100 % = the bound),
+pooled over the days. Thin lines are single seeds, the thick line is the interquartile mean (IQM) across seeds
+with its 95 % bootstrap band, stars the shipped checkpoints; evaluations before `learning_starts` are never
+shipped. The lower row is the time the validation days spent in path violation. Sample efficiency (steps to 50 %
+and 80 % capture) is in the compute section.""",
         "figures.learning_curves_section(data)",
     ),
     (

@@ -226,70 +226,280 @@ def validation_days(policies: pd.DataFrame, controller: str) -> list[str]:
 
 # --------------------------------------------------------------------------------------------- figure 1
 
+# What the main panel of a learning curve shows, best first: validation capture, else (an older store, or
+# training without the eNMPC bound) pooled validation savings, else the evaluation return of the oldest stores.
+CURVE_SCORES = (
+    ("eval_capture_pct", "validation capture [%]"),
+    ("eval_savings_pct", "validation savings [%]\n(of the money at stake)"),
+    ("eval_return", "evaluation return per day\n(scaled reward)"),
+)
+# The second row, first present: hours in path-constraint violation, else the terminal tank deviation.
+FEASIBILITY_PANELS = (
+    ("eval_violation_h", "path-constraint violation\n[h/day on validation days]"),
+    ("eval_terminal_dev_pct", "|terminal tank deviation|\n[% of target]"),
+)
+CAPTURE_FLOOR_PCT = -100.0  # capture below this (untrained policies) is cut off at the panel's edge
+STEADY_STATE_LABEL = "economic steady state (0 %)"
+BOUND_LABEL = "eNMPC bound (100 %)"
+NOT_CANDIDATE_LABEL = "before learning_starts: not a checkpoint"
+CHECKPOINT_LABEL = "shipped checkpoint (best candidate)"
+ENMPC_REFERENCE_LABEL = "eNMPC reference"
+
+
+def _has_values(frame: pd.DataFrame, column: str) -> bool:
+    return column in frame and bool(pd.to_numeric(frame[column], errors="coerce").notna().any())
+
+
+def curve_score(curves: pd.DataFrame) -> tuple[str, str, str | None]:
+    """(column, axis label, note) of the learning curves' main panel; the note says why it is not capture."""
+    column, label = next(((c, lab) for c, lab in CURVE_SCORES if _has_values(curves, c)), CURVE_SCORES[-1])
+    if column == "eval_capture_pct":
+        return column, label, None
+    why = (
+        "the curves record no validation capture (`eval_capture_pct` absent: an older store)"
+        if "eval_capture_pct" not in curves
+        else "validation capture is undefined (`eval_capture_pct` all NaN: trained without the eNMPC bound)"
+    )
+    if column == "eval_savings_pct":
+        return column, label, (
+            f"The main panel shows pooled validation savings in % of the money at stake instead: {why}; "
+            "0 % is the economic steady state, and there is no 100 % line."
+        )
+    return column, label, (
+        f"The main panel shows the evaluation return (scaled reward), as in older reports: {why}, and "
+        "there are no validation savings either."
+    )
+
+
+def feasibility_panel(curves: pd.DataFrame) -> tuple[str, str] | None:
+    """The second row of the learning curves: what a reader needs to judge whether a high capture is feasible.
+
+    Hours in path-constraint violation per validation day come first: capture is computed from the adjusted cost,
+    which already prices the terminal tank deviation and counts a failed day as the whole money at stake lost,
+    but path-constraint violations (purity, reboiler ΔT, holdups) are not priced, so a policy can gain capture by
+    violating them and only this panel shows it. The terminal tank deviation is the fallback. Curves of older
+    stores have neither; they keep their evaluation-cost panel (`eval_cost`).
+    """
+    for column, label in FEASIBILITY_PANELS:
+        if _has_values(curves, column):
+            return column, label
+    return None
+
+
+def _candidates(data: pd.DataFrame) -> np.ndarray | None:
+    """Per row: may the evaluation be shipped as checkpoint (after learning_starts)? None if not recorded."""
+    if "candidate" not in data or data["candidate"].isna().all():
+        return None
+    return np.array([True if pd.isna(v) else bool(v) for v in data["candidate"]], dtype=bool)
+
+
+def _shipped_checkpoints(policies: pd.DataFrame | None) -> dict[tuple[str, int], float]:
+    """(controller, seed) -> timesteps of the checkpoint the store ships (policy meta ``best_timesteps``)."""
+    if policies is None or policies.empty:
+        return {}
+    meta = _meta(policies)
+    if "best_timesteps" not in meta:
+        return {}
+    meta = meta.dropna(subset=["best_timesteps"])
+    rows = zip(meta["controller"], meta["seed"], meta["best_timesteps"], strict=True)
+    return {(str(controller), int(seed)): float(steps) for controller, seed, steps in rows}
+
+
+def _draw_curves(ax: plt.Axes, data: pd.DataFrame, column: str, colour: object) -> None:
+    """Thin per-seed lines (open circles: evaluations before learning_starts), thick IQM with its band."""
+    for _, seed_curve in data.groupby("seed"):
+        ax.plot(seed_curve["timesteps"], seed_curve[column], color=colour, alpha=0.35, lw=0.9)
+        flags = _candidates(seed_curve)
+        if flags is not None and not flags.all():
+            early = seed_curve[~flags]
+            ax.plot(early["timesteps"], early[column], "o", mfc="white", mec=colour, ms=4, alpha=0.8)
+    band = curve_band(data, column)
+    ax.plot(band["timesteps"], band["iqm"], color=colour, lw=2.2)
+    ax.fill_between(band["timesteps"], band["low"], band["high"], color=colour, alpha=0.25, lw=0)
+
+
+def _shade_not_candidate(ax: plt.Axes, data: pd.DataFrame) -> bool:
+    """Shade the steps up to the last evaluation that is no checkpoint candidate; True if there is one."""
+    flags = _candidates(data)
+    if flags is None or flags.all():
+        return False
+    start, end = float(data["timesteps"].min()), float(data.loc[~flags, "timesteps"].max())
+    if end > start:
+        ax.axvspan(start, end, color="0.6", alpha=0.18, lw=0, zorder=0, label=NOT_CANDIDATE_LABEL)
+    return True
+
+
+def _mark_checkpoints(
+    ax: plt.Axes, data: pd.DataFrame, column: str, agent: str, shipped: Mapping[tuple[str, int], float], colour: object
+) -> int:
+    """A star on each seed's curve at its shipped checkpoint; returns how many seeds have one."""
+    marked = 0
+    for seed, seed_curve in data.groupby("seed"):
+        steps = shipped.get((agent, int(seed)))
+        curve = seed_curve.dropna(subset=[column]).sort_values("timesteps")
+        if steps is None or curve.empty:
+            continue
+        value = float(np.interp(steps, curve["timesteps"].to_numpy(float), curve[column].to_numpy(float)))
+        ax.plot([steps], [value], "*", color=colour, mec="black", mew=0.6, ms=11, ls="none", zorder=5,
+                label=CHECKPOINT_LABEL)
+        marked += 1
+    return marked
+
+
+def _score_references(ax: plt.Axes, column: str) -> None:
+    """The 0 % (economic steady state) and, for capture, 100 % (eNMPC bound) lines of the main panel."""
+    if column in ("eval_capture_pct", "eval_savings_pct"):
+        ax.axhline(0.0, color="0.25", ls=":", lw=1.4, label=STEADY_STATE_LABEL)
+    if column == "eval_capture_pct":
+        ax.axhline(100.0, color="black", ls="--", lw=1.3, label=BOUND_LABEL)
+
+
+def _capture_limits(values: pd.Series) -> tuple[tuple[float, float], bool]:
+    """y range of the capture panel: 0 and 100 always in view, very negative capture cut off; True if cut."""
+    v = pd.to_numeric(values, errors="coerce").to_numpy(float)
+    v = v[np.isfinite(v)]
+    low, high = (float(v.min()), float(v.max())) if v.size else (0.0, 100.0)
+    bottom = min(-10.0, max(low, CAPTURE_FLOOR_PCT))
+    top = max(110.0, high)
+    pad = 0.04 * (top - bottom)
+    return (bottom - pad, top + pad), low < CAPTURE_FLOOR_PCT
+
+
+def _curve_panels(curves: pd.DataFrame, agents: Sequence[str], policies: pd.DataFrame | None) -> list[tuple[str, str]]:
+    score, label, _ = curve_score(curves)
+    panels = [(score, label)]
+    second = feasibility_panel(curves)
+    if second is not None:
+        panels.append(second)
+    elif _has_values(curves, "eval_cost"):
+        days = [d for a in agents for d in (validation_days(policies, a) if policies is not None else [])]
+        panels.append(("eval_cost", f"evaluation cost per day\n[{currency_of(days) if days else 'currency'}]"))
+    return panels
+
+
+_CHECKPOINT_HANDLE = Line2D([], [], marker="*", color="grey", mec="black", mew=0.6, ms=11, ls="none",
+                            label=CHECKPOINT_LABEL)
+
+
+def _curve_legend(fig: Figure, axes: np.ndarray) -> None:
+    """The generic line styles, then every labelled artist of the panels once (agents' colours are in titles)."""
+    handles: list[object] = [
+        Line2D([], [], color="grey", alpha=0.5, lw=0.9, label="single seed"),
+        Line2D([], [], color="grey", lw=2.2, label="IQM across seeds"),
+        plt.Rectangle((0, 0), 1, 1, color="grey", alpha=0.25, label="95 % bootstrap CI"),
+    ]
+    seen: set[str] = set()
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            if label not in seen:
+                seen.add(label)
+                handles.append(_CHECKPOINT_HANDLE if label == CHECKPOINT_LABEL else handle)
+    fig.legend(handles=handles, loc="outside right upper", frameon=False)
+
 
 def learning_curve_figure(
     curves: pd.DataFrame, table: pd.DataFrame | None = None, policies: pd.DataFrame | None = None
 ) -> tuple[Figure, list[str]] | None:
-    """Evaluation return (and, when recorded, evaluation cost) against training steps, one column per agent.
+    """Validation capture [%] against training steps, one column per agent; below it the feasibility panel.
 
-    Thin lines: single seeds; thick: IQM across seeds with its 95 % bootstrap band. Reference lines only where
-    they are comparable: an eNMPC return recorded with the curve (``enmpc_return``/``reference_return``), and
-    for the cost panel eNMPC's mean cost on the very validation days training used, when the run has them.
-    Returns the figure and the notes on which references were drawn or left out.
+    Capture is the share of the eNMPC perfect-information saving over the economic steady state on the fixed
+    validation days (0 % and 100 % are drawn). Thin lines: single seeds; thick: IQM across seeds with its 95 %
+    bootstrap band; stars: each seed's shipped checkpoint (policy meta ``best_timesteps``); grey span and open
+    circles: evaluations before ``learning_starts``, which are never shipped. Older stores fall back to pooled
+    savings, then to the evaluation return (`curve_score`); the second row is `feasibility_panel` (older
+    stores: evaluation cost, with eNMPC's cost on the same days when the run has it). Returns the figure and the
+    notes on what is drawn and why.
     """
     if curves.empty:
         return None
     agents = ordered_controllers(curves["controller"])
     palette = controller_palette(agents)
-    panels = [("eval_return", "evaluation return per day\n(scaled reward)")]
-    if "eval_cost" in curves and curves["eval_cost"].notna().any():
-        days = [d for a in agents for d in (validation_days(policies, a) if policies is not None else [])]
-        panels.append(
-            ("eval_cost", f"evaluation cost per day\n[{currency_of(days) if days else 'currency'}]")
-        )
-    # Shared y per row: the agents are compared on the same scale.
+    panels = _curve_panels(curves, agents, policies)
+    shipped = _shipped_checkpoints(policies)
     fig, axes = plt.subplots(
         len(panels),
         len(agents),
-        figsize=(5.2 * len(agents) + 1.5, 3.4 * len(panels)),
+        figsize=(5.2 * len(agents) + 2.2, 3.4 * len(panels)),
         squeeze=False,
         sharex="col",
-        sharey="row",
+        sharey="row",  # the agents are compared on the same scale
         layout="constrained",
     )
-    notes: list[str] = []
+    notes = _score_notes(curves, panels)
     for j, agent in enumerate(agents):
-        data = curves[curves["controller"] == agent]
-        colour = palette[agent]
+        data = curves[curves["controller"] == agent].sort_values(["seed", "timesteps"])
         for i, (column, ylabel) in enumerate(panels):
-            ax = axes[i, j]
-            for _, seed_curve in data.groupby("seed"):
-                ax.plot(seed_curve["timesteps"], seed_curve[column], color=colour, alpha=0.35, lw=0.9)
-            band = curve_band(data, column)
-            ax.plot(band["timesteps"], band["iqm"], color=colour, lw=2.2)
-            ax.fill_between(band["timesteps"], band["low"], band["high"], color=colour, alpha=0.25, lw=0)
-            ref = _curve_reference(data, column, agent, table, policies)
-            if ref is not None:
-                ax.axhline(ref[0], color="black", ls="--", lw=1.3)
+            notes += _curve_panel(axes[i, j], data, column, agent, palette[agent], shipped, table, policies, i == 0)
             if i == 0:
                 n_seeds = data["seed"].nunique()
-                ax.set_title(f"{agent} ({n_seeds} seed{'s' if n_seeds != 1 else ''})")
+                axes[i, j].set_title(f"{agent} ({n_seeds} seed{'s' if n_seeds != 1 else ''})")
             if j == 0:
-                ax.set_ylabel(ylabel)
+                axes[i, j].set_ylabel(ylabel)
             if i == len(panels) - 1:
-                ax.set_xlabel("training steps [15-min plant steps]")
-            ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
-            note = ref[1] if ref is not None else _missing_reference_note(column, agent)
-            notes.append(note)
-    handles = [
-        Line2D([], [], color="grey", alpha=0.5, lw=0.9, label="single seed"),
-        Line2D([], [], color="grey", lw=2.2, label="IQM across seeds"),
-        plt.Rectangle((0, 0), 1, 1, color="grey", alpha=0.25, label="95 % bootstrap CI"),
-    ]
-    if any(line.get_linestyle() == "--" for ax in axes.flat for line in ax.get_lines()):
-        handles.append(Line2D([], [], color="black", ls="--", lw=1.3, label="eNMPC reference"))
-    fig.legend(handles=handles, loc="outside right upper", frameon=False)
+                axes[i, j].set_xlabel("training steps [15-min plant steps]")
+    if panels[0][0] == "eval_capture_pct":
+        limits, cut = _capture_limits(curves["eval_capture_pct"])
+        axes[0, 0].set_ylim(*limits)
+        if cut:
+            notes.append(f"Capture below {CAPTURE_FLOOR_PCT:g} % (early, untrained policies) is cut off at the "
+                         "lower edge of the capture panel.")
+    _curve_legend(fig, axes)
     return fig, list(dict.fromkeys(notes))
+
+
+def _score_notes(curves: pd.DataFrame, panels: Sequence[tuple[str, str]]) -> list[str]:
+    _, _, fallback = curve_score(curves)
+    notes = [fallback] if fallback else []
+    second = panels[1][0] if len(panels) > 1 else None
+    if second == "eval_violation_h":
+        notes.append("Second row: hours per validation day in violation of the path constraints, which capture "
+                     "does not price (it prices the terminal tank deviation): a high capture is feasible only "
+                     "with little violation.")
+    elif second == "eval_terminal_dev_pct":
+        notes.append("Second row: the mean |terminal tank deviation| on the validation days (the curves record "
+                     "no path-constraint violation time).")
+    return notes
+
+
+def _curve_panel(
+    ax: plt.Axes,
+    data: pd.DataFrame,
+    column: str,
+    agent: str,
+    colour: object,
+    shipped: Mapping[tuple[str, int], float],
+    table: pd.DataFrame | None,
+    policies: pd.DataFrame | None,
+    main: bool,
+) -> list[str]:
+    """Draw one agent's panel of ``column`` (``main``: the score panel, which carries the notes)."""
+    notes: list[str] = []
+    early = _shade_not_candidate(ax, data)
+    _draw_curves(ax, data, column, colour)
+    _score_references(ax, column)
+    if column in ("eval_return", "eval_cost"):
+        ref = _curve_reference(data, column, agent, table, policies)
+        if ref is not None:
+            ax.axhline(ref[0], color="black", ls="--", lw=1.3, label=ENMPC_REFERENCE_LABEL)
+        notes.append(ref[1] if ref is not None else _missing_reference_note(column, agent))
+    marked = _mark_checkpoints(ax, data, column, agent, shipped, colour)
+    if not _has_values(data, column):  # a mixed run: this agent's curves come from an older version
+        ax.text(0.5, 0.5, f"no {column} recorded", transform=ax.transAxes, ha="center", va="center", color="0.4")
+        ax.set_xlim(float(data["timesteps"].min()), float(data["timesteps"].max()) or 1.0)
+    if main:
+        if not _has_values(data, column):
+            notes.append(f"{agent}: its curves record no `{column}` (trained by an older version): no lines.")
+        n_seeds = data["seed"].nunique()
+        notes.append(
+            f"{agent}: stars mark the shipped checkpoint of {marked} of {n_seeds} seed(s) (policy meta "
+            "`best_timesteps`)." if marked else
+            f"{agent}: no policy meta with `best_timesteps`, so the shipped checkpoints are not marked."
+        )
+        if early:
+            notes.append(f"{agent}: the grey span and open circles are evaluations before `learning_starts` "
+                         "(the untrained policy): they start the curve but are never shipped.")
+    ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
+    return notes
 
 
 def _thousands(value: float, _pos: object = None) -> str:
@@ -753,6 +963,104 @@ def training_costs(policies: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame
     return frame.loc[:, [*front, *[c for c in frame if c not in front]]].sort_values(["controller", "seed"])
 
 
+def _policy_meta(policies: pd.DataFrame | None) -> dict[tuple[str, int], dict]:
+    """(controller, seed) -> the full policy meta (nested config included); unreadable meta gives {}."""
+    out: dict[tuple[str, int], dict] = {}
+    if policies is None or policies.empty:
+        return out
+    for _, row in policies.iterrows():
+        try:
+            meta = json.loads(row["meta"]) if isinstance(row["meta"], str) else dict(row["meta"] or {})
+        except (TypeError, ValueError):
+            meta = {}
+        out[(str(row["controller"]), int(row["seed"]))] = meta
+    return out
+
+
+def _step_budget(meta: Mapping[str, object], curve: pd.DataFrame) -> float:
+    """The steps a seed was given: the budget asked (``config.steps``), else the steps taken, else the curve's end.
+
+    An interrupted run is censored at the budget it was asked for, not at where it stopped."""
+    config = meta.get("config")
+    asked = _finite(config.get("steps")) if isinstance(config, Mapping) else None
+    taken = _finite(meta.get("timesteps"))
+    return next((v for v in (asked, taken) if v is not None), float(curve["timesteps"].max()))
+
+
+def _best_and_final(meta: Mapping[str, object], curve: pd.DataFrame) -> tuple[float, float]:
+    """Validation capture of the shipped (best candidate) checkpoint and of the final policy: the policy meta's,
+    else from the curve (best over the candidate evaluations, all of them when candidates are not recorded)."""
+    capture = curve["eval_capture_pct"].to_numpy(float)
+    flags = _candidates(curve)
+    pool = capture[flags] if flags is not None and flags.any() else capture
+    from_curve = (float(np.nanmax(pool)) if np.isfinite(pool).any() else math.nan, float(capture[-1]))
+    best, final = _finite(meta.get("best_capture_pct")), _finite(meta.get("final_capture_pct"))
+    return (from_curve[0] if best is None else best), (from_curve[1] if final is None else final)
+
+
+def _finite(value: object) -> float | None:
+    """A finite number as float, else None (JSON meta may hold anything)."""
+    if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    return None
+
+
+def sample_efficiency_seeds(policies: pd.DataFrame | None, curves: pd.DataFrame) -> pd.DataFrame:
+    """Per RL agent and seed: steps to 50 % and 80 % validation capture (`agents.training.sample_efficiency`: the
+    first evaluation whose 3-evaluation rolling mean reaches the level; never → the step budget, flagged
+    censored), the budget, and the best and final validation capture.
+
+    Empty when the curves record no capture (an older store); seeds trained without the bound (capture all NaN)
+    are left out, since every level would look censored for a reason that is not the agent's."""
+    if curves.empty or not _has_values(curves, "eval_capture_pct"):
+        return pd.DataFrame()
+    from agents.training import sample_efficiency  # torch and SB3: only when there is something to compute
+
+    meta = _policy_meta(policies)
+    rows = []
+    for (controller, seed), curve in curves.groupby(["controller", "seed"], sort=True):
+        curve = curve.sort_values("timesteps")
+        curve = curve.assign(eval_capture_pct=pd.to_numeric(curve["eval_capture_pct"], errors="coerce"))
+        if not curve["eval_capture_pct"].notna().any():
+            continue
+        m = meta.get((str(controller), int(seed)), {})
+        budget = _step_budget(m, curve)
+        best, final = _best_and_final(m, curve)
+        rows.append({"controller": controller, "seed": int(seed), "budget": budget,
+                     **sample_efficiency(curve, budget), "best_capture_pct": best, "final_capture_pct": final})
+    return pd.DataFrame(rows)
+
+
+def _steps_levels(seeds: pd.DataFrame) -> list[str]:
+    """The capture levels of a `sample_efficiency_seeds` frame, as its ``steps_to_<level>`` suffixes."""
+    return [c.removeprefix("steps_to_") for c in seeds if c.startswith("steps_to_") and not c.endswith("_censored")]
+
+
+def _budget_text(budgets: pd.Series) -> str:
+    low, high = float(budgets.min()), float(budgets.max())
+    return f"{low:.0f}" if low == high else f"{low:.0f}–{high:.0f}"
+
+
+def sample_efficiency_table(seeds: pd.DataFrame) -> pd.DataFrame:
+    """Per RL agent, from `sample_efficiency_seeds`: IQM across seeds [95 % bootstrap CI] of the steps to each
+    capture level (censored seeds enter at their budget, so a censored IQM is a lower bound), how many seeds are
+    censored, and the IQM of the best and final validation capture."""
+    if seeds.empty:
+        return pd.DataFrame()
+    rows = []
+    for controller in ordered_controllers(seeds["controller"]):
+        group = seeds[seeds["controller"] == controller]
+        row: dict[str, object] = {"controller": controller, "seeds": len(group), "budget [steps]": _budget_text(
+            group["budget"])}
+        for level in _steps_levels(seeds):
+            row[f"steps to {level} % IQM [95 % CI]"] = _ci_text(*iqm_with_ci(group[f"steps_to_{level}"]), 0)
+            row[f"censored at {level} %"] = int(group[f"steps_to_{level}_censored"].astype(bool).sum())
+        row["best validation capture IQM [%]"] = _ci_text(*iqm_with_ci(group["best_capture_pct"]), 1)
+        row["final validation capture IQM [%]"] = _ci_text(*iqm_with_ci(group["final_capture_pct"]), 1)
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("controller")
+
+
 def _time_unit(seconds: float) -> tuple[float, str]:
     """A readable unit for a duration: s below 2 min, min below 2 h, else h."""
     if seconds < 120.0:
@@ -990,13 +1298,14 @@ def kpi_section(data: ReportData) -> list[Item]:
 
 def compute_section(data: ReportData) -> list[Item]:
     times = decision_times(data.trajectories)
-    if times.empty:
-        return ["No trajectories in this run, so there are no decision times to show."]
     training = training_costs(data.policies, data.curves)
-    items: list[Item] = [
-        NamedFigure("compute", compute_figure(data.trajectories, training)),
-        _styled(times, "Decision time per controller (wall time of act())", precision=3),
-    ]
+    if times.empty:
+        items: list[Item] = ["No trajectories in this run, so there are no decision times to show."]
+    else:
+        items = [
+            NamedFigure("compute", compute_figure(data.trajectories, training)),
+            _styled(times, "Decision time per controller (wall time of act())", precision=3),
+        ]
     if training.empty:
         items.append(
             "No RL training records in this run (no stored policies or learning curves with "
@@ -1008,7 +1317,46 @@ def compute_section(data: ReportData) -> list[Item]:
                 axis="index"
             )
         )
-    return items
+    return items + sample_efficiency_items(data.policies, data.curves)
+
+
+def _whole_steps(seeds: pd.DataFrame, levels: Sequence[str]) -> pd.DataFrame:
+    """Step counts as integers for display (they are always finite: a censored seed sits at its budget)."""
+    columns = ["budget", *(f"steps_to_{lv}" for lv in levels)]
+    return seeds.astype(dict.fromkeys(columns, int))
+
+
+CENSORING_NOTE = (
+    "Steps to a capture level: the first validation evaluation at which the mean of {window} consecutive "
+    "evaluations reaches it. A seed that never gets there is *censored*: it is counted at its step budget (so an "
+    "IQM with censored seeds is a lower bound) and shown in the censored columns, never dropped."
+)
+
+
+def sample_efficiency_items(policies: pd.DataFrame, curves: pd.DataFrame) -> list[Item]:
+    """The sample-efficiency tables of the compute section (nothing when there are no curves)."""
+    if curves.empty:
+        return []
+    seeds = sample_efficiency_seeds(policies, curves)
+    if seeds.empty:
+        return [
+            "The learning curves record no validation capture (a store from before capture-based training, or "
+            "agents trained without the eNMPC bound), so steps to 50 % / 80 % capture are not shown."
+        ]
+    from agents.training import ROLLING_EVALUATIONS
+
+    levels = _steps_levels(seeds)
+    names = {f"steps_to_{lv}": f"steps to {lv} %" for lv in levels}
+    names |= {f"steps_to_{lv}_censored": f"censored at {lv} %" for lv in levels}
+    names |= {"budget": "budget [steps]", "best_capture_pct": "best capture [%]", "final_capture_pct":
+              "final capture [%]"}
+    return [
+        _styled(sample_efficiency_table(seeds), "Sample efficiency of the RL agents: IQM across seeds [95 % "
+                "bootstrap CI] of the training steps to 50 % and 80 % validation capture", precision=1),
+        CENSORING_NOTE.format(window=ROLLING_EVALUATIONS),
+        _styled(_whole_steps(seeds, levels).rename(columns=names), "Sample efficiency per seed (censored: level "
+                "never reached, counted at the budget)", precision=1).hide(axis="index"),
+    ]
 
 
 # --------------------------------------------------------------------------------------------- display

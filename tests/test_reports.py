@@ -52,9 +52,40 @@ def store(tmp_path_factory) -> Store:
             }
         )
         store.write_learning_curve("full", "direct_rl", seed, curve)
+    for seed in range(2):  # rl_lmpc in the layout training writes now (capture, candidates, a shipped checkpoint)
+        curve = _new_layout_curve(seed)
+        store.write_learning_curve("full", "rl_lmpc", seed, curve.drop(columns=["controller", "seed"]))
+        meta = {"best_timesteps": 4000, "best_capture_pct": float(curve["eval_capture_pct"].iloc[4]),
+                "final_capture_pct": float(curve["eval_capture_pct"].iloc[-1]), "timesteps": 5000,
+                "wall_time_s": 50.0, "eval_time_s": 10.0, "config": {"algo": "TD3", "steps": 6000}}
+        store.write_policy("full", "rl_lmpc", seed, "TD3", b"not a real policy", meta)
     bare = Experiment("bare", (ControllerSpec("steady_state"),), scenarios=("epex3",), bound=None)
     run_experiment(bare, store, "bare", jobs=1, progress=False)
     return store
+
+
+def _new_layout_curve(seed: int, agent: str = "rl_lmpc") -> pd.DataFrame:
+    """A learning curve as `agents.training.train` writes it: evaluations every 1000 steps, the first two before
+    learning_starts (not candidates), capture rising from −40 % to 90 % (+5 per seed)."""
+    steps = np.arange(0, 5001, 1000)
+    return pd.DataFrame(
+        {
+            "controller": agent,
+            "seed": seed,
+            "timesteps": steps,
+            "eval_capture_pct": np.array([-40.0, 10.0, 40.0, 70.0, 85.0, 90.0]) + 5.0 * seed,
+            "eval_savings_pct": np.linspace(-1.0, 3.0, steps.size),
+            "eval_return": np.linspace(-5.0, -1.0, steps.size),
+            "eval_cost": np.linspace(1100.0, 950.0, steps.size),
+            "eval_violation_h": np.linspace(2.0, 0.1, steps.size),
+            "eval_terminal_dev_pct": np.linspace(5.0, 0.5, steps.size),
+            "eval_failed_days": 0,
+            "eval_solver_failures": 0,
+            "candidate": steps > 1000,
+            "wall_time_s": 10.0 * (1.0 + steps / 1000.0),
+            "train_time_s": 5.0 * (1.0 + steps / 1000.0),
+        }
+    )
 
 
 def _text(html: str) -> str:
@@ -195,12 +226,127 @@ def test_learning_curve_reference_line_only_when_comparable():
     )
     fig, notes = figures.learning_curve_figure(curves)
     assert not [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_linestyle() == "--"]
-    assert "no eNMPC return reference" in notes[0]
+    assert "evaluation return" in notes[0] and "no eNMPC return reference" in notes[1]
     fig, notes = figures.learning_curve_figure(curves.assign(enmpc_return=-1.0))
     dashed = [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_linestyle() == "--"]
     assert len(dashed) == 1 and dashed[0].get_ydata()[0] == -1.0
     band = figures.curve_band(curves)
     assert band["seeds"].tolist() == [2, 2, 2] and band["iqm"].tolist() == [-8.5, -5.5, -2.5]
+
+
+def _labelled_lines(ax) -> dict[str, list]:
+    lines: dict[str, list] = {}
+    for line in ax.get_lines():
+        lines.setdefault(line.get_label(), []).append(line)
+    return lines
+
+
+def test_learning_curve_shows_capture_against_steady_state_and_bound():
+    curves = pd.concat([_new_layout_curve(s, a) for a in ("direct_rl", "rl_lmpc") for s in range(3)])
+    policies = pd.DataFrame({"controller": "direct_rl", "seed": [0, 1], "algo": "TD3",
+                             "meta": ['{"best_timesteps": 4000}', '{"best_timesteps": 3000}']})
+    fig, notes = figures.learning_curve_figure(curves, policies=policies)
+    axes = np.array(fig.axes).reshape(2, 2)
+    assert "validation capture [%]" in axes[0, 0].get_ylabel() and "violation" in axes[1, 0].get_ylabel()
+    for ax in axes[0]:
+        lines = _labelled_lines(ax)
+        assert [ln.get_ydata()[0] for ln in lines[figures.STEADY_STATE_LABEL]] == [0.0]
+        assert [ln.get_ydata()[0] for ln in lines[figures.BOUND_LABEL]] == [100.0]
+        low, high = ax.get_ylim()
+        assert low < -40.0 and high > 100.0
+        # The steps before learning_starts (the evaluations at 0 and 1000) are shaded.
+        spans = [p for p in ax.patches if p.get_label() == figures.NOT_CANDIDATE_LABEL]
+        assert len(spans) == 1 and spans[0].get_x() == 0.0 and spans[0].get_width() == 1000.0
+    # The shipped checkpoints of direct_rl's seeds 0 and 1 sit on their curves, in both rows.
+    stars = _labelled_lines(axes[0, 0])[figures.CHECKPOINT_LABEL]
+    assert sorted((ln.get_xdata()[0], ln.get_ydata()[0]) for ln in stars) == [(3000.0, 75.0), (4000.0, 85.0)]
+    assert len(_labelled_lines(axes[1, 0])[figures.CHECKPOINT_LABEL]) == 2
+    assert figures.CHECKPOINT_LABEL not in _labelled_lines(axes[0, 1])
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    for label in (figures.STEADY_STATE_LABEL, figures.BOUND_LABEL, figures.NOT_CANDIDATE_LABEL,
+                  figures.CHECKPOINT_LABEL):
+        assert label in legend
+    assert not [n for n in notes if "main panel shows" in n]  # no fallback
+    assert "direct_rl: stars mark the shipped checkpoint of 2 of 3 seed(s)" in " ".join(notes)
+    assert "rl_lmpc: no policy meta with `best_timesteps`" in " ".join(notes)
+    assert any(n.startswith("Second row: hours per validation day in violation") for n in notes)
+
+
+def test_learning_curve_falls_back_to_savings_then_return_and_says_so():
+    new = pd.concat([_new_layout_curve(s) for s in range(2)])
+    no_bound = new.assign(eval_capture_pct=np.nan)
+    fig, notes = figures.learning_curve_figure(no_bound)
+    ax = fig.axes[0]
+    assert "validation savings" in ax.get_ylabel()
+    assert figures.BOUND_LABEL not in _labelled_lines(ax) and figures.STEADY_STATE_LABEL in _labelled_lines(ax)
+    assert "pooled validation savings" in notes[0] and "trained without the eNMPC bound" in notes[0]
+    old = new.loc[:, ["controller", "seed", "timesteps", "eval_return", "eval_cost", "wall_time_s"]]
+    fig, notes = figures.learning_curve_figure(old)
+    assert "evaluation return" in fig.axes[0].get_ylabel() and "evaluation cost" in fig.axes[1].get_ylabel()
+    assert "evaluation return" in notes[0] and "an older store" in notes[0]
+    labels = {ln.get_label() for ax in fig.axes for ln in ax.get_lines()}
+    assert not labels & {figures.BOUND_LABEL, figures.STEADY_STATE_LABEL, figures.NOT_CANDIDATE_LABEL}
+    assert figures.sample_efficiency_seeds(None, old).empty
+    assert "record no validation capture" in figures.sample_efficiency_items(pd.DataFrame(), old)[0]
+
+
+def _hand_curve(agent: str, seed: int, capture: list[float]) -> pd.DataFrame:
+    return pd.DataFrame({"controller": agent, "seed": seed, "timesteps": [0, 1000, 2000, 3000, 4000],
+                         "eval_capture_pct": capture, "candidate": [False, True, True, True, True]})
+
+
+def test_sample_efficiency_by_hand_counts_censored_seeds_at_the_budget():
+    curves = pd.concat([
+        # Over the candidates (from 1000 on), 3-evaluation rolling means:
+        _hand_curve("direct_rl", 0, [0.0, 60.0, 60.0, 90.0, 90.0]),  # 70, 80: 50 % at 3000, 80 % at 4000
+        _hand_curve("direct_rl", 1, [0.0, 30.0, 60.0, 60.0, 60.0]),  # 50, 60: 50 % at 3000, never 80 %
+        # Candidates 100, 0, 0, 0: rolling 33.3, 0; the 100 % at step 0 is no candidate and does not count.
+        _hand_curve("direct_rl", 2, [100.0, 100.0, 0.0, 0.0, 0.0]),
+        _hand_curve("direct_rl", 3, [0.0] * 5),  # never
+        _hand_curve("rl_lmpc", 0, [np.nan] * 5),  # trained without the bound: left out
+    ])
+    meta = ['{"best_capture_pct": 90.0, "final_capture_pct": 90.0, "config": {"steps": 5000}}',
+            '{"timesteps": 5000}', '{"config": {"steps": 5000}}']
+    policies = pd.DataFrame({"controller": "direct_rl", "seed": [0, 1, 3], "algo": "TD3", "meta": meta})
+    seeds = figures.sample_efficiency_seeds(policies, curves).set_index("seed")
+    assert set(seeds["controller"]) == {"direct_rl"}
+    # Seed 2 has no policy meta: its budget is the end of its curve.
+    assert seeds["budget"].tolist() == [5000.0, 5000.0, 4000.0, 5000.0]
+    assert seeds["steps_to_50"].tolist() == [3000.0, 3000.0, 4000.0, 5000.0]
+    assert seeds["steps_to_50_censored"].tolist() == [False, False, True, True]
+    assert seeds["steps_to_80"].tolist() == [4000.0, 5000.0, 4000.0, 5000.0]
+    assert seeds["steps_to_80_censored"].tolist() == [False, True, True, True]
+    # Best: the meta's, else the best candidate (seed 2's 100 % at step 0 is no candidate); final: the last.
+    assert seeds["best_capture_pct"].tolist() == [90.0, 60.0, 100.0, 0.0]
+    assert seeds["final_capture_pct"].tolist() == [90.0, 60.0, 0.0, 0.0]
+    table = figures.sample_efficiency_table(seeds.reset_index())
+    row = table.loc["direct_rl"]
+    assert row["seeds"] == 4 and row["budget [steps]"] == "4000–5000"
+    assert row["steps to 50 % IQM [95 % CI]"].startswith("3500 [")  # middle two of 3000, 3000, 4000, 5000
+    assert row["steps to 80 % IQM [95 % CI]"].startswith("4500 [")  # of 4000, 4000, 5000, 5000
+    assert row["censored at 50 %"] == 2 and row["censored at 80 %"] == 3
+    assert row["best validation capture IQM [%]"].startswith("75.0 [")  # of 0, 60, 90, 100
+    assert row["final validation capture IQM [%]"].startswith("30.0 [")  # of 0, 0, 60, 90
+
+
+def test_stored_curves_of_both_layouts_make_the_figure_and_the_training_tables(store):
+    data = figures.load_run(store.path, "full")
+    stored = data.curves[data.curves["controller"] == "rl_lmpc"]
+    assert stored["candidate"].tolist() == ([False, False] + [True] * 4) * 2  # booleans survive the JSON extra
+    _, notes = figures.learning_curve_figure(data.curves, data.table, data.policies)
+    text = " ".join(notes)
+    assert "direct_rl: its curves record no `eval_capture_pct`" in text
+    assert "rl_lmpc: stars mark the shipped checkpoint of 2 of 2 seed(s)" in text
+    items = figures.compute_section(data)
+    styled = [i for i in items if hasattr(i, "caption")]
+    efficiency = next(i.data for i in styled if i.caption.startswith("Sample efficiency of the RL agents"))
+    # Rolling means from 2000 on: 3.3, 40, 65, 81.7 (seed 0) and 8.3, 45, 70, 86.7 (seed 1).
+    assert efficiency.loc["rl_lmpc", "steps to 50 % IQM [95 % CI]"] == "4000 [4000, 4000]"
+    assert efficiency.loc["rl_lmpc", "steps to 80 % IQM [95 % CI]"] == "5000 [5000, 5000]"
+    assert efficiency.loc["rl_lmpc", "censored at 80 %"] == 0
+    assert efficiency.loc["rl_lmpc", "budget [steps]"] == "6000"  # the budget asked, not the steps taken
+    assert "direct_rl" not in efficiency.index  # its old curves record no capture
+    assert any(isinstance(i, str) and "*censored*" in i for i in items)
 
 
 def test_constraint_figure_draws_every_bound(store):

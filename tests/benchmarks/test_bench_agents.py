@@ -1,10 +1,11 @@
 """Timings of the RL agents: environment steps, one policy decision, and training wall time.
 
-Targets: a policy decision ≤ 0.2 ms; 10 000 DDPG training steps ≤ 5 min for each agent. The training benchmarks
-run a reduced 300 steps once (pedantic, rounds=1) and record in ``extra_info`` the 10 000-step wall time
-extrapolated from the training time between the 100th and 300th step (after DDPG's 100 random warm-up steps,
-evaluation time excluded). With the project's default ``--benchmark-disable`` each runs once as a smoke test; time
-them with ``-o addopts="" --benchmark-only``.
+Targets: a policy decision ≤ 0.2 ms; 10 000 TD3 training steps ≤ 5 min for each agent. The training benchmarks
+(RL-LMPC's marked slow) run a reduced 300 steps once (pedantic, rounds=1) with ``learning_starts`` 100 and record in
+``extra_info`` the 10 000-step wall time extrapolated from the training time between the 100th and 300th step
+(after the random warm-up steps, evaluation time excluded). Validation is one day against references without the
+eNMPC bound, cached in a temporary directory. With the project's default ``--benchmark-disable`` each runs once
+as a smoke test; time them with ``-o addopts="" --benchmark-only``.
 """
 
 from __future__ import annotations
@@ -12,21 +13,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from agents import validation
 from agents.envs import make_env
-from agents.training import train, validation_scenarios
+from agents.training import train, training_scenarios, validation_scenarios
 from benchmark.controller import ControllerConfig, Observation, make_controller
 from benchmark.episode import initial_state
 from benchmark.plant import evaluate_outputs
-from benchmark.scenarios import get_set
 
 REDUCED_STEPS = 300
 FULL_STEPS = 10_000
-WARMUP_STEPS = 100  # DDPG's learning_starts: random actions, no gradient steps
+WARMUP_STEPS = 100  # learning_starts of these runs: random actions, no gradient steps
 
 
 @pytest.fixture(scope="module")
 def day():
     return validation_scenarios()[0]
+
+
+@pytest.fixture(scope="module")
+def references(params, day, tmp_path_factory):
+    return validation.day_references(params, [day], bound=False, cache_dir=tmp_path_factory.mktemp("cache"))
 
 
 def _stepper(env, action):
@@ -42,7 +48,7 @@ def _stepper(env, action):
 
 def test_bench_direct_env_step(benchmark, params, day):
     env = make_env("direct_rl", params, [day])
-    # A fixed off-nominal action, so the column keeps moving and IDAS takes real steps.
+    # A fixed off-centre action, so the column keeps moving and IDAS takes real steps.
     benchmark(_stepper(env, np.array([0.3, -0.2, 0.1, 0.05], np.float32)))
 
 
@@ -51,9 +57,10 @@ def test_bench_rl_lmpc_env_step(benchmark, params, day):
     benchmark(_stepper(env, np.array([0.4], np.float32)))
 
 
-def test_bench_policy_decision(benchmark, params, day, tmp_path):
+def test_bench_policy_decision(benchmark, params, day, references, tmp_path):
     """One direct-RL decision: observation encoding, policy forward pass, action map."""
-    result = train("direct_rl", steps=1, seed=0, train_scenarios=[day], eval_scenarios=[day], progress=False)
+    result = train("direct_rl", steps=1, seed=0, train_scenarios=[day], eval_scenarios=[day], bound=False,
+                   references=references, progress=False)
     path = tmp_path / "policy.zip"
     path.write_bytes(result.best_policy)
     controller = make_controller(ControllerConfig("direct_rl", params, {"policy_path": str(path)}))
@@ -64,10 +71,11 @@ def test_bench_policy_decision(benchmark, params, day, tmp_path):
     assert action.inputs.shape == (4,) and action.stats["inference_time_s"] > 0
 
 
-def _bench_training(benchmark, agent: str, day) -> None:
+def _bench_training(benchmark, agent: str, day, references) -> None:
     def run():
-        return train(agent, "DDPG", steps=REDUCED_STEPS, seed=0, train_scenarios=get_set("train")[:60],
-                     eval_scenarios=[day], eval_every=WARMUP_STEPS, progress=False)
+        return train(agent, steps=REDUCED_STEPS, seed=0, train_scenarios=training_scenarios()[:60],
+                     eval_scenarios=[day], eval_every=WARMUP_STEPS, algo_kwargs={"learning_starts": WARMUP_STEPS},
+                     bound=False, references=references, progress=False)
 
     result = benchmark.pedantic(run, rounds=1, iterations=1)
     curve = result.curve.set_index("timesteps")
@@ -76,12 +84,14 @@ def _bench_training(benchmark, agent: str, day) -> None:
     benchmark.extra_info["train_s_per_step"] = per_step
     benchmark.extra_info["extrapolated_10k_train_s"] = t_warm + per_step * (FULL_STEPS - WARMUP_STEPS)
     benchmark.extra_info["eval_s_per_day"] = result.eval_time_s / len(curve)
-    assert result.timesteps == REDUCED_STEPS
+    assert result.timesteps == REDUCED_STEPS and result.algo == "TD3"
+    assert list(curve.index) == [0, 100, 200, 300]
 
 
-def test_bench_training_direct_rl(benchmark, day):
-    _bench_training(benchmark, "direct_rl", day)
+def test_bench_training_direct_rl(benchmark, day, references):
+    _bench_training(benchmark, "direct_rl", day, references)
 
 
-def test_bench_training_rl_lmpc(benchmark, day):
-    _bench_training(benchmark, "rl_lmpc", day)
+@pytest.mark.slow
+def test_bench_training_rl_lmpc(benchmark, day, references):
+    _bench_training(benchmark, "rl_lmpc", day, references)
