@@ -41,7 +41,7 @@ same price days and is scored by the same code. The report leads with *capture*:
 perfect-information saving (eNMPC knowing the day's prices, 100 %) over the economic steady state (0 %) that a
 controller realises. Generated from the result store by `python -m benchmark report`."""
 
-# (heading, explanation, the call of the section's code cell: a function of reports.capture or reports.figures)
+# (heading, explanation, the call of the section's code cell: a function of reports.capture, .figures or .seed_claims)
 SECTIONS = (
     (
         "1. Capture of the perfect-information saving",
@@ -97,6 +97,16 @@ inference, plus the tracking LMPC for RL-LMPC; a controller that re-plans every 
 between, so the median over the decisions that solved something is given apart) and the training cost of the RL
 agents.""",
         "figures.compute_section(data)",
+    ),
+    (
+        "7. The seed paper's claims",
+        """\
+On a run of the seed paper's own protocol (`benchmark/experiments/seed.toml`: DDPG with SB3's defaults, 10 000
+steps on one price day, the seed's reward and observation), each claim of the paper (arXiv 2502.13714) with what
+this run measured and a verdict: convergence steps from the learning curves, ΔT_IRC violation time, load
+shifting (power-price correlation and savings), the terminal tank miss and the abstract's summary. Other runs
+say that they are not of the seed protocol.""",
+        "seed_claims.claims_section(data)",
     ),
 )
 
@@ -189,7 +199,7 @@ def make_notebook(
         _md(f"# Benchmark report: run `{run_id}`\n\n{INTRO}"),
         params,
         _code(
-            "from reports import capture, figures\n\n"
+            "from reports import capture, figures, seed_claims\n\n"
             "data = figures.load_run(STORE_PATH, RUN_ID, OUT_DIR)\n"
             "DAY = figures.resolve_day(data.table['scenario'], DAY, data.trajectories)\n"
             "figures.show(figures.header_section(data), OUT_DIR)"

@@ -8,8 +8,15 @@ from pathlib import Path
 from benchmark.store import Store
 from benchmark.tables import kpi_table
 from reports.capture import controller_summary, interval_text, number_text, roles_sentence
+from reports.seed_claims import claims_markdown, claims_table, is_seed_experiment
 
 START, END = "<!-- headline:start -->", "<!-- headline:end -->"
+# The seed protocol's run (`benchmark/experiments/seed.toml`) fills its own block instead of the headline.
+SEED_START, SEED_END = "<!-- seed-claims:start -->", "<!-- seed-claims:end -->"
+SEED_HEADING = "## The seed paper's protocol"
+SEED_COMMANDS = (
+    "`python -m benchmark run --experiment seed --all --run-id seed` then `python -m benchmark report seed --readme`"
+)
 FIGURE = "fig_day_power.png"
 
 # (header, what the column is): one legend line per column under the table.
@@ -90,9 +97,43 @@ def headline_table(store: Store, run_id: str) -> str:
     return "\n".join(lines)
 
 
+def replace_block(text: str, start: str, end: str, content: str, heading: str | None = None) -> str:
+    """``text`` with what lies between the markers ``start`` and ``end`` replaced by ``content``.
+
+    Without both markers: appends ``heading`` and the marked block at the end, or raises ValueError when no
+    heading is given."""
+    block = f"{start}\n{content}\n{end}"
+    if start in text and end in text and text.index(start) < text.index(end):
+        head, rest = text.split(start, 1)
+        return head + block + rest.split(end, 1)[1]
+    if heading is None:
+        raise ValueError(f"no {start} ... {end} block to update")
+    return text.rstrip("\n") + f"\n\n{heading}\n\n{block}\n"
+
+
+def seed_claims_block(store: Store, run_id: str) -> str:
+    """Markdown: where the claims come from (run, commit, how to regenerate), then the claims table."""
+    git = store.manifest(run_id).get("git") or "unknown revision"
+    claims = claims_table(kpi_table(store, run_id), store.learning_curves(run_id))
+    return (
+        f"Run `{run_id}` ({git}) of the seed protocol (`benchmark/experiments/seed.toml`); regenerate with "
+        f"{SEED_COMMANDS}. Means across seeds with the per-seed range (convergence: median and range); definitions "
+        f"in `reports/seed_claims.py`.\n\n{claims_markdown(claims)}"
+    )
+
+
 def update_readme(store_path: str, run_id: str, report_dir: Path, readme: Path, figure_dir: Path) -> None:
-    """Replace the block between the headline markers of ``readme`` and copy the report's day figure."""
+    """Replace the block between the headline markers of ``readme`` and copy the report's day figure.
+
+    A run of the seed protocol (experiment "seed") leaves the headline alone and replaces the block between the
+    seed-claims markers with its claims table instead (appending the section with the markers when they are
+    missing)."""
     text = readme.read_text()
+    store = Store(store_path)
+    manifest = store.manifest(run_id)
+    if is_seed_experiment(manifest):
+        readme.write_text(replace_block(text, SEED_START, SEED_END, seed_claims_block(store, run_id), SEED_HEADING))
+        return
     if START not in text or END not in text:
         raise ValueError(f"{readme} has no {START} ... {END} block to update")
     figure_dir.mkdir(parents=True, exist_ok=True)
@@ -102,14 +143,11 @@ def update_readme(store_path: str, run_id: str, report_dir: Path, readme: Path, 
         shutil.copyfile(source, figure_dir / "headline_day.png")
         rel = (figure_dir / "headline_day.png").relative_to(readme.parent)
         figure_line = f"\n\n![price, net power and production on the run's most volatile day]({rel})"
-    store = Store(store_path)
-    manifest = store.manifest(run_id)
     git = manifest.get("git") or "unknown revision"
-    block = (
-        f"{START}\nRun `{run_id}` ({git}); regenerate with `python -m benchmark report {run_id} --readme`. "
+    content = (
+        f"Run `{run_id}` ({git}); regenerate with `python -m benchmark report {run_id} --readme`. "
         f"{roles_sentence(manifest, kpi_table(store, run_id))} "
         "Statistics across days of the per-day seed means.\n\n"
-        f"{headline_table(store, run_id)}{figure_line}\n{END}"
+        f"{headline_table(store, run_id)}{figure_line}"
     )
-    head, rest = text.split(START, 1)
-    readme.write_text(head + block + rest.split(END, 1)[1])
+    readme.write_text(replace_block(text, START, END, content))
