@@ -7,8 +7,9 @@ run as a `Controller` (agents/policy.py) uses the same `ObservationEncoder` and 
 
 Actions (`EnvOptions.action`): "centred" (default) maps action 0 to the economic steady state at the day's demand
 (direct: its four inputs; RL-LMPC: the demand, which the LMPC tracks at its economic target), −1 and +1 to the
-bounds, linearly on each side, so exploration noise starts around the best steady operation instead of the box's
-middle; "seed" maps [−1, 1] affinely onto the bounds (the seed paper's).
+bounds (or ``action_scale`` of the way there: a residual policy around the economic point), linearly on each
+side, so exploration noise starts around the best steady operation instead of the box's middle; "seed" maps
+[−1, 1] affinely onto the bounds (the seed paper's).
 
 Observation (`EnvOptions.observation`), every value scaled so its usual range is about [−1, 1]:
 - "seed" (17 values, the seed paper's): impurity, ΔT_IRC and tank holdup by their bounds in
@@ -73,6 +74,7 @@ class EnvOptions:
     observation: str = "suite"
     price_hours: int = OBSERVATION_HOURS
     action: str = "centred"
+    action_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.observation not in OBSERVATION_KINDS:
@@ -81,6 +83,10 @@ class EnvOptions:
             raise ValueError(f"unknown action {self.action!r}; valid: {', '.join(ACTION_KINDS)}")
         if not (isinstance(self.price_hours, int) and 1 <= self.price_hours <= 24):
             raise ValueError(f"price_hours must be an integer in [1, 24], got {self.price_hours!r}")
+        if not 0.0 < self.action_scale <= 1.0:
+            raise ValueError(f"action_scale must be in (0, 1], got {self.action_scale!r}")
+        if self.action == "seed" and self.action_scale != 1.0:
+            raise ValueError("action_scale applies to centred actions only")
         if self.observation == "seed" and self.price_hours != OBSERVATION_HOURS:
             raise ValueError(f"the seed observation has {OBSERVATION_HOURS} price hours")
 
@@ -179,10 +185,11 @@ def scale_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np
     return lower * (1.0 - w) + upper * w  # not lower + w·(upper-lower): that misses upper by round-off
 
 
-def centred_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    """Clip to [-1, 1]; 0 → centre, −1 → lower, +1 → upper, linear on each side (a centre on a bound leaves
-    that side flat)."""
-    a = np.clip(np.asarray(action, dtype=float).reshape(np.shape(lower)), -1.0, 1.0)
+def centred_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray, centre: np.ndarray,
+                   scale: float = 1.0) -> np.ndarray:
+    """Clip to [-1, 1]; 0 → centre, ±1 → ``scale`` of the way to the lower / upper bound, linear on each side (a
+    centre on a bound leaves that side flat)."""
+    a = scale * np.clip(np.asarray(action, dtype=float).reshape(np.shape(lower)), -1.0, 1.0)
     return np.where(a >= 0.0, centre + a * (upper - centre), centre + a * (centre - lower))
 
 
@@ -217,8 +224,8 @@ class DirectActionMap:
 
     n_actions = 4
 
-    def __init__(self, params: PlantParameters, kind: str = "centred") -> None:
-        self.params, self.kind = params, kind
+    def __init__(self, params: PlantParameters, kind: str = "centred", scale: float = 1.0) -> None:
+        self.params, self.kind, self.scale = params, kind, scale
         self.lower, self.upper = params.bounds.as_arrays()
         self.centre = (self.lower + self.upper) / 2.0
 
@@ -230,7 +237,7 @@ class DirectActionMap:
     def inputs(self, action: np.ndarray) -> np.ndarray:
         if self.kind == "seed":
             return scale_action(action, self.lower, self.upper)
-        return centred_action(action, self.lower, self.upper, self.centre)
+        return centred_action(action, self.lower, self.upper, self.centre, self.scale)
 
     def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
         return MappedAction(inputs=self.inputs(action))
@@ -245,10 +252,11 @@ class LmpcActionMap:
 
     n_actions = 1
 
-    def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred") -> None:
+    def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred", scale: float = 1.0
+                 ) -> None:
         from baselines.lmpc import LmpcOptions, product_range
 
-        self.params, self.kind = params, kind
+        self.params, self.kind, self.scale = params, kind, scale
         if options is None:
             options = LmpcOptions()
         elif isinstance(options, Mapping):
@@ -276,7 +284,7 @@ class LmpcActionMap:
     def setpoint(self, action: np.ndarray) -> float:
         if self.kind == "seed":
             return float(scale_action(action, self.lower, self.upper)[0])
-        return float(centred_action(action, self.lower, self.upper, self.centre)[0])
+        return float(centred_action(action, self.lower, self.upper, self.centre, self.scale)[0])
 
     def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
         setpoint = self.setpoint(action)
@@ -423,13 +431,14 @@ def _probabilities(weights: Sequence[float] | None, n: int) -> np.ndarray | None
 AGENTS = ("direct_rl", "rl_lmpc")
 
 
-def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None, kind: str = "centred"
-                    ) -> ActionMap:
-    """The action map of ``agent`` ('direct_rl' or 'rl_lmpc')."""
+def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None,
+                    options: EnvOptions | Mapping[str, Any] | None = None) -> ActionMap:
+    """The action map of ``agent`` ('direct_rl' or 'rl_lmpc') for the action options of ``options``."""
+    o = EnvOptions.from_mapping(options)
     if agent == "direct_rl":
-        return DirectActionMap(params, kind)
+        return DirectActionMap(params, o.action, o.action_scale)
     if agent == "rl_lmpc":
-        return LmpcActionMap(params, lmpc_options, kind)
+        return LmpcActionMap(params, lmpc_options, o.action, o.action_scale)
     raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
 
 
@@ -445,5 +454,5 @@ def make_env(
     """The environment of ``agent`` ('direct_rl' or 'rl_lmpc')."""
     params = params or PlantParameters()
     env_options = EnvOptions.from_mapping(options)
-    action_map = make_action_map(agent, params, lmpc_options, env_options.action)
+    action_map = make_action_map(agent, params, lmpc_options, env_options)
     return AsuEnv(action_map, params, scenarios, reward, env_options, day_weights)

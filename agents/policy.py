@@ -117,7 +117,7 @@ def _make(config: ControllerConfig, agent: str) -> PolicyController:
     env_options = EnvOptions.from_mapping(config.options.get("env", trained.get("env_options")))
     torch.set_num_threads(1)
     model = load_model(policy, algo)
-    action_map = make_action_map(agent, config.params, lmpc, env_options.action)
+    action_map = make_action_map(agent, config.params, lmpc, env_options)
     return PolicyController(agent, model, action_map, env_options)
 
 

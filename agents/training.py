@@ -246,7 +246,7 @@ def train(
         return validation.score_days(controller, params, eval_scenarios, references, episode_return)
 
     def policy_controller(model: BaseAlgorithm) -> PolicyController:
-        return PolicyController(agent, model, make_action_map(agent, params, lmpc_options, options.action), options)
+        return PolicyController(agent, model, make_action_map(agent, params, lmpc_options, options), options)
 
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(torch_threads)

@@ -20,7 +20,7 @@ import torch
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from agents import sb3, training, validation
+from agents import envs, sb3, training, validation
 from agents.envs import (
     SUITE_OBS_LIMIT,
     DirectActionMap,
@@ -133,7 +133,11 @@ def test_env_options_reject_bad_values():
         EnvOptions.from_mapping({"hours": 24})
     assert EnvOptions.from_mapping(None) == EnvOptions() == EnvOptions.from_mapping({})
     assert EnvOptions.from_mapping({"action": "seed"}).record() == {"observation": "suite", "price_hours": 12,
-                                                                     "action": "seed"}
+                                                                     "action": "seed", "action_scale": 1.0}
+    with pytest.raises(ValueError, match="action_scale"):
+        EnvOptions(action_scale=0.0)
+    with pytest.raises(ValueError, match="centred actions only"):
+        EnvOptions(action="seed", action_scale=0.5)
 
 
 def test_make_env_rejects_unknown_agents_and_empty_days(params):
@@ -262,6 +266,11 @@ def test_centred_direct_action_map(params, day):
     half = amap(np.full(4, 0.5), None).inputs
     assert half == pytest.approx(economic + 0.5 * (upper - economic))
     assert amap(np.full(4, -0.5), None).inputs == pytest.approx(economic - 0.5 * (economic - lower))
+    # A residual map: ±1 reaches a quarter of the way to the bounds.
+    residual = envs.make_action_map("direct_rl", params, None, {"action_scale": 0.25})
+    residual.reset(day)
+    assert residual(np.ones(4), None).inputs == pytest.approx(economic + 0.25 * (upper - economic))
+    assert residual(-np.ones(4), None).inputs == pytest.approx(economic - 0.25 * (economic - lower))
 
 
 def test_seed_direct_action_map_hits_bounds_exactly_and_clips(params):
