@@ -6,9 +6,12 @@ plant or scores itself: the episode applies the action to the shared plant and t
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+import importlib.util
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -92,10 +95,17 @@ _REGISTRY: dict[str, str] = {
 _SEEDED: set[str] = {"direct_rl", "rl_lmpc"}
 
 
+BUILT_IN_CONTROLLERS = frozenset(_REGISTRY)
+
+
 def register_controller(name: str, target: str, seeded: bool = False) -> None:
-    """Register a controller factory given as 'module:attribute'."""
+    """Register a controller factory given as 'module:attribute' under a new name (a built-in name cannot be
+    taken over: its cells would be mistaken for the real controller's)."""
     if ":" not in target:
         raise ValueError(f"controller target must look like 'module:attribute', got {target!r}")
+    if name in BUILT_IN_CONTROLLERS and _REGISTRY[name] != target:
+        raise ValueError(f"{name!r} is a built-in controller and cannot be registered again; choose another name "
+                         f"for {target!r}")
     _REGISTRY[name] = target
     if seeded:
         _SEEDED.add(name)
@@ -129,6 +139,20 @@ def controller_target(name: str) -> str:
     if name not in _REGISTRY:
         raise ValueError(f"unknown controller {name!r}; valid names: {', '.join(controller_names())}")
     return _REGISTRY[name]
+
+
+def target_source_hash(target: str) -> str:
+    """sha256 (16 hex) of the source file of a target's module ('' if it has none, e.g. a built-in module): part
+    of a cell's identity, so editing a user's controller makes new cells."""
+    module_name = target.split(":")[0]
+    try:
+        spec = importlib.util.find_spec(module_name)
+    except (ImportError, ValueError):
+        return ""
+    origin = getattr(spec, "origin", None) if spec is not None else None
+    if not origin or not Path(origin).is_file():
+        return ""
+    return hashlib.sha256(Path(origin).read_bytes()).hexdigest()[:16]
 
 
 def load_factory(target: str) -> ControllerFactory:

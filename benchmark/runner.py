@@ -20,11 +20,11 @@ from typing import Any
 
 from tqdm import tqdm
 
-from benchmark.controller import ControllerConfig, controller_target, make_controller
+from benchmark.controller import ControllerConfig, controller_target, make_controller, target_source_hash
 from benchmark.episode import STEPS_PER_DAY, empty_trajectory, run_episode, score_episode
 from benchmark.experiment import ControllerSpec, Experiment
 from benchmark.plant import PlantParameters
-from benchmark.scenarios import Scenario, resolve_scenarios
+from benchmark.scenarios import SCENARIO_SETS, Scenario, load_price_file, resolve_scenarios
 from benchmark.store import CellRecord, Store, dumps
 
 REFERENCE_CONTROLLER = "steady_state"
@@ -56,6 +56,10 @@ class Cell:
             "params": repr(self.params),
             "policy": self.policy_hash,
             "code": code_version(),
+            # What actually runs: a registered name may point anywhere, and a user's module is outside the code
+            # version, so its target and source are part of the identity.
+            "target": self.target,
+            "target_source": target_source_hash(self.target) if self.target else "",
         }
         return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
 
@@ -116,14 +120,30 @@ def _record(cell: Cell, status: str, error: str | None, trajectory, kpis: dict, 
     )
 
 
+def _csv_labels(specs: Sequence[str]) -> dict[str, str]:
+    """A market label per user CSV of a run: its file stem, or parent/stem where two files share a stem (so two
+    `prices.csv` in different folders do not give their days the same names)."""
+    files = [spec for spec in specs if spec not in SCENARIO_SETS and Path(spec).is_file()]
+    stems = [Path(f).stem for f in files]
+    return {f: (f"{Path(f).resolve().parent.name}/{Path(f).stem}" if stems.count(Path(f).stem) > 1 else Path(f).stem)
+            for f in files}
+
+
 def scenarios_for(experiment: Experiment, seed: int) -> list[Scenario]:
+    labels = _csv_labels(experiment.scenarios)
     scenarios: list[Scenario] = []
     for spec in experiment.scenarios:
-        for s in resolve_scenarios(spec):
+        found = load_price_file(spec, labels[spec]) if spec in labels else resolve_scenarios(spec)
+        for s in found:
             if experiment.forecast != "perfect" or s.forecast_kind != "perfect":
                 s = s.with_forecast(experiment.forecast, seed)
             scenarios.append(replace(s, operating_point=experiment.operating_point))
     unique = {s.content_hash: s for s in scenarios}
+    by_name: dict[str, str] = {}
+    for s in unique.values():
+        if by_name.setdefault(s.name, s.content_hash) != s.content_hash:
+            raise ValueError(f"two different price days are both named {s.name!r} in this run: give the files "
+                             "different names")
     return list(unique.values())
 
 
