@@ -123,7 +123,8 @@ def _train_job(job: TrainingJob) -> None:
 def _ensure_policies(experiment: Experiment, store: Store, run_id: str, jobs: int) -> None:
     """Train the run's RL agents that have no stored policy (run --all then works on a fresh clone)."""
     todo = [
-        TrainingJob(spec.name, seed, experiment.training, experiment.operating_point, str(store.path), run_id)
+        TrainingJob(spec.name, seed, experiment.training.for_agent(spec.name), experiment.operating_point,
+                    str(store.path), run_id)
         for spec in experiment.controllers
         if spec.name in TRAINED_CONTROLLERS
         for seed in experiment.seeds_for(spec)
@@ -256,7 +257,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     store = Store(args.store)
     store.ensure_run(args.run_id, {"created_by": "train"}, replace_manifest=False)
     experiment = load_experiment(args.experiment)
-    spec = experiment.training
+    spec = experiment.training.for_agent(args.agent)
     overrides = {"algo": args.algo, "steps": args.steps, "eval_every": args.eval_every}
     spec = replace(spec, **{k: v for k, v in overrides.items() if v is not None})
     if args.seeds < 1:

@@ -8,7 +8,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from benchmark.controller import controller_names, is_seeded, register_controller
+from benchmark.controller import TRAINED_CONTROLLERS, controller_names, is_seeded, register_controller
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
@@ -30,7 +30,8 @@ class TrainingSpec:
     weights (`agents.rewards`); ``env`` observation and action options (`agents.envs.EnvOptions`); ``lmpc`` the
     RL-LMPC's LMPC options; ``sampling`` "opportunity" (over-sample days with more to gain) or "uniform";
     ``bound`` False validates against savings instead of the eNMPC bound; ``train_days`` / ``validation_days``
-    scenario sets replacing the default training period and its held-out validation days.
+    scenario sets replacing the default training period and its held-out validation days. A sub-table named after
+    an agent (``[training.rl_lmpc]``) overrides any of these for that agent alone (``agents``).
     """
 
     steps: int = 10_000
@@ -45,6 +46,7 @@ class TrainingSpec:
     bound: bool = True
     train_days: str = ""
     validation_days: str = ""
+    agents: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("steps", "eval_every"):
@@ -59,11 +61,27 @@ class TrainingSpec:
     def from_mapping(cls, data: object, source: str) -> TrainingSpec:
         if not isinstance(data, dict):
             raise ValueError(f"{source}: [training] must be a table")
-        valid = [f.name for f in fields(cls)]
-        unknown = sorted(set(data) - set(valid))
+        valid = [f.name for f in fields(cls) if f.name != "agents"]
+        per_agent = [k for k in valid if k not in ("train_days", "validation_days", "bound")]
+        values = {k: v for k, v in data.items() if k not in TRAINED_CONTROLLERS}
+        agents = {k: v for k, v in data.items() if k in TRAINED_CONTROLLERS}
+        unknown = sorted(set(values) - set(valid))
         if unknown:
-            raise ValueError(f"{source}: unknown [training] key(s) {unknown}; valid: {', '.join(valid)}")
-        return cls(**data)
+            raise ValueError(f"{source}: unknown [training] key(s) {unknown}; valid: {', '.join(valid)}, or a "
+                             f"sub-table per agent ({', '.join(TRAINED_CONTROLLERS)})")
+        for agent, table in agents.items():
+            bad = sorted(set(table) - set(per_agent)) if isinstance(table, dict) else ["(not a table)"]
+            if bad:
+                raise ValueError(f"{source}: [training.{agent}] key(s) {bad} cannot be set per agent; valid: "
+                                 f"{', '.join(per_agent)}")
+        spec = cls(**values, agents=agents)
+        for agent in agents:
+            spec.for_agent(agent)  # a bad override is an error now, not when that agent trains
+        return spec
+
+    def for_agent(self, agent: str) -> TrainingSpec:
+        """This spec with ``agent``'s overrides applied."""
+        return replace(self, **self.agents.get(agent, {}), agents={}) if agent in self.agents else self
 
     def train_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of `agents.training.train` beyond agent, seed and steps."""

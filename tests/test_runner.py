@@ -231,6 +231,22 @@ def test_experiment_file_errors_are_clear():
         parse_experiment({"controlers": {}}, "x.toml")
     with pytest.raises(ValueError, match="unknown forecast kind"):
         parse_experiment({"forecast": "psychic", "controllers": {"steady_state": {}}}, "x.toml")
+    rl = {"controllers": {"rl_lmpc": {}}}
+    with pytest.raises(ValueError, match=r"unknown \[training\] key\(s\) \['stepz'\]"):
+        parse_experiment({**rl, "training": {"stepz": 5}}, "x.toml")
+    with pytest.raises(ValueError, match="steps must be an integer >= 1"):
+        parse_experiment({**rl, "training": {"steps": "10"}}, "x.toml")
+    with pytest.raises(ValueError, match=r"\[training.rl_lmpc\] key\(s\) \['bound'\] cannot be set per agent"):
+        parse_experiment({**rl, "training": {"rl_lmpc": {"bound": False}}}, "x.toml")
+
+
+def test_training_overrides_per_agent():
+    experiment = parse_experiment({"controllers": {"rl_lmpc": {}, "direct_rl": {}},
+                                   "training": {"steps": 500, "env": {"price_hours": 12},
+                                                "rl_lmpc": {"env": {"price_hours": 24}, "algo": "SAC"}}}, "x.toml")
+    lmpc, direct = experiment.training.for_agent("rl_lmpc"), experiment.training.for_agent("direct_rl")
+    assert (lmpc.steps, lmpc.algo, lmpc.env) == (500, "SAC", {"price_hours": 24})
+    assert (direct.steps, direct.algo, direct.env) == (500, "TD3", {"price_hours": 12})
 
 
 def test_terminal_target_is_the_seed_value():
