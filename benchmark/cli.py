@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -35,6 +36,38 @@ def _int_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from err
 
 
+def _seed_list(text: str) -> list[int]:
+    seeds = _int_list(text)
+    if not seeds or any(v < 0 for v in seeds) or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct integers >= 0, e.g. 0,1,2, got {text!r}")
+    return seeds
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from err
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _run_name(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("a run id must not be empty")
+    return text
+
+
+def _jobs(requested: int) -> int:
+    """Worker processes: at most one per core (more only fight over the cores), said when capped."""
+    cores = os.cpu_count() or 1
+    if requested > cores:
+        print(f"--jobs {requested}: using {cores}, the number of cores here", file=sys.stderr)
+        return cores
+    return requested
+
+
 def _names(values: Sequence[str] | None) -> list[str]:
     return [n for v in values or () for n in v.split(",") if n]
 
@@ -52,10 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", action="append", help="controller name(s), comma-separated or repeated")
     run.add_argument("--scenarios", action="append", help="scenario set name(s) or price CSV file(s)")
     run.add_argument("--prices", action="append", help="a price CSV (timestamp,price): every complete day")
-    run.add_argument("--seeds", type=_int_list, help="comma-separated seeds, e.g. 0,1,2")
-    run.add_argument("--jobs", type=int, default=2, help="worker processes for the local pool (1 = in-process)")
+    run.add_argument("--seeds", type=_seed_list, help="comma-separated seeds, e.g. 0,1,2")
+    run.add_argument("--jobs", type=_positive_int, default=2,
+                     help="worker processes for the local pool (1 = in-process; at most one per core)")
     run.add_argument("--executor", default="local", help="'local' or 'dask://HOST:PORT'")
-    run.add_argument("--run-id", help="run name; running again with the same id resumes and adds cells")
+    run.add_argument("--run-id", type=_run_name, help="run name; running again with the same id resumes and adds cells")
     run.add_argument("--no-train", action="store_true", help="do not train RL agents that have no policy")
     run.add_argument("--no-bound", action="store_true",
                      help="skip the eNMPC perfect-information bound (capture and gap stay empty)")
@@ -85,10 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="TOML file or bundled profile whose [training] table is used (default: default)")
     train.add_argument("--algo", help="any stable-baselines3 algorithm name (default: the experiment's, TD3)")
     train.add_argument("--steps", type=int, help="training steps (default: the experiment's, 10000)")
-    train.add_argument("--seeds", type=int, default=1, help="number of seeds: 0..K-1")
+    train.add_argument("--seeds", type=_positive_int, default=1, help="number of seeds: 0..K-1")
     train.add_argument("--eval-every", type=int, help="steps between validations (default: the experiment's)")
-    train.add_argument("--run-id", default="default")
-    train.add_argument("--jobs", type=int, default=2, help="seeds trained in parallel processes")
+    train.add_argument("--run-id", type=_run_name, default="default")
+    train.add_argument("--jobs", type=_positive_int, default=2, help="seeds trained in parallel processes")
     store_arg(train)
 
     report = sub.add_parser("report", help="generate the HTML report of a run")
@@ -171,9 +205,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     experiment = _experiment_from_args(args)
     store = Store(args.store)
     run_id = args.run_id or experiment.name
+    jobs = _jobs(args.jobs)
     if not args.no_train:
-        _ensure_policies(experiment, store, run_id, args.jobs)
-    summary = run_experiment(experiment, store, run_id, jobs=args.jobs, executor_spec=args.executor)
+        _ensure_policies(experiment, store, run_id, jobs)
+    summary = run_experiment(experiment, store, run_id, jobs=jobs, executor_spec=args.executor)
     print(
         f"{summary.finished} of {summary.total} cells ok, {summary.failed} failed, {summary.computed} computed now",
         file=sys.stderr,
@@ -181,7 +216,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if summary.interrupted:
         print(f"interrupted: run again with --run-id {run_id} to resume", file=sys.stderr)
     print(f"run: {run_id}")
-    return 130 if summary.interrupted else 0
+    if summary.interrupted:
+        return 130
+    if summary.failed:
+        print(f"{summary.failed} cell(s) failed: `python -m benchmark show {run_id}` lists them with their errors",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -260,10 +301,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     spec = experiment.training.for_agent(args.agent)
     overrides = {"algo": args.algo, "steps": args.steps, "eval_every": args.eval_every}
     spec = replace(spec, **{k: v for k, v in overrides.items() if v is not None})
-    if args.seeds < 1:
-        raise ValueError(f"--seeds is a number of seeds (trains 0..K-1) and must be >= 1, got {args.seeds}")
     _train_all([TrainingJob(args.agent, seed, spec, experiment.operating_point, str(store.path), args.run_id)
-                for seed in range(args.seeds)], args.jobs)
+                for seed in range(args.seeds)], _jobs(args.jobs))
     print(f"run: {args.run_id}")
     return 0
 

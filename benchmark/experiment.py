@@ -122,6 +122,11 @@ class Experiment:
                 raise ValueError(f"unknown controller {spec.name!r}; valid names: {', '.join(valid)}")
         if not self.controllers:
             raise ValueError("an experiment needs at least one controller")
+        if not self.scenarios or not all(isinstance(x, str) and x for x in self.scenarios):
+            raise ValueError(f"scenarios must be a non-empty list of set names, days or CSV paths, got "
+                             f"{list(self.scenarios)!r}")
+        for seeds in (self.seeds, *(spec.seeds for spec in self.controllers if spec.seeds is not None)):
+            check_seeds(seeds)
 
     def seeds_for(self, spec: ControllerSpec) -> tuple[int, ...]:
         if spec.seeds is not None:
@@ -149,6 +154,28 @@ class Experiment:
         )
 
 
+def check_seeds(seeds: object) -> None:
+    """Seeds are a non-empty list of distinct integers >= 0 (a string "0,1" or -5 is a mistake, not a seed)."""
+    values = list(seeds) if isinstance(seeds, list | tuple) else None
+    if (not values or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in values)
+            or len(set(values)) != len(values)):
+        raise ValueError(f"seeds must be a non-empty list of distinct integers >= 0, e.g. [0, 1, 2], got {seeds!r}")
+
+
+def _sequence(data: dict[str, Any], key: str, default: tuple, source: str) -> tuple:
+    value = data.get(key, default)
+    if not isinstance(value, list | tuple):
+        raise ValueError(f"{source}: {key} must be a list, e.g. {key} = [{value!r}], got {value!r}")
+    return tuple(value)
+
+
+def _table(data: dict[str, Any], key: str, source: str) -> dict[str, Any]:
+    value = data.get(key, {})
+    if not isinstance(value, dict) or not all(isinstance(v, dict) for v in value.values()):
+        raise ValueError(f"{source}: [{key}] must be a table of tables, e.g. [{key}.lmpc], got {value!r}")
+    return value
+
+
 def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
     known = {"name", "scenarios", "seeds", "forecast", "controllers", "training", "register", "operating_point",
              "reference", "bound"}
@@ -157,20 +184,25 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         raise ValueError(f"{source}: unknown keys {sorted(unknown)}; valid: {sorted(known)}")
     # [register] name = "module:attribute" adds a user's own controller; it is treated as seeded so that the
     # experiment's seeds reach it.
-    for name, target in data.get("register", {}).items():
+    register = data.get("register", {})
+    if not isinstance(register, dict) or not all(isinstance(t, str) for t in register.values()):
+        raise ValueError(f"{source}: [register] maps names to \"module:attribute\" strings, got {register!r}")
+    for name, target in register.items():
         register_controller(name, target, seeded=True)
     specs = []
-    for name, options in data.get("controllers", {}).items():
+    for name, options in _table(data, "controllers", source).items():
         options = dict(options)
         seeds = options.pop("seeds", None)
+        if seeds is not None:
+            check_seeds(seeds)
         specs.append(ControllerSpec(name, options, tuple(seeds) if seeds is not None else None))
     training = TrainingSpec.from_mapping(data.get("training", {}), source)
     roles = {role: _role_spec(data[role], source, role) for role in ("reference", "bound") if role in data}
     return Experiment(
         name=data.get("name", Path(source).stem),
         controllers=tuple(specs),
-        scenarios=tuple(data.get("scenarios", ("default",))),
-        seeds=tuple(data.get("seeds", (0,))),
+        scenarios=_sequence(data, "scenarios", ("default",), source),
+        seeds=_sequence(data, "seeds", (0,), source),
         forecast=data.get("forecast", "perfect"),
         training=training,
         operating_point=data.get("operating_point", "economic"),

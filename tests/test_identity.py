@@ -74,3 +74,59 @@ def test_two_files_with_one_name_keep_their_days_apart(tmp_path):
     assert summary.finished == 4
     table = kpi_table(store, "t")
     assert table["scenario"].nunique() == 4 and (table["savings_pct"] == 0.0).all()
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"seeds": "0,1"}, "seeds must be a list"),
+        ({"seeds": [-5]}, "distinct integers >= 0"),
+        ({"seeds": [0, 0]}, "distinct integers >= 0"),
+        ({"scenarios": []}, "scenarios must be a non-empty list"),
+        ({"scenarios": "volatile"}, "scenarios must be a list"),
+        ({"controllers": ["lmpc"]}, r"\[controllers\] must be a table of tables"),
+        ({"register": {"mine": 3}}, r"\[register\] maps names"),
+    ],
+)
+def test_malformed_experiment_files_fail_early_and_clearly(data, message):
+    base = {"controllers": {"steady_state": {}}}
+    with pytest.raises(ValueError, match=message):
+        parse_experiment({**base, **data}, "x.toml")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--all", "--jobs", "0"], "expected an integer >= 1"),
+        (["run", "--all", "--jobs", "-1"], "expected an integer >= 1"),
+        (["run", "--all", "--seeds", "-1"], "distinct integers >= 0"),
+        (["run", "--all", "--run-id", ""], "must not be empty"),
+        (["train", "--agent", "direct_rl", "--seeds", "0"], "expected an integer >= 1"),
+    ],
+)
+def test_bad_command_line_values_are_rejected(argv, message, capsys):
+    from benchmark.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_run_exits_non_zero_when_a_cell_failed(tmp_path, capsys):
+    from benchmark.cli import main
+
+    register_controller("raiser", "fixture_controllers:Raiser")  # fails at step 3
+    store = str(tmp_path / "s.db")
+    code = main(["run", "--controller", "raiser", "--scenarios", "epex3", "--jobs", "1", "--no-bound", "--store",
+                 store, "--run-id", "r"])
+    err = capsys.readouterr().err
+    assert code == 1 and "3 cell(s) failed" in err and "benchmark show r" in err
+
+
+def test_more_jobs_than_cores_are_capped_and_said(capsys, monkeypatch):
+    from benchmark import cli
+
+    monkeypatch.setattr(cli.os, "cpu_count", lambda: 2)
+    assert cli._jobs(1000) == 2 and "using 2" in capsys.readouterr().err
+    assert cli._jobs(1) == 1
