@@ -80,8 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--store", default=str(DEFAULT_STORE), help=f"result database (default {DEFAULT_STORE})")
 
     run = sub.add_parser("run", help="play controllers on scenarios and store the scored cells")
-    run.add_argument("--all", action="store_true", help="every registered controller on the profile's sets")
-    run.add_argument("--experiment", default="default", help="TOML file or bundled profile (default, full, smoke)")
+    run.add_argument("--all", action="store_true",
+                     help="every registered controller (configured as the experiment file says) on its sets")
+    run.add_argument("--experiment", help="TOML file or bundled profile (default, full, smoke, seed); given alone, "
+                                          "runs that file's controllers (default: the default profile)")
     run.add_argument("--controller", action="append", help="controller name(s), comma-separated or repeated")
     run.add_argument("--scenarios", action="append", help="scenario set name(s) or price CSV file(s)")
     run.add_argument("--prices", action="append", help="a price CSV (timestamp,price): every complete day")
@@ -134,10 +136,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _experiment_from_args(args: argparse.Namespace) -> Experiment:
-    experiment = load_experiment(args.experiment)
+    experiment = load_experiment(args.experiment or "default")
     controllers = _names(args.controller)
+    if args.experiment and not args.all and not controllers:
+        controllers = [spec.name for spec in experiment.controllers]  # the file's own controllers
     if not args.all and not controllers:
-        raise ValueError("say which controllers: --all, or --controller NAME[,NAME...]")
+        raise ValueError("say which controllers: --all, --controller NAME[,NAME...], or --experiment FILE for that "
+                         "file's controllers")
     if args.all and not controllers:
         # Every registered controller, as the profile configures it (or with defaults when it does not).
         controllers = available_controller_names()

@@ -163,8 +163,12 @@ class Store:
             )
 
     def latest_run(self) -> str | None:
+        """The newest run that holds at least one cell (an attempt that failed before its first cell is skipped)."""
         with closing(self._connect()) as con:
-            row = con.execute("SELECT run_id FROM runs ORDER BY created_at DESC LIMIT 1").fetchone()
+            row = con.execute(
+                "SELECT run_id FROM runs WHERE run_id IN (SELECT run_id FROM run_cells) "
+                "ORDER BY created_at DESC LIMIT 1"
+            ).fetchone()
         return row[0] if row else None
 
     def manifest(self, run_id: str) -> dict:

@@ -1,5 +1,5 @@
-"""Cache identity: a cell is what actually ran (the registered target and its source), a price day is its content
-and its name is unique in a run."""
+"""Never a wrong number: a cell is what actually ran (the registered target and its source), a price day's name is
+unique in a run, and bad input stops the run before any cell with a message that names it."""
 
 from __future__ import annotations
 
@@ -130,3 +130,20 @@ def test_more_jobs_than_cores_are_capped_and_said(capsys, monkeypatch):
     monkeypatch.setattr(cli.os, "cpu_count", lambda: 2)
     assert cli._jobs(1000) == 2 and "using 2" in capsys.readouterr().err
     assert cli._jobs(1) == 1
+
+
+def test_an_experiment_file_alone_runs_its_controllers(tmp_path):
+    from benchmark.cli import _experiment_from_args, build_parser
+
+    args = build_parser().parse_args(["run", "--experiment", "smoke"])
+    assert [s.name for s in _experiment_from_args(args).controllers] == ["steady_state", "lmpc"]
+    with pytest.raises(ValueError, match="say which controllers"):
+        _experiment_from_args(build_parser().parse_args(["run"]))
+
+
+def test_show_skips_a_run_that_never_got_a_cell(tmp_path):
+    store = Store(tmp_path / "s.db")
+    experiment = Experiment("t", (ControllerSpec("steady_state"),), scenarios=("epex3",), bound=None)
+    run_experiment(experiment, store, "full", jobs=1, progress=False)
+    store.ensure_run("empty", {"created_by": "a failed attempt"})
+    assert store.latest_run() == "full"
