@@ -98,7 +98,7 @@ def load_trained(config: ControllerConfig, agent: str) -> tuple[bytes, str, dict
         )
     from benchmark.store import Store
 
-    stored = Store(config.store_path).load_policy(config.run_id, agent, config.seed)
+    stored = Store(config.store_path, read_only=True).load_policy(config.run_id, agent, config.seed)
     if stored is None:
         raise LookupError(
             f"no trained {agent} policy for seed {config.seed} in run {config.run_id!r} of {config.store_path}: "

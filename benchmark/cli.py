@@ -6,6 +6,7 @@ import argparse
 import importlib
 import json
 import os
+import sqlite3
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -241,7 +242,7 @@ def cmd_list(args: argparse.Namespace) -> int:
         rows = [set_summary(name) for name in list_sets()]
         print(_format_frame(pd.DataFrame(rows)))
     else:
-        print(_format_frame(Store(args.store).runs()))
+        print(_format_frame(Store(args.store, read_only=True).runs()))
     return 0
 
 
@@ -263,7 +264,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     from benchmark.metrics import aggregate
     from benchmark.tables import kpi_table
 
-    store = Store(args.store)
+    store = Store(args.store, read_only=True)
     run_id = _run_or_latest(store, args.run)
     table = kpi_table(store, run_id)
     cols = ["controller", "scenario", "seed", "status", "cost", "savings_pct", "gap_pct", "energy_mwh",
@@ -282,7 +283,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from benchmark.tables import export_run
 
-    store = Store(args.store)
+    store = Store(args.store, read_only=True)
     store.require_run(args.run)
     fmt, directory = ("csv", args.csv) if args.csv else ("parquet", args.parquet)
     for path in export_run(store, args.run, directory, fmt):
@@ -313,7 +314,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    store = Store(args.store)
+    store = Store(args.store, read_only=True)
     run_id = _run_or_latest(store, args.run)
     path = _hook(_REPORT)(store_path=str(store.path), run_id=run_id, out_dir=args.out)
     if args.readme:
@@ -334,6 +335,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except sqlite3.Error as err:  # a store damaged after it was opened
+        print(f"error: result store {getattr(args, 'store', '')}: {err}", file=sys.stderr)
+        return 2
     except (ValueError, KeyError, RuntimeError, OSError, ImportError) as err:
         message = err.args[0] if isinstance(err, KeyError) and err.args else err
         print(f"error: {message}", file=sys.stderr)

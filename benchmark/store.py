@@ -11,8 +11,8 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
-from collections.abc import Iterable, Mapping
-from contextlib import closing
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,24 +119,65 @@ def dumps(obj: object) -> str:
     return json.dumps(obj, sort_keys=True, default=_json_default)
 
 
-class Store:
-    """Thin, transactional access to the result database."""
+class StoreError(ValueError):
+    """The result store cannot be used: missing, not a store, damaged or not writable (the message says which)."""
 
-    def __init__(self, path: str | Path = DEFAULT_STORE) -> None:
+
+class Store:
+    """Thin, transactional access to the result database.
+
+    ``read_only`` (what `show`, `list`, `export` and `report` use): the store must exist and is never created or
+    changed. Every SQLite failure surfaces as a `StoreError` naming the file and what is wrong with it.
+    """
+
+    def __init__(self, path: str | Path = DEFAULT_STORE, read_only: bool = False) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with closing(self._connect()) as con, con:
-            con.execute("PRAGMA journal_mode=WAL")
-            columns = ",\n    ".join(_column_type(c) for c in TRAJECTORY_COLUMNS)
-            con.executescript(_SCHEMA.format(trajectory_columns=columns))
-            # A store made by an older version lacks newer trajectory columns; add them (NULL for old rows).
-            present = {row[1] for row in con.execute("PRAGMA table_info(trajectories)")}
-            for name in TRAJECTORY_COLUMNS:
-                if name not in present:
-                    con.execute(f"ALTER TABLE trajectories ADD COLUMN {_column_type(name)}")
+        self.read_only = read_only
+        if self.path.is_dir():
+            raise StoreError(f"result store {self.path} is a directory; give the path of a database file")
+        if read_only:
+            if not self.path.is_file():
+                raise StoreError(f"no result store at {self.path}: run `python -m benchmark run ...` first, or give "
+                                 "--store PATH")
+            with self._guard(), closing(self._connect()) as con:
+                con.execute("SELECT run_id FROM runs LIMIT 1").fetchall()
+            return
+        with self._guard():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with closing(self._connect()) as con, con:
+                con.execute("PRAGMA journal_mode=WAL")
+                columns = ",\n    ".join(_column_type(c) for c in TRAJECTORY_COLUMNS)
+                con.executescript(_SCHEMA.format(trajectory_columns=columns))
+                # A store made by an older version lacks newer trajectory columns; add them (NULL for old rows).
+                present = {row[1] for row in con.execute("PRAGMA table_info(trajectories)")}
+                for name in TRAJECTORY_COLUMNS:
+                    if name not in present:
+                        con.execute(f"ALTER TABLE trajectories ADD COLUMN {_column_type(name)}")
+
+    @contextmanager
+    def _guard(self) -> Iterator[None]:
+        """SQLite's and the file system's errors as one clear StoreError."""
+        try:
+            yield
+        except sqlite3.OperationalError as err:
+            text = str(err)
+            if "readonly" in text or "read-only" in text:
+                raise StoreError(f"result store {self.path} is read-only here ({text}): copy it somewhere writable "
+                                 "or give --store PATH") from err
+            if "no such table" in text:
+                raise StoreError(f"{self.path} is an SQLite database but not a result store ({text})") from err
+            raise StoreError(f"result store {self.path}: {text}") from err
+        except sqlite3.DatabaseError as err:
+            raise StoreError(f"{self.path} is not a result store or is damaged ({err}); move it away or give "
+                             "--store PATH") from err
+        except PermissionError as err:
+            raise StoreError(f"result store {self.path}: {err.strerror}") from err
 
     def _connect(self) -> sqlite3.Connection:
-        con = sqlite3.connect(self.path, timeout=60.0)
+        if self.read_only:
+            con = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=60.0)
+        else:
+            con = sqlite3.connect(self.path, timeout=60.0)
         con.execute("PRAGMA foreign_keys=ON")
         return con
 

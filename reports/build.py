@@ -245,7 +245,7 @@ def build_report(
     store_file = Path(store_path).resolve()
     if not store_file.exists():
         raise FileNotFoundError(f"no result store at {store_file}: run `python -m benchmark run` first")
-    store = Store(store_file)
+    store = Store(store_file, read_only=True)
     store.require_run(run_id)
     if day is not None:
         from reports.figures import resolve_day

@@ -75,7 +75,7 @@ def load_run(store_path: str | Path, run_id: str, out_dir: str | Path | None = N
     path = Path(store_path)
     if not path.exists():
         raise FileNotFoundError(f"no result store at {path}: run `python -m benchmark run` first")
-    store = Store(path)
+    store = Store(path, read_only=True)
     return ReportData(
         store_path=str(path),
         run_id=run_id,

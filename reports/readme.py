@@ -129,7 +129,7 @@ def update_readme(store_path: str, run_id: str, report_dir: Path, readme: Path, 
     seed-claims markers with its claims table instead (appending the section with the markers when they are
     missing)."""
     text = readme.read_text()
-    store = Store(store_path)
+    store = Store(store_path, read_only=True)
     manifest = store.manifest(run_id)
     if is_seed_experiment(manifest):
         readme.write_text(replace_block(text, SEED_START, SEED_END, seed_claims_block(store, run_id), SEED_HEADING))

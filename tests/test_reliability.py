@@ -3,6 +3,7 @@ unique in a run, and bad input stops the run before any cell with a message that
 
 from __future__ import annotations
 
+import os
 import sys
 from datetime import datetime, timedelta
 
@@ -147,3 +148,33 @@ def test_show_skips_a_run_that_never_got_a_cell(tmp_path):
     run_experiment(experiment, store, "full", jobs=1, progress=False)
     store.ensure_run("empty", {"created_by": "a failed attempt"})
     assert store.latest_run() == "full"
+
+
+def test_store_problems_are_named(tmp_path, capsys):
+    from benchmark.cli import main
+
+    text = tmp_path / "notes.db"
+    text.write_text("these are not results\n" * 100)
+    for argv in (["show"], ["list", "runs"], ["run", "--controller", "steady_state", "--no-bound"]):
+        assert main([*argv, "--store", str(text)]) == 2
+        assert "is not a result store or is damaged" in capsys.readouterr().err
+    assert main(["show", "--store", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    missing = tmp_path / "missing" / "s.db"
+    assert main(["show", "--store", str(missing)]) == 2
+    assert "no result store at" in capsys.readouterr().err
+    assert not missing.parent.exists()  # a read command never creates a store
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root writes read-only files anyway")
+def test_a_read_only_store_is_named(tmp_path, capsys):
+    from benchmark.cli import main
+
+    store = tmp_path / "ro.db"
+    Store(store)
+    os.chmod(store, 0o444)
+    try:
+        assert main(["run", "--controller", "steady_state", "--no-bound", "--store", str(store)]) == 2
+        assert "read-only" in capsys.readouterr().err
+    finally:
+        os.chmod(store, 0o644)
