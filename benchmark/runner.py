@@ -386,6 +386,24 @@ def run_roles(experiment: Experiment, scenarios: Sequence[Scenario], params: Pla
         raise RuntimeError(f"the reference ({experiment.reference.name}) failed on {missing} scenario(s); {detail}")
 
 
+def check_controllers(cells: Sequence[Cell]) -> None:
+    """Build every distinct controller of the plan once, here, before any cell runs: an unknown option, a bad value
+    or a target that does not import is a configuration error of the whole run, not N failed cells."""
+    seen: set[str] = set()
+    for cell in cells:
+        key = dumps([cell.controller, cell.target, cell.options, cell.seed if cell.policy_hash else 0])
+        if key in seen:
+            continue
+        seen.add(key)
+        config = ControllerConfig(name=cell.controller, params=cell.params, options=cell.options, seed=cell.seed,
+                                  store_path=cell.store_path, run_id=cell.run_id)
+        try:
+            make_controller(config, cell.target or None)
+        except Exception as err:
+            raise ValueError(f"controller {cell.controller} ({cell.target}) with options {cell.options} cannot be "
+                             f"built: {type(err).__name__}: {err}") from err
+
+
 def run_experiment(
     experiment: Experiment,
     store: Store,
@@ -396,8 +414,11 @@ def run_experiment(
     progress: bool | None = None,
 ) -> RunSummary:
     params = params or PlantParameters()
-    store.ensure_run(run_id, manifest(experiment, params, jobs, executor_spec))
     cells = expand(experiment, params, store, run_id)
+    first_day = cells[0].scenario if cells else None
+    roles = list(role_cells(experiment, first_day, params, store).values()) if first_day else []
+    check_controllers([*roles, *cells])
+    store.ensure_run(run_id, manifest(experiment, params, jobs, executor_spec))
     hashes = {c.cell_hash for c in cells}
     before = store.ok_cell_hashes(hashes)
     interrupted = False

@@ -178,3 +178,25 @@ def test_a_read_only_store_is_named(tmp_path, capsys):
         assert "read-only" in capsys.readouterr().err
     finally:
         os.chmod(store, 0o644)
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        (ControllerSpec("steady_state", {"setpont": 3}), "cannot be built: ValueError: unknown"),
+        (ControllerSpec("lmpc", {"horizon": -2}), "cannot be built"),
+    ],
+)
+def test_a_controller_that_cannot_be_built_stops_the_run_before_any_cell(spec, message, tmp_path):
+    store = Store(tmp_path / "s.db")
+    experiment = Experiment("t", (spec,), scenarios=("epex3",), bound=None)
+    with pytest.raises(ValueError, match=message):
+        run_experiment(experiment, store, "t", jobs=1, progress=False)
+    assert store.runs().empty  # no cell ran, no empty run was left behind
+
+
+def test_a_register_target_that_does_not_import_stops_the_run(tmp_path):
+    register_controller("ghost", "no_such_module_anywhere:Ghost")
+    experiment = Experiment("t", (ControllerSpec("ghost"),), scenarios=("epex3",), bound=None)
+    with pytest.raises(ValueError, match="ModuleNotFoundError"):
+        run_experiment(experiment, Store(tmp_path / "s.db"), "t", jobs=1, progress=False)
