@@ -80,7 +80,14 @@ def build_parser() -> argparse.ArgumentParser:
     def store_arg(p: argparse.ArgumentParser) -> None:
         p.add_argument("--store", default=str(DEFAULT_STORE), help=f"result database (default {DEFAULT_STORE})")
 
-    run = sub.add_parser("run", help="play controllers on scenarios and store the scored cells")
+    def command(name: str, help_text: str, *examples: str) -> argparse.ArgumentParser:
+        epilog = "examples:\n" + "\n".join(f"  python -m benchmark {e}" for e in examples)
+        return sub.add_parser(name, help=help_text, description=help_text, epilog=epilog,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+
+    run = command("run", "play controllers on scenarios and store the scored cells",
+                  "run --all", "run --controller enmpc,lmpc --scenarios volatile --run-id mine",
+                  "run --experiment full --jobs 2")
     run.add_argument("--all", action="store_true",
                      help="every registered controller (configured as the experiment file says) on its sets")
     run.add_argument("--experiment", help="TOML file or bundled profile (default, full, smoke, seed); given alone, "
@@ -91,44 +98,54 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seeds", type=_seed_list, help="comma-separated seeds, e.g. 0,1,2")
     run.add_argument("--jobs", type=_positive_int, default=2,
                      help="worker processes for the local pool (1 = in-process; at most one per core)")
-    run.add_argument("--executor", default="local", help="'local' or 'dask://HOST:PORT'")
+    run.add_argument("--executor", default="local", help="'local' (process pool) or 'dask://HOST:PORT'")
     run.add_argument("--run-id", type=_run_name, help="run name; running again with the same id resumes and adds cells")
     run.add_argument("--no-train", action="store_true", help="do not train RL agents that have no policy")
     run.add_argument("--no-bound", action="store_true",
                      help="skip the eNMPC perfect-information bound (capture and gap stay empty)")
     store_arg(run)
 
-    lst = sub.add_parser("list", help="list controllers, scenario sets or stored runs")
-    lst.add_argument("what", choices=("controllers", "scenarios", "runs"))
+    def wide_arg(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--wide", action="store_true", help="every column, unwrapped (default: fit 120 columns)")
+
+    lst = command("list", "list controllers, scenario sets or stored runs", "list scenarios", "list runs")
+    lst.add_argument("what", choices=("controllers", "scenarios", "runs"), help="what to list")
+    wide_arg(lst)
     store_arg(lst)
 
-    show = sub.add_parser("show", help="KPI table of a run in the terminal")
-    show.add_argument("run", nargs="?", help="run id (default: the latest)")
+    show = command("show", "KPI table of a run in the terminal", "show", "show default --wide")
+    show.add_argument("run", nargs="?", help="run id (default: the latest run with cells)")
+    wide_arg(show)
     store_arg(show)
 
-    export = sub.add_parser("export", help="write kpis, trajectories and learning curves of a run")
-    export.add_argument("run")
+    export = command("export", "write kpis, trajectories and learning curves of a run",
+                     "export default --csv out/", "export default --parquet out/")
+    export.add_argument("run", help="run id")
     group = export.add_mutually_exclusive_group(required=True)
-    group.add_argument("--csv", metavar="DIR")
-    group.add_argument("--parquet", metavar="DIR")
+    group.add_argument("--csv", metavar="DIR", help="write CSV files into DIR")
+    group.add_argument("--parquet", metavar="DIR", help="write Parquet files into DIR")
     store_arg(export)
 
-    plant = sub.add_parser("plant", help="nominal and economic steady states and the input-box corners")
+    plant = command("plant", "nominal and economic steady states and the input-box corners", "plant",
+                    "plant --json")
     plant.add_argument("--json", action="store_true", help="one JSON object {nominal, economic, corners}")
 
-    train = sub.add_parser("train", help="train RL agents and store curves and best policies")
-    train.add_argument("--agent", required=True, choices=("direct_rl", "rl_lmpc"))
+    train = command("train", "train RL agents and store curves and best policies",
+                    "train --agent rl_lmpc --seeds 5 --run-id default",
+                    "train --agent direct_rl --experiment seed --run-id seed")
+    train.add_argument("--agent", required=True, choices=("direct_rl", "rl_lmpc"), help="which agent to train")
     train.add_argument("--experiment", default="default",
                        help="TOML file or bundled profile whose [training] table is used (default: default)")
     train.add_argument("--algo", help="any stable-baselines3 algorithm name (default: the experiment's, TD3)")
     train.add_argument("--steps", type=int, help="training steps (default: the experiment's, 10000)")
     train.add_argument("--seeds", type=_positive_int, default=1, help="number of seeds: 0..K-1")
     train.add_argument("--eval-every", type=int, help="steps between validations (default: the experiment's)")
-    train.add_argument("--run-id", type=_run_name, default="default")
+    train.add_argument("--run-id", type=_run_name, default="default",
+                       help="run the policies belong to (default: default)")
     train.add_argument("--jobs", type=_positive_int, default=2, help="seeds trained in parallel processes")
     store_arg(train)
 
-    report = sub.add_parser("report", help="generate the HTML report of a run")
+    report = command("report", "generate the HTML report of a run", "report default", "report default --readme")
     report.add_argument("run", nargs="?", help="run id (default: the latest)")
     report.add_argument("--out", help="output directory (default reports/out/<run>)")
     report.add_argument("--readme", action="store_true", help="also rewrite README.md's headline table and figure")
@@ -240,16 +257,43 @@ def cmd_list(args: argparse.Namespace) -> int:
         from benchmark.scenarios import list_sets, set_summary
 
         rows = [set_summary(name) for name in list_sets()]
-        print(_format_frame(pd.DataFrame(rows)))
+        print(_format_frame(pd.DataFrame(rows), args.wide))
     else:
-        print(_format_frame(Store(args.store, read_only=True).runs()))
+        print(_format_frame(Store(args.store, read_only=True).runs(), args.wide))
     return 0
 
 
-def _format_frame(frame: pd.DataFrame) -> str:
-    with pd.option_context("display.max_rows", 500, "display.max_columns", 50, "display.width", 200,
-                           "display.float_format", "{:.4g}".format):
-        return frame.to_string(index=False)
+# Printing resolution of KPI columns (a value below half of it prints as 0: a terminal deviation of −2.8e-08 % is
+# round-off, not a deviation), by a part of the column's name, first match; seconds by their suffix only.
+_RESOLUTION = (("_pct", 1e-3), ("_mol", 1e-2), ("_mwh", 1e-5), ("cost", 1e-4), ("_integral", 1e-6), ("_max", 1e-6),
+               ("_corr", 1e-4))
+_TEXT_WIDTH = 48
+
+
+def _float_text(column: str):
+    resolution = next((r for part, r in _RESOLUTION if part in column), 1e-6 if column.endswith("_s") else 0.0)
+
+    def text(value: float) -> str:
+        if pd.isna(value):
+            return "NaN"
+        return "0" if abs(value) < resolution / 2 else f"{value:.4g}"
+
+    return text
+
+
+def _format_frame(frame: pd.DataFrame, wide: bool = False) -> str:
+    """A table for the terminal: 120 columns wide (wrapped) unless ``wide``; long texts shortened, times as ISO
+    dates, numbers below their KPI's resolution as 0."""
+    shown = frame.copy()
+    for column in shown.columns:
+        if column.endswith("_at") and pd.api.types.is_numeric_dtype(shown[column]):
+            shown[column] = pd.to_datetime(shown[column], unit="s", utc=True).dt.strftime("%Y-%m-%d %H:%M:%S")
+        elif not wide and (shown[column].dtype == object or pd.api.types.is_string_dtype(shown[column])):
+            shown[column] = [v if not isinstance(v, str) or len(v) <= _TEXT_WIDTH else v[: _TEXT_WIDTH - 1] + "…"
+                             for v in shown[column]]
+    formatters = {c: _float_text(c) for c in shown.columns if pd.api.types.is_float_dtype(shown[c])}
+    with pd.option_context("display.max_rows", 500, "display.max_columns", 500):
+        return shown.to_string(index=False, formatters=formatters, line_width=None if wide else 120)
 
 
 def _run_or_latest(store: Store, run: str | None) -> str:
@@ -260,6 +304,12 @@ def _run_or_latest(store: Store, run: str | None) -> str:
     return run_id
 
 
+_SHOW_CELL_COLUMNS = ["controller", "scenario", "seed", "status", "adjusted_cost", "savings_pct", "capture_pct",
+                      "terminal_dev_pct", "solve_p50_s", "solver_failures", "suspicious"]
+_SHOW_SUMMARY_COLUMNS = ["controller", "days", "cells", "failed_cells", "days_with_opportunity", "pooled_savings_pct",
+                         "capture_pct_iqm", "capture_pct_ci_low", "capture_pct_ci_high", "capture_pct_ci_note"]
+
+
 def cmd_show(args: argparse.Namespace) -> int:
     from benchmark.metrics import aggregate
     from benchmark.tables import kpi_table
@@ -267,13 +317,13 @@ def cmd_show(args: argparse.Namespace) -> int:
     store = Store(args.store, read_only=True)
     run_id = _run_or_latest(store, args.run)
     table = kpi_table(store, run_id)
-    cols = ["controller", "scenario", "seed", "status", "cost", "savings_pct", "gap_pct", "energy_mwh",
-            "terminal_dev_pct", "viol_impurity_integral", "viol_dt_irc_integral", "viol_tank_integral",
-            "viol_sump_integral", "solve_p50_s", "solver_failures", "suspicious"]
+    summary = aggregate(table)
+    if not args.wide:
+        table, summary = table[_SHOW_CELL_COLUMNS], summary[[c for c in _SHOW_SUMMARY_COLUMNS if c in summary]]
     print(f"run {run_id}: {len(table)} cells")
-    print(_format_frame(table[cols]))
+    print(_format_frame(table, args.wide))
     print()
-    print(_format_frame(aggregate(table)))
+    print(_format_frame(summary, args.wide))
     failed = table[table["status"] != "ok"]
     for _, row in failed.iterrows():
         print(f"failed: {row['controller']} {row['scenario']} seed {row['seed']}: {row['error']}")

@@ -4,9 +4,11 @@ unique in a run, and bad input stops the run before any cell with a message that
 from __future__ import annotations
 
 import os
+import re
 import sys
 from datetime import datetime, timedelta
 
+import pandas as pd
 import pytest
 
 from benchmark.controller import BUILT_IN_CONTROLLERS, controller_target, register_controller
@@ -200,3 +202,37 @@ def test_a_register_target_that_does_not_import_stops_the_run(tmp_path):
     experiment = Experiment("t", (ControllerSpec("ghost"),), scenarios=("epex3",), bound=None)
     with pytest.raises(ValueError, match="ModuleNotFoundError"):
         run_experiment(experiment, Store(tmp_path / "s.db"), "t", jobs=1, progress=False)
+
+
+def test_terminal_tables_fit_120_columns_and_print_round_off_as_zero(tmp_path, capsys):
+    from benchmark.cli import _format_frame, main
+
+    store = str(tmp_path / "s.db")
+    assert main(["run", "--controller", "steady_state,lmpc", "--scenarios", "epex3", "--jobs", "1", "--no-bound",
+                 "--store", store, "--run-id", "r"]) == 0
+    capsys.readouterr()
+    for argv in (["show", "r"], ["list", "runs"], ["list", "scenarios"]):
+        assert main([*argv, "--store", store]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        assert lines and max(len(line) for line in lines) <= 120, argv
+    assert main(["list", "runs", "--store", store]) == 0
+    assert re.search(r"\d{4}-\d{2}-\d{2} \d{2}:\d{2}:\d{2}", capsys.readouterr().out)  # an ISO time, not 1.8e+09
+    text = _format_frame(pd.DataFrame({"terminal_dev_pct": [-2.771e-08, 1.25], "cost": [12.5, 3e-7]}))
+    assert text.split() == ["terminal_dev_pct", "cost", "0", "12.5", "1.25", "0"]
+    assert main(["show", "r", "--wide", "--store", store]) == 0
+    assert max(len(line) for line in capsys.readouterr().out.splitlines()) > 120  # every column, unwrapped
+
+
+@pytest.mark.parametrize("command", ["run", "list", "show", "export", "plant", "train", "report"])
+def test_every_subcommand_help_describes_its_arguments_and_ends_with_an_example(command, capsys):
+    import argparse
+
+    from benchmark.cli import build_parser, main
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    parser = sub.choices[command]
+    undocumented = [a.dest for a in parser._actions if not a.help]
+    assert not undocumented, f"{command}: arguments without help: {undocumented}"
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    assert capsys.readouterr().out.rstrip().splitlines()[-1].strip().startswith("python -m benchmark " + command)
