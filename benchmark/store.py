@@ -242,9 +242,20 @@ class Store:
         return found
 
     def write_cell(self, record: CellRecord, run_id: str | None) -> None:
-        """Write one finished cell (and link it to the run) in a single transaction."""
+        """Write one finished cell (and link it to the run) in a single transaction.
+
+        A failed result never replaces a finished one: two runs on one store may compute the same cell at once
+        (each reads the store when it plans), and the cell's result is a function of its identity, so the second
+        ok write is the same result again, while a failure there (e.g. the other run was interrupted) is dropped.
+        """
         traj = record.trajectory.loc[:, list(TRAJECTORY_COLUMNS)]
         with closing(self._connect()) as con, con:
+            con.execute("BEGIN IMMEDIATE")  # the check below and the write are one step for concurrent writers
+            existing = con.execute("SELECT status FROM results WHERE cell_hash = ?", (record.cell_hash,)).fetchone()
+            if existing is not None and existing[0] == "ok" and record.status != "ok":
+                if run_id is not None:
+                    self._link(con, run_id, record.cell_hash)
+                return
             con.execute("DELETE FROM trajectories WHERE cell_hash = ?", (record.cell_hash,))
             con.execute(
                 "INSERT OR REPLACE INTO results (cell_hash, controller, scenario, scenario_hash, seed, config, "

@@ -236,3 +236,23 @@ def test_every_subcommand_help_describes_its_arguments_and_ends_with_an_example(
     with pytest.raises(SystemExit):
         main([command, "--help"])
     assert capsys.readouterr().out.rstrip().splitlines()[-1].strip().startswith("python -m benchmark " + command)
+
+
+def test_a_failure_never_replaces_a_finished_cell(tmp_path):
+    from dataclasses import replace
+
+    from benchmark.controller import controller_target
+    from benchmark.runner import execute_cell
+
+    day = get_set("epex3")[0]
+    store = Store(tmp_path / "s.db")
+    cell = Cell("steady_state", {}, day, 0, PlantParameters(), str(store.path), None,
+                target=controller_target("steady_state"))
+    finished = execute_cell(cell)
+    for run in ("a", "b"):
+        store.ensure_run(run, {})
+    store.write_cell(finished, "a")
+    # Another run on the same store computed the same cell and was interrupted: its failure must not win.
+    store.write_cell(replace(finished, status="failed", error="interrupted", kpis={}), "b")
+    table = store.cells("b")
+    assert table["status"].tolist() == ["ok"] and len(store.trajectory(cell.cell_hash)) == 96
