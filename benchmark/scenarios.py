@@ -79,6 +79,7 @@ FORECAST_KINDS = ("perfect", "noisy", "persistence")
 # the seed paper's nominal point (40 mol/s, xi_tur 0.05, xi_top 0.52, sump at M_S0).
 OPERATING_POINTS = ("economic", "nominal")
 PRICE_DIR = Path(__file__).parent / "data" / "prices"
+UNKNOWN_CURRENCY = "currency"  # the label of a user's prices whose file names no currency
 DEFAULT_MARKET = "epex_da"
 # Plant nominal product and seed tank hold-up (benchmark.plant.parameters), literal to avoid a cycle.
 DEFAULT_DEMAND_MOL_S = 18.24
@@ -707,7 +708,8 @@ def _decode_error_line(exc: UnicodeDecodeError) -> int:
     return exc.object[: exc.start].count(b"\n") + 1
 
 
-def _read_rows(path: Path) -> list[_Row]:
+def _read_rows(path: Path) -> tuple[list[_Row], str | None]:
+    """The rows, and the file's currency if it has a ``currency`` column (one value throughout)."""
     try:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -720,6 +722,8 @@ def _read_rows(path: Path) -> list[_Row]:
         if column not in header:
             raise PriceFileError(path, 1, f"missing column {column!r} (header has {', '.join(header)})")
     t_col, p_col = header.index("timestamp"), header.index("price")
+    c_col = header.index("currency") if "currency" in header else None
+    currency: str | None = None
     rows = []
     for fields_ in reader:
         line = reader.line_num
@@ -727,6 +731,12 @@ def _read_rows(path: Path) -> list[_Row]:
             continue  # blank lines carry no data
         if len(fields_) != len(header):
             raise PriceFileError(path, line, f"expected {len(header)} fields, found {len(fields_)}")
+        if c_col is not None:
+            value = fields_[c_col].strip()
+            if not value or (currency is not None and value != currency):
+                raise PriceFileError(path, line, f"currency {value!r} differs from the file's {currency!r}: one "
+                                     "currency per file")
+            currency = value
         rows.append(
             _Row(
                 line,
@@ -734,7 +744,7 @@ def _read_rows(path: Path) -> list[_Row]:
                 _parse_price(fields_[p_col].strip(), path, line),
             )
         )
-    return rows
+    return rows, currency
 
 
 def _dst_repeat(rows: Sequence[_Row], i: int, step: int) -> int:
@@ -897,10 +907,11 @@ class PriceFile:
         return f"{self.path}: {len(self.scenarios)} complete day(s) used; not used: {unused}"
 
 
-def read_price_file(path: str | Path, market_name: str | None = None, *, currency: str = "EUR") -> PriceFile:
+def read_price_file(path: str | Path, market_name: str | None = None, *, currency: str | None = None) -> PriceFile:
     """`load_price_file` returning the skipped days instead of warning about them."""
     path = Path(path)
-    rows = _read_rows(path)
+    rows, file_currency = _read_rows(path)
+    currency = file_currency or currency or UNKNOWN_CURRENCY
     short = "too short for one complete day (needs 24 hourly or 96 quarter-hourly values from 00:00)"
     if len(rows) < 2:
         raise PriceFileError(path, rows[-1].line if rows else 1, f"{short}; found {len(rows)} data row(s)")
@@ -932,9 +943,10 @@ def read_price_file(path: str | Path, market_name: str | None = None, *, currenc
 
 
 def load_price_file(
-    path: str | Path, market_name: str | None = None, *, currency: str = "EUR"
+    path: str | Path, market_name: str | None = None, *, currency: str | None = None
 ) -> list[Scenario]:
-    """Scenarios from a user CSV with columns `timestamp` (ISO 8601, local time) and `price` (currency/MWh).
+    """Scenarios from a user CSV with columns `timestamp` (ISO 8601, local time) and `price` (currency/MWh), and
+    optionally `currency` (e.g. EUR; else ``currency``, else "currency": a user's file does not say).
 
     Hourly or quarter-hourly spacing is detected; every complete calendar day becomes a scenario. Whole days may
     be missing; partial days (at the ends or next to missing days) and daylight-saving days (one night hour

@@ -256,3 +256,19 @@ def test_a_failure_never_replaces_a_finished_cell(tmp_path):
     store.write_cell(replace(finished, status="failed", error="interrupted", kpis={}), "b")
     table = store.cells("b")
     assert table["status"].tolist() == ["ok"] and len(store.trajectory(cell.cell_hash)) == 96
+
+
+def test_a_user_price_file_says_its_currency_or_is_not_labelled_eur(tmp_path):
+    from benchmark.scenarios import PriceFileError, load_price_file
+
+    start = datetime(2024, 3, 4)
+    plain = _csv(tmp_path / "plain.csv", start, [40.0] * 24)
+    assert load_price_file(plain)[0].currency == "currency"
+    assert load_price_file(plain, currency="GBP")[0].currency == "GBP"
+    lines = ["timestamp,price,currency"] + [f"{(start + timedelta(hours=h)).isoformat()},40,USD" for h in range(24)]
+    (tmp_path / "usd.csv").write_text("\n".join(lines) + "\n")
+    assert load_price_file(tmp_path / "usd.csv")[0].currency == "USD"
+    lines[5] = lines[5].replace("USD", "EUR")
+    (tmp_path / "mixed.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(PriceFileError, match=r"line 6.*one currency per file"):
+        load_price_file(tmp_path / "mixed.csv")
