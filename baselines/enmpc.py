@@ -46,7 +46,7 @@ import numpy as np
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import Action, ControllerConfig, Observation
-from benchmark.episode import initial_state
+from benchmark.episode import STOP_REQUESTED, initial_state
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     INPUT_NAMES,
@@ -320,6 +320,43 @@ def _path_rows() -> tuple[list[tuple[int, float, float, float]], list[tuple[str,
     return rows, states
 
 
+
+class StopOnRequest(ca.Callback):
+    """Ipopt's iteration callback: asks Ipopt to stop (returns 1) once a stop of the run was requested, so Ctrl-C
+    or a kill ends a full-day solve within one iteration instead of after it (Ipopt otherwise swallows the
+    interrupt and solves on for up to a minute)."""
+
+    def __init__(self, name: str, n_x: int, n_g: int) -> None:
+        ca.Callback.__init__(self)
+        self.n_x, self.n_g = n_x, n_g
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.n_x)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.n_g)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg: list) -> list:
+        return [1 if STOP_REQUESTED.is_set() else 0]
+
+
 class EnmpcProblem:
     """The economic NLP over ``n_intervals`` control intervals, built once and solved for any (x0, prices).
 
@@ -353,6 +390,7 @@ class EnmpcProblem:
         self.g_block = self._interval.size1_out(0)
         self._nlp, self._derivatives = self._formulate()
         self._solvers: dict[str, ca.Function] = {}
+        self._stop: StopOnRequest | None = None
         self._solver("cold")
         self._bounds = self._static_bounds()
         self.build_time_s = time.perf_counter() - started
@@ -486,6 +524,12 @@ class EnmpcProblem:
                                     ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
         }
 
+    @property
+    def _stop_callback(self) -> StopOnRequest:
+        if self._stop is None:
+            self._stop = StopOnRequest("enmpc_stop", self._nlp["x"].numel(), self._nlp["g"].numel())
+        return self._stop
+
     def _solver(self, kind: str) -> ca.Function:
         """Ipopt on the NLP, by initialisation: "cold" (steady state), "primed" (interpolated coarse optimum) and
         "warm" (shifted primal-dual point) share the NLP and its derivative functions; only Ipopt's options differ."""
@@ -519,7 +563,8 @@ class EnmpcProblem:
             ipopt.update(warm_start_init_point="yes", warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
                          warm_start_slack_bound_push=1e-6, mu_init=1e-6, mumps_scaling=0)
         ipopt.update(dict(o.ipopt_options))
-        opts: dict[str, Any] = {"print_time": False, "record_time": True, "ipopt": ipopt, **self._derivatives}
+        opts: dict[str, Any] = {"print_time": False, "record_time": True, "ipopt": ipopt, **self._derivatives,
+                                "iteration_callback": self._stop_callback}
         if o.derivatives == "expand":
             opts["expand"] = True
         self._solvers[kind] = ca.nlpsol(f"enmpc_{kind}", "ipopt", self._nlp, opts)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -26,6 +27,10 @@ from benchmark.plant import (
 from benchmark.scenarios import Scenario
 
 STEPS_PER_DAY = 96
+# Set by the runner's Ctrl-C / SIGTERM handler. Solvers (CasADi's integrator, Ipopt) catch the KeyboardInterrupt the
+# handler raises and report a failed solve; the episode checks this before every step so the day stops within one
+# step instead of playing on.
+STOP_REQUESTED = threading.Event()
 # Column order of a trajectory; the export contract of the README relies on these names.
 TRAJECTORY_COLUMNS = (
     "step",
@@ -94,6 +99,8 @@ def run_episode(
     try:
         controller.reset(scenario)
         for k in range(steps):
+            if STOP_REQUESTED.is_set():
+                raise KeyboardInterrupt
             observation = Observation(
                 step=k,
                 time_s=k * stepper.dt_s,

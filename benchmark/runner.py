@@ -21,7 +21,7 @@ from typing import Any
 from tqdm import tqdm
 
 from benchmark.controller import ControllerConfig, controller_target, make_controller, target_source_hash
-from benchmark.episode import STEPS_PER_DAY, empty_trajectory, run_episode, score_episode
+from benchmark.episode import STEPS_PER_DAY, STOP_REQUESTED, empty_trajectory, run_episode, score_episode
 from benchmark.experiment import ControllerSpec, Experiment
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import SCENARIO_SETS, Scenario, load_price_file, resolve_scenarios
@@ -223,7 +223,8 @@ def make_executor(spec: str, jobs: int) -> Iterator[Any]:
         import multiprocessing
 
         # spawn: torch and CasADi start threads, which fork would copy in a broken state.
-        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_worker_init)
         try:
             yield pool
         except BaseException:
@@ -307,20 +308,42 @@ def _ipopt_version() -> str | None:
 
 
 @contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """A kill (SIGTERM) stops as cleanly as Ctrl-C: finished cells are already committed."""
+def _signals_stop_the_run() -> Iterator[None]:
+    """Ctrl-C and a kill (SIGTERM) stop the run; finished cells are already committed.
+
+    The handler records the request before it raises KeyboardInterrupt: CasADi's integrator and Ipopt catch the
+    interrupt inside a solve and report a failed solve instead, so the runner checks the record after every cell
+    and drops that cell (an interrupted cell is never stored as failed) rather than going on. Pool workers ignore
+    SIGINT (`_worker_init`); the parent stops them.
+    """
     def handler(signum, frame):
+        STOP_REQUESTED.set()
         raise KeyboardInterrupt
 
+    STOP_REQUESTED.clear()
     try:
-        previous = signal.signal(signal.SIGTERM, handler)
+        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     except ValueError:  # not the main thread
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+        STOP_REQUESTED.clear()  # the run is over: later episodes in this process play normally
+
+
+def _stop_if_requested() -> None:
+    if STOP_REQUESTED.is_set():
+        raise KeyboardInterrupt
+
+
+def _worker_init() -> None:
+    """Every pool worker: one BLAS thread (see `_single_threaded_blas`) and no SIGINT of its own (Ctrl-C reaches
+    the whole process group; the parent decides and stops the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _single_threaded_blas()
 
 
 def _in_flight_limit(executor: Any) -> int:
@@ -354,6 +377,7 @@ def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor:
             done, pending = _wait_any(pending)
             for fut in done:
                 record: CellRecord = fut.result()
+                _stop_if_requested()  # a cell whose solve swallowed Ctrl-C is not a failed cell
                 store.write_cell(record, run_id)
                 bar.update(1)
                 bar.set_postfix_str(f"{record.controller} {record.scenario} {record.status}")
@@ -423,7 +447,7 @@ def run_experiment(
     before = store.ok_cell_hashes(hashes)
     interrupted = False
     try:
-        with _sigterm_as_interrupt(), make_executor(executor_spec, jobs) as executor:
+        with _signals_stop_the_run(), make_executor(executor_spec, jobs) as executor:
             scenarios = list({c.scenario.content_hash: c.scenario for c in cells}.values())
             run_roles(experiment, scenarios, params, store, run_id, executor, progress)
             # After the roles: a play cell that is also a role cell (eNMPC is the bound) is not computed twice.

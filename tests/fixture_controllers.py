@@ -48,3 +48,22 @@ class NanController(Raiser):
 
     def act(self, observation: Observation) -> Action:
         return Action(inputs=np.full(4, np.nan))
+
+
+class InterruptSwallower(OverProducer):
+    """Receives Ctrl-C at step 5 inside a 'solver' that swallows it, as CasADi's integrator and Ipopt do, and goes
+    on as if its solve had failed."""
+
+    name = "swallower"
+
+    def act(self, observation: Observation) -> Action:
+        if observation.step == 5:
+            import os
+            import signal
+
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.1)  # the handler runs here
+            except KeyboardInterrupt:
+                return Action(inputs=OVERPRODUCING_INPUTS.copy(), solver_status="interrupted", solver_failed=True)
+        return super().act(observation)

@@ -504,3 +504,14 @@ def test_knowing_the_prices_is_worth_something_beyond_a_better_operating_point(d
 
 def test_output_names_used_by_the_constraint_table_exist():
     assert all(c.output in OUTPUT_NAMES for c in PATH_CONSTRAINTS)
+
+
+def test_a_requested_stop_ends_the_solve_at_the_next_iteration(monkeypatch):
+    from benchmark.episode import STOP_REQUESTED
+
+    state, inputs = _start()
+    problem = enmpc_problem(PARAMS, EnmpcOptions(), SHORT)
+    monkeypatch.setattr(STOP_REQUESTED, "is_set", lambda: True)
+    sol = problem.solve(state.x, state.z, SHIFT_PRICES, inputs)
+    assert not sol.success and sol.status == "User_Requested_Stop"
+    assert sol.iterations <= 1

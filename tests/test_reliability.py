@@ -272,3 +272,26 @@ def test_a_user_price_file_says_its_currency_or_is_not_labelled_eur(tmp_path):
     (tmp_path / "mixed.csv").write_text("\n".join(lines) + "\n")
     with pytest.raises(PriceFileError, match=r"line 6.*one currency per file"):
         load_price_file(tmp_path / "mixed.csv")
+
+
+def test_ctrl_c_swallowed_inside_a_solve_stops_the_run_and_stores_no_failed_cell(tmp_path):
+    register_controller("swallower", "fixture_controllers:InterruptSwallower")
+    store = Store(tmp_path / "s.db")
+    experiment = Experiment("t", (ControllerSpec("swallower"),), scenarios=("epex3",), bound=None)
+    summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    assert summary.interrupted
+    assert summary.failed == 0 and store.cells("t").empty  # the interrupted day is not a failed cell
+    from benchmark.episode import STOP_REQUESTED
+
+    assert not STOP_REQUESTED.is_set()  # later episodes in this process play normally
+
+
+def test_an_episode_stops_within_one_step_once_a_stop_is_requested(monkeypatch):
+    from benchmark.controller import ControllerConfig, make_controller
+    from benchmark.episode import STOP_REQUESTED, run_episode
+
+    day = get_set("epex3")[0]
+    controller = make_controller(ControllerConfig("steady_state", PlantParameters()))
+    monkeypatch.setattr(STOP_REQUESTED, "is_set", lambda: True)
+    with pytest.raises(KeyboardInterrupt):
+        run_episode(controller, day, PlantParameters())
