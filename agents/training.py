@@ -315,11 +315,12 @@ def train(
 
 
 def prepare_validation(bound: bool = True, validation_days: str = "", operating_point: str = "economic",
-                       jobs: int = 1, params: PlantParameters | None = None) -> None:
+                       jobs: int = 1, params: PlantParameters | None = None, store_path: str | None = None) -> None:
     """Compute and cache the validation days' references before parallel trainings all need them at once."""
     scenarios = resolve_scenarios(validation_days) if validation_days else validation_scenarios()
     scenarios = [replace(s, operating_point=operating_point) for s in scenarios]
-    validation.day_references(params or PlantParameters(), scenarios, bound, jobs=jobs)
+    validation.day_references(params or PlantParameters(), scenarios, bound,
+                              validation.default_cache_dir(store_path), jobs=jobs)
 
 
 def _lmpc_options_record(options: Any) -> dict[str, Any]:
@@ -334,7 +335,9 @@ def _lmpc_options_record(options: Any) -> dict[str, Any]:
 def train_and_store(
     agent: str, algo: str, steps: int, seed: int, store: Any, run_id: str, eval_every: int = 1_000, **kwargs: Any
 ) -> TrainingResult:
-    """`train`, then `save_to_store` (the hook `python -m benchmark train` and `run` call)."""
+    """`train`, then `save_to_store` (the hook `python -m benchmark train` and `run` call); validation references
+    are cached beside the store unless ``cache_dir`` says otherwise."""
+    kwargs.setdefault("cache_dir", str(validation.default_cache_dir(store.path)))
     result = train(agent, algo, steps, seed, eval_every=eval_every, **kwargs)
     save_to_store(store, run_id, result)
     return result

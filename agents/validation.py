@@ -137,8 +137,13 @@ def _compute_reference(args: tuple[PlantParameters, Scenario, bool]) -> DayRefer
                         reference["mean_abs_price"], bound_cost)
 
 
-def default_cache_dir() -> Path:
-    return Path(os.environ.get("ASU_BENCH_CACHE", "results/cache")) / "validation"
+def default_cache_dir(store_path: str | Path | None = None) -> Path:
+    """$ASU_BENCH_CACHE/validation, else cache/validation beside the result store, else results/cache/validation."""
+    env = os.environ.get("ASU_BENCH_CACHE")
+    if env:
+        return Path(env) / "validation"
+    base = Path(store_path).resolve().parent / "cache" if store_path else Path("results") / "cache"
+    return base / "validation"
 
 
 def day_references(params: PlantParameters, scenarios: Sequence[Scenario], bound: bool = True,

@@ -280,12 +280,15 @@ def cache_key(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: 
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
 
-def cache_directory(option: str = "") -> Path:
-    """The option if given, else $ASU_BENCH_CACHE, else results/cache/ under the project root."""
+def cache_directory(option: str = "", store_path: str | None = None) -> Path:
+    """The option if given, else $ASU_BENCH_CACHE, else cache/ next to the result store in use, else
+    results/cache/ under the project root."""
     if option:
         return Path(option)
     env = os.environ.get(CACHE_ENV)
-    return Path(env) if env else PROJECT_ROOT / "results" / "cache"
+    if env:
+        return Path(env)
+    return Path(store_path).resolve().parent / "cache" if store_path else PROJECT_ROOT / "results" / "cache"
 
 
 @cache
@@ -330,7 +333,8 @@ class SbmOptions:
     condition off. Applies where the LMPC tracks economic targets (at the nominal operating point the sump
     target is constant).
     ipopt_tol, ipopt_max_iter: Ipopt tolerance and iteration limit.
-    cache_dir: where the identified SBM is stored ("" = $ASU_BENCH_CACHE or results/cache).
+    cache_dir: where the identified SBM is stored ("" = $ASU_BENCH_CACHE, else cache/ beside the result store,
+    else results/cache).
     lmpc: options of the tracking LMPC (a mapping of LmpcOptions fields).
     """
 
@@ -527,6 +531,7 @@ class SbmController:
     def __init__(self, config: ControllerConfig) -> None:
         self.params = config.params
         self.options = SbmOptions.from_mapping(config.options)
+        self._cache_dir = str(cache_directory(self.options.cache_dir, config.store_path))
         self._lmpc: Lmpc | None = None
         self.model: SbmModel | None = None
         self.schedule: Schedule | None = None
@@ -540,7 +545,7 @@ class SbmController:
         demand = float(scenario.demand_mol_s)
         if self._lmpc is None or (demand, scenario.operating_point) != (self._demand, self._lmpc.operating_point):
             self._lmpc = Lmpc(self.params, self.options.lmpc, demand, scenario.operating_point)
-            self.model = sbm_model(self.params, self.options.lmpc, demand, self.options.cache_dir,
+            self.model = sbm_model(self.params, self.options.lmpc, demand, self._cache_dir,
                                    scenario.operating_point)
             self._demand = demand
         self.schedule = None

@@ -207,7 +207,7 @@ def _train_all(todo: list[TrainingJob], jobs: int) -> None:
     print(f"validation references: {'steady state and eNMPC bound' if spec.bound else 'steady state'} on the "
           "validation days (computed once, then cached)", file=sys.stderr)
     _hook(_PREPARE_VALIDATION)(bound=spec.bound, validation_days=spec.validation_days,
-                               operating_point=operating_point, jobs=jobs)
+                               operating_point=operating_point, jobs=jobs, store_path=todo[0].store_path)
     names = ", ".join(f"{job.agent} seed {job.seed}" for job in todo)
     print(f"training {len(todo)} policies ({spec.algo}, {spec.steps} steps each): {names}", file=sys.stderr)
     if jobs <= 1 or len(todo) == 1:

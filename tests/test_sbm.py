@@ -180,6 +180,15 @@ def test_cache_location_from_environment(monkeypatch, tmp_path):
     assert sbm.cache_directory("/somewhere/else") == sbm.Path("/somewhere/else")
 
 
+def test_cache_follows_the_result_store_when_nothing_else_says(monkeypatch, tmp_path):
+    monkeypatch.delenv(sbm.CACHE_ENV, raising=False)
+    store = tmp_path / "elsewhere" / "results.db"
+    assert sbm.cache_directory("", str(store)) == (tmp_path / "elsewhere" / "cache").resolve()
+    controller = SbmController(ControllerConfig("sbm", PARAMS, {}, store_path=str(store)))
+    assert controller._cache_dir == str((tmp_path / "elsewhere" / "cache").resolve())
+    assert sbm.cache_directory() == sbm.PROJECT_ROOT / "results" / "cache"
+
+
 def test_failed_plan_is_counted_and_the_previous_plan_kept(cache_dir, volatile_day, monkeypatch):
     calls = {"n": 0}
     real_plan = sbm.plan_schedule
