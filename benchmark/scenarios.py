@@ -926,6 +926,9 @@ def read_price_file(path: str | Path, market_name: str | None = None, *, currenc
             skipped.append(SkippedDays(previous + timedelta(days=1), day - timedelta(days=1), "no data"))
         previous = day
         prices, reason = _day_prices(day_rows, step, path)
+        if prices is not None and not np.any(prices):
+            # Nothing costs anything: every controller saves 0 of 0, and percentages of it are undefined.
+            prices, reason = None, "every price is 0"
         if prices is None:
             skipped.append(SkippedDays(day, day, reason))
         else:

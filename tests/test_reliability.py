@@ -295,3 +295,12 @@ def test_an_episode_stops_within_one_step_once_a_stop_is_requested(monkeypatch):
     monkeypatch.setattr(STOP_REQUESTED, "is_set", lambda: True)
     with pytest.raises(KeyboardInterrupt):
         run_episode(controller, day, PlantParameters())
+
+
+def test_a_day_of_zero_prices_is_skipped_with_its_reason(tmp_path):
+    from benchmark.scenarios import read_price_file
+
+    path = _csv(tmp_path / "zeros.csv", datetime(2024, 3, 4), [0.0] * 24 + [30.0] * 24)
+    loaded = read_price_file(path)
+    assert [s.day.isoformat() for s in loaded.scenarios] == ["2024-03-05"]
+    assert "2024-03-04 (every price is 0)" in loaded.note
