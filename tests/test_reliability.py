@@ -162,6 +162,11 @@ def test_store_problems_are_named(tmp_path, capsys):
         assert "is not a result store or is damaged" in capsys.readouterr().err
     assert main(["show", "--store", str(tmp_path)]) == 2
     assert "is a directory" in capsys.readouterr().err
+    truncated = tmp_path / "truncated.db"
+    Store(truncated)
+    truncated.write_bytes(truncated.read_bytes()[:1500])
+    assert main(["show", "--store", str(truncated)]) == 2
+    assert f"{truncated}" in capsys.readouterr().err
     missing = tmp_path / "missing" / "s.db"
     assert main(["show", "--store", str(missing)]) == 2
     assert "no result store at" in capsys.readouterr().err
