@@ -171,10 +171,14 @@ def _experiment_from_args(args: argparse.Namespace) -> Experiment:
     return experiment.with_overrides(controllers, scenarios or None, args.seeds, no_bound=args.no_bound)
 
 
-def _train_job(job: TrainingJob) -> None:
+def _train_job(job: TrainingJob) -> str:
+    """Train and store one policy; a one-line summary for the log."""
     kwargs = job.spec.train_kwargs()
-    _hook(_TRAIN)(agent=job.agent, algo=kwargs.pop("algo"), steps=job.spec.steps, seed=job.seed,
-                  store=Store(job.store_path), run_id=job.run_id, operating_point=job.operating_point, **kwargs)
+    result = _hook(_TRAIN)(agent=job.agent, algo=kwargs.pop("algo"), steps=job.spec.steps, seed=job.seed,
+                           store=Store(job.store_path), run_id=job.run_id, operating_point=job.operating_point,
+                           **kwargs)
+    return (f"{job.agent} seed {job.seed}, {result.timesteps} steps in {result.wall_time_s / 60:.1f} min, best "
+            f"validation score {result.best_score:.1f} % at step {result.best_timesteps}")
 
 
 def _ensure_policies(experiment: Experiment, store: Store, run_id: str, jobs: int) -> None:
@@ -211,15 +215,15 @@ def _train_all(todo: list[TrainingJob], jobs: int) -> None:
     names = ", ".join(f"{job.agent} seed {job.seed}" for job in todo)
     print(f"training {len(todo)} policies ({spec.algo}, {spec.steps} steps each): {names}", file=sys.stderr)
     if jobs <= 1 or len(todo) == 1:
-        for job in todo:
-            _train_job(job)
+        for done, job in enumerate(todo, start=1):
+            print(f"trained {done}/{len(todo)}: {_train_job(job)}", file=sys.stderr, flush=True)
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        for _ in pool.map(_train_job, todo):
-            pass
+        for done, job in enumerate(pool.map(_train_job, todo), start=1):
+            print(f"trained {done}/{len(todo)}: {job}", file=sys.stderr, flush=True)
 
 
 def cmd_run(args: argparse.Namespace) -> int:

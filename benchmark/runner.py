@@ -356,6 +356,26 @@ def _in_flight_limit(executor: Any) -> int:
     return 2 * max(1, workers or 1)
 
 
+class LogProgress:
+    """Progress for a log (stderr not a terminal): one line at most every ``every_s`` seconds, and the last."""
+
+    def __init__(self, desc: str, total: int, every_s: float = 30.0) -> None:
+        self.desc, self.total, self.every_s = desc, total, every_s
+        self.done = 0
+        self.started = self.last = time.perf_counter()
+
+    def update(self, last_cell: str) -> None:
+        self.done += 1
+        now = time.perf_counter()
+        if now - self.last < self.every_s and self.done < self.total:
+            return
+        self.last = now
+        elapsed = now - self.started
+        eta = elapsed / self.done * (self.total - self.done)
+        print(f"{self.desc}: {self.done}/{self.total} cells, {elapsed / 60:.1f} min elapsed, ≈{eta / 60:.1f} min "
+              f"left (last: {last_cell})", file=sys.stderr, flush=True)
+
+
 def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor: Any, desc: str,
               progress: bool | None = None) -> None:
     """Hand cells to the executor and write each result the moment it arrives."""
@@ -366,6 +386,7 @@ def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor:
     pending: set = set()
     bar = tqdm(total=len(cells), desc=desc, unit="cell", disable=progress is False if progress is not None
                else None, file=sys.stderr)
+    log = LogProgress(desc, len(cells)) if bar.disable and progress is None else None
     try:
         while True:
             for cell in queue:
@@ -380,7 +401,10 @@ def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor:
                 _stop_if_requested()  # a cell whose solve swallowed Ctrl-C is not a failed cell
                 store.write_cell(record, run_id)
                 bar.update(1)
-                bar.set_postfix_str(f"{record.controller} {record.scenario} {record.status}")
+                last = f"{record.controller} {record.scenario} {record.status}"
+                bar.set_postfix_str(last)
+                if log is not None:
+                    log.update(last)
     finally:
         bar.close()
         for fut in pending:
