@@ -177,6 +177,8 @@ def _train_job(job: TrainingJob) -> str:
     result = _hook(_TRAIN)(agent=job.agent, algo=kwargs.pop("algo"), steps=job.spec.steps, seed=job.seed,
                            store=Store(job.store_path), run_id=job.run_id, operating_point=job.operating_point,
                            **kwargs)
+    if result.interrupted:  # stored as interrupted (trained again next time); stop here like any Ctrl-C
+        raise KeyboardInterrupt
     return (f"{job.agent} seed {job.seed}, {result.timesteps} steps in {result.wall_time_s / 60:.1f} min, best "
             f"validation score {result.best_score:.1f} % at step {result.best_timesteps}")
 
@@ -189,10 +191,15 @@ def _ensure_policies(experiment: Experiment, store: Store, run_id: str, jobs: in
         for spec in experiment.controllers
         if spec.name in TRAINED_CONTROLLERS
         for seed in experiment.seeds_for(spec)
-        if store.load_policy(run_id, spec.name, seed) is None
+        if not _finished_policy(store.load_policy(run_id, spec.name, seed))
     ]
     if todo:
         _train_all(todo, jobs)
+
+
+def _finished_policy(stored: tuple | None) -> bool:
+    """A stored policy whose training ran to its budget (one stopped by Ctrl-C is trained again)."""
+    return stored is not None and not stored[2].get("interrupted", False)
 
 
 @dataclass(frozen=True)
@@ -221,9 +228,20 @@ def _train_all(todo: list[TrainingJob], jobs: int) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+    from benchmark.runner import _worker_init
+
+    # Workers leave Ctrl-C to this process, which stops them: a policy cut short is never stored as trained.
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init)
+    try:
         for done, job in enumerate(pool.map(_train_job, todo), start=1):
             print(f"trained {done}/{len(todo)}: {job}", file=sys.stderr, flush=True)
+    except BaseException:
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
