@@ -159,8 +159,7 @@ def day_references(params: PlantParameters, scenarios: Sequence[Scenario], bound
                 computed = list(pool.map(_compute_reference, todo))
         else:
             computed = [_compute_reference(job) for job in todo]
-        for reference in computed:
-            scenario = next(s for _, s, _ in todo if s.content_hash == reference.scenario_hash)
+        for (_, scenario, _), reference in zip(todo, computed, strict=True):
             _cache_file(directory, params, scenario, bound).write_text(json.dumps(asdict(reference)))
     return [DayReference(**json.loads(f.read_text())) for f in files]
 

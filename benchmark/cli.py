@@ -225,23 +225,12 @@ def _train_all(todo: list[TrainingJob], jobs: int) -> None:
         for done, job in enumerate(todo, start=1):
             print(f"trained {done}/{len(todo)}: {_train_job(job)}", file=sys.stderr, flush=True)
         return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    from benchmark.runner import _worker_init
+    from benchmark.runner import process_pool
 
     # Workers leave Ctrl-C to this process, which stops them: a policy cut short is never stored as trained.
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_init)
-    try:
+    with process_pool(jobs) as pool:
         for done, job in enumerate(pool.map(_train_job, todo), start=1):
             print(f"trained {done}/{len(todo)}: {job}", file=sys.stderr, flush=True)
-    except BaseException:
-        for process in list(getattr(pool, "_processes", {}).values()):
-            process.terminate()
-        raise
-    finally:
-        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -206,6 +206,25 @@ class InlineExecutor:
 
 
 @contextmanager
+def process_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
+    """A pool of ``jobs`` spawned workers (`_worker_init`); interrupted, it stops its workers at once rather than
+    let them finish work nobody will store."""
+    import multiprocessing
+
+    # spawn: torch and CasADi start threads, which fork would copy in a broken state.
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init)
+    try:
+        yield pool
+    except BaseException:
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+@contextmanager
 def make_executor(spec: str, jobs: int) -> Iterator[Any]:
     """'local' (a process pool of ``jobs`` workers) or 'dask://HOST:PORT' (a distributed.Client)."""
     if spec.startswith("dask://"):
@@ -220,20 +239,8 @@ def make_executor(spec: str, jobs: int) -> Iterator[Any]:
         if jobs <= 1:
             yield InlineExecutor()
             return
-        import multiprocessing
-
-        # spawn: torch and CasADi start threads, which fork would copy in a broken state.
-        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_worker_init)
-        try:
+        with process_pool(jobs) as pool:
             yield pool
-        except BaseException:
-            # Interrupted: stop the workers now rather than let them finish cells nobody will store.
-            for process in list(getattr(pool, "_processes", {}).values()):
-                process.terminate()
-            raise
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
     else:
         raise ValueError(f"unknown executor {spec!r}; use 'local' or 'dask://HOST:PORT'")
 
