@@ -8,10 +8,10 @@ stored policy is played with the observation, action and LMPC options it was tra
 
 Where the policy comes from, in this order:
 - ``options["policy_path"]``: an SB3 zip saved by `model.save` (``options["algo"]`` names its algorithm,
-  default TD3; ``options["env"]`` its observation and action options, default the suite's), for use without a
-  result store;
-- the result store ``config.store_path``, run ``config.run_id``: the best checkpoint that training stored for
-  this agent and ``config.seed`` (with its algorithm and, for RL-LMPC, the LMPC options it was trained with).
+  default TD3; ``options["env"]`` its observation and action options, default the suite's), for a policy trained
+  elsewhere;
+- ``config.policy``: the policy the run's training cell for this agent and seed produced (the runner passes it
+  in, with its algorithm and the options it was trained with).
 Option ``lmpc`` (a table of `LmpcOptions` fields) overrides the stored LMPC options of an RL-LMPC policy.
 
 Torch runs on one thread here: a small MLP gains nothing from more, and on a busy 2-core machine two threads made
@@ -77,40 +77,35 @@ class PolicyController:
         )
 
 
-def _check_options(options: Mapping[str, Any], agent: str) -> None:
+def check_options(options: Mapping[str, Any]) -> None:
+    """The registry's options check of both agents."""
     unknown = sorted(set(options) - set(POLICY_OPTIONS))
     if unknown:
-        raise ValueError(f"unknown {agent} option(s) {unknown}; valid options: {', '.join(POLICY_OPTIONS)}")
+        raise ValueError(f"unknown option(s) {unknown}; valid options: {', '.join(POLICY_OPTIONS)}")
+    if "env" in options:
+        EnvOptions.from_mapping(options["env"])
 
 
 def load_trained(config: ControllerConfig, agent: str) -> tuple[bytes, str, dict[str, Any]]:
-    """(policy bytes, algorithm name, metadata) for ``agent`` and ``config.seed``; see the module docstring."""
+    """(policy bytes, algorithm name, metadata) for ``agent``; see the module docstring."""
     path = config.options.get("policy_path")
     if path is not None:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{agent} policy_path {str(path)!r} does not exist (expected an SB3 .zip)")
         return path.read_bytes(), str(config.options.get("algo", DEFAULT_ALGO)), {}
-    if config.store_path is None or config.run_id is None:
-        raise ValueError(
-            f"{agent} needs a trained policy: give options.policy_path, or a result store and run id "
-            f"(run `python -m benchmark train --agent {agent} ...` first)"
-        )
-    from benchmark.store import Store
-
-    stored = Store(config.store_path, read_only=True).load_policy(config.run_id, agent, config.seed)
-    if stored is None:
-        raise LookupError(
-            f"no trained {agent} policy for seed {config.seed} in run {config.run_id!r} of {config.store_path}: "
-            f"run `python -m benchmark train --agent {agent} --seeds {config.seed + 1} --run-id {config.run_id} "
-            f"--store {config.store_path}` first"
-        )
-    algo, policy, meta = stored
-    return policy, str(config.options.get("algo", algo)), dict(meta)
+    if config.policy is None:
+        raise ValueError(f"{agent} needs a trained policy: play it through `python -m benchmark run`, which trains "
+                         "it first, or give options.policy_path (an SB3 .zip)")
+    policy = config.policy
+    return policy.policy, str(config.options.get("algo", policy.algo)), dict(policy.meta)
 
 
 def _make(config: ControllerConfig, agent: str) -> PolicyController:
-    _check_options(config.options, agent)
+    try:
+        check_options(config.options)
+    except ValueError as err:
+        raise ValueError(f"{agent}: {err}") from err
     policy, algo, meta = load_trained(config, agent)
     trained = meta.get("config", {})
     lmpc = config.options.get("lmpc", trained.get("lmpc_options"))

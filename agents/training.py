@@ -62,9 +62,12 @@ from agents.sb3 import (
 )
 from benchmark import metrics
 from benchmark.episode import STEPS_PER_DAY
+from benchmark.experiment import TrainingSpec
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario, get_set, resolve_scenarios
+from benchmark.training import TrainingCell, TrainingOutcome, ValidationReference, write_progress
 
+PROGRESS_EVERY = 200  # steps between progress-file updates
 CURVE_KEYS = ("timesteps", "eval_capture_pct")  # the rest of a curve's columns are extras; wall times vary by run
 CAPTURE_LEVELS = (50.0, 80.0)
 ROLLING_EVALUATIONS = 3
@@ -121,9 +124,11 @@ class _EvalCallback(BaseCallback):
     rollout boundary at or after each multiple of ``eval_every``.)
     """
 
-    def __init__(self, make_controller, evaluate, eval_every: int, bar: tqdm) -> None:
+    def __init__(self, make_controller, evaluate, eval_every: int, bar: tqdm, progress_file: str | None = None
+                 ) -> None:
         super().__init__()
         self.make_controller, self.evaluate, self.eval_every, self.bar = make_controller, evaluate, eval_every, bar
+        self.progress_file = progress_file
         self.rows: list[dict[str, float]] = []
         self.best_policy: bytes | None = None
         self.best_score = -np.inf
@@ -160,6 +165,8 @@ class _EvalCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         self.bar.update(1)
+        if self.progress_file and self.model.num_timesteps % PROGRESS_EVERY == 0:
+            write_progress(self.progress_file, self.model.num_timesteps)
         return True
 
 
@@ -192,10 +199,10 @@ def train(
     train_days: str = "",
     validation_days: str = "",
     operating_point: str = "economic",
-    references: Sequence[validation.DayReference] | None = None,
-    cache_dir: str | None = None,
+    references: Sequence[ValidationReference] | None = None,
     torch_threads: int = 1,
     progress: bool | None = None,
+    progress_file: str | None = None,
 ) -> TrainingResult:
     """Train ``agent`` ('direct_rl' | 'rl_lmpc') with SB3 ``algo`` for ``steps`` environment steps.
 
@@ -204,7 +211,8 @@ def train(
     ``validation_days``) with references from `validation.day_references`, all started at ``operating_point``
     (``bound`` False: no eNMPC bound, checkpoints ranked by pooled savings); ``preset`` and ``algo_kwargs`` give
     the SB3 hyperparameters (`agents.sb3`); ``reward`` and ``env_options`` the reward and observation/action
-    options; ``progress`` None shows a bar only on a terminal.
+    options; ``references`` the validation days' references (computed here, in this process, when None);
+    ``progress`` None shows a bar only on a terminal; ``progress_file`` receives the step count as training goes.
     """
     if agent not in AGENTS:
         raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
@@ -229,7 +237,7 @@ def train(
     if not eval_scenarios:
         raise ValueError("training needs at least one validation scenario")
     if references is None:
-        references = validation.day_references(params, eval_scenarios, bound, cache_dir)
+        references = validation.day_references(params, eval_scenarios, bound)
     weights = validation.day_weights(train_scenarios) if sampling == "opportunity" else None
 
     def episode_return(trajectory: pd.DataFrame, scenario: Scenario) -> float:
@@ -261,7 +269,7 @@ def train(
         started = time.perf_counter()
         interrupted = False
         with tqdm(total=steps, desc=f"{agent} {algo} seed {seed}", disable=not show, leave=False) as bar:
-            callback = _EvalCallback(policy_controller, evaluate, eval_every, bar)
+            callback = _EvalCallback(policy_controller, evaluate, eval_every, bar, progress_file)
             try:
                 model.learn(total_timesteps=steps, callback=callback)
                 if callback.rows[-1]["timesteps"] != model.num_timesteps:
@@ -314,15 +322,6 @@ def train(
     )
 
 
-def prepare_validation(bound: bool = True, validation_days: str = "", operating_point: str = "economic",
-                       jobs: int = 1, params: PlantParameters | None = None, store_path: str | None = None) -> None:
-    """Compute and cache the validation days' references before parallel trainings all need them at once."""
-    scenarios = resolve_scenarios(validation_days) if validation_days else validation_scenarios()
-    scenarios = [replace(s, operating_point=operating_point) for s in scenarios]
-    validation.day_references(params or PlantParameters(), scenarios, bound,
-                              validation.default_cache_dir(store_path), jobs=jobs)
-
-
 def _lmpc_options_record(options: Any) -> dict[str, Any]:
     """LMPC options as a plain dict (what `LmpcOptions.from_mapping` reads back); {} means the defaults."""
     if options is None:
@@ -332,33 +331,37 @@ def _lmpc_options_record(options: Any) -> dict[str, Any]:
     return dataclasses.asdict(options)
 
 
-def train_and_store(
-    agent: str, algo: str, steps: int, seed: int, store: Any, run_id: str, eval_every: int = 1_000, **kwargs: Any
-) -> TrainingResult:
-    """`train`, then `save_to_store` (the hook `python -m benchmark train` and `run` call); validation references
-    are cached beside the store unless ``cache_dir`` says otherwise."""
-    kwargs.setdefault("cache_dir", str(validation.default_cache_dir(store.path)))
-    result = train(agent, algo, steps, seed, eval_every=eval_every, **kwargs)
-    save_to_store(store, run_id, result)
-    return result
-
-
-def save_to_store(store: Any, run_id: str, result: TrainingResult) -> None:
-    """Write a training result into a `benchmark.store.Store`: the learning curve and the best checkpoint."""
-    store.write_learning_curve(run_id, result.agent, result.seed, result.curve)
-    meta = {
+def outcome_meta(result: TrainingResult) -> dict[str, Any]:
+    """What the store keeps beside a policy: how it was selected, its scores and timings, its options."""
+    return {
         "selection": "capture" if result.config.get("bound", True) else "savings",
         "best_timesteps": result.best_timesteps,
         "best_capture_pct": result.best_score,
         "final_capture_pct": result.final_score,
         "timesteps": result.timesteps,
-        "interrupted": result.interrupted,
         "wall_time_s": result.wall_time_s,
         "eval_time_s": result.eval_time_s,
         "validation_days": list(result.validation_days),
         "config": result.config,
     }
-    store.write_policy(run_id, result.agent, result.seed, result.algo, result.best_policy, meta)
+
+
+class Sb3Trainer:
+    """The `benchmark.training.Trainer` of the RL agents (registry entries ``direct_rl`` and ``rl_lmpc``)."""
+
+    def validation_scenarios(self, spec: TrainingSpec) -> list[Scenario]:
+        return resolve_scenarios(spec.validation_days) if spec.validation_days else validation_scenarios()
+
+    def train(self, cell: TrainingCell) -> TrainingOutcome:
+        kwargs = cell.spec.train_kwargs()
+        result = train(cell.agent, kwargs.pop("algo"), cell.spec.steps, cell.seed, params=cell.params,
+                       operating_point=cell.operating_point, references=list(cell.references) or None,
+                       progress=False, progress_file=cell.progress_file or None, **kwargs)
+        return TrainingOutcome(result.algo, result.best_policy, outcome_meta(result), result.curve,
+                               result.interrupted)
+
+
+TRAINER = Sb3Trainer()
 
 
 # --------------------------------------------------------------------------------------------- sample efficiency

@@ -14,23 +14,18 @@ half the average rate while the best days come up several times as often.
 
 The score (`score_days`): each validation day is played with `benchmark.episode.run_episode` and scored with
 `benchmark.episode.score_episode`, the code every benchmark cell uses, against references computed once per day
-(`day_references`: the economic steady state and, unless switched off, the eNMPC perfect-information bound),
-cached on disk because the bound costs about a minute a day. The validation capture is pooled over the days,
-100 · Σ (C_ref − C) / Σ (C_ref − C_bound) on adjusted costs, so a calm day without opportunity still counts a
+(the economic steady state and, unless switched off, the eNMPC perfect-information bound; in a run they are cells
+of the result store, computed once: the bound costs about a minute a day). The validation capture is pooled over
+the days, 100 · Σ (C_ref − C) / Σ (C_ref − C_bound) on adjusted costs, so a calm day without opportunity still counts a
 loss, and a tiny opportunity cannot blow up the mean; a day whose episode failed counts as losing the whole
 money at stake (reference energy × mean |price|).
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -40,13 +35,11 @@ from benchmark.episode import run_episode, score_episode
 from benchmark.plant import PlantParameters
 from benchmark.scenario_selection import shift_value
 from benchmark.scenarios import Scenario
+from benchmark.training import ValidationReference
 
 VALIDATION_STRATA = (("negative", 3), ("volatile", 4), ("calm", 3))
 REFERENCE_CONTROLLER = "steady_state"
 BOUND_CONTROLLER = "enmpc"
-# The code a cached day reference depends on: the plant, the two controllers, playing and scoring.
-_REFERENCE_SOURCES = ("benchmark/plant", "benchmark/episode.py", "benchmark/metrics.py", "benchmark/constraints.py",
-                      "baselines/steady_state.py", "baselines/enmpc.py")
 
 
 def _stratum(days: Sequence[Scenario], name: str) -> list[Scenario]:
@@ -85,43 +78,7 @@ def day_weights(days: Sequence[Scenario]) -> np.ndarray:
 # --------------------------------------------------------------------------------------------- references
 
 
-@dataclass(frozen=True)
-class DayReference:
-    """A validation day's references: the economic steady state's adjusted cost and energy, the bound's cost."""
-
-    scenario: str
-    scenario_hash: str
-    reference_cost: float
-    reference_energy_mwh: float
-    mean_abs_price: float
-    bound_cost: float  # NaN without a bound
-
-    @property
-    def money_at_stake(self) -> float:
-        return self.reference_energy_mwh * self.mean_abs_price
-
-    @property
-    def opportunity(self) -> float:
-        return self.reference_cost - self.bound_cost
-
-
-def _source_hash() -> str:
-    digest = hashlib.sha256()
-    root = Path(__file__).resolve().parent.parent
-    for entry in _REFERENCE_SOURCES:
-        path = root / entry
-        for file in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
-            digest.update(str(file.relative_to(root)).encode())
-            digest.update(file.read_bytes())
-    return digest.hexdigest()[:16]
-
-
-def _cache_file(cache_dir: Path, params: PlantParameters, scenario: Scenario, bound: bool) -> Path:
-    key = json.dumps([scenario.content_hash, repr(params), bound, _source_hash()])
-    return cache_dir / f"{hashlib.sha256(key.encode()).hexdigest()[:20]}.json"
-
-
-def _adjusted_cost(name: str, params: PlantParameters, scenario: Scenario) -> dict[str, float]:
+def _kpis(name: str, params: PlantParameters, scenario: Scenario) -> dict[str, float]:
     controller = make_controller(ControllerConfig(name=name, params=params))
     result = run_episode(controller, scenario, params)
     if result.status != "ok":
@@ -129,39 +86,13 @@ def _adjusted_cost(name: str, params: PlantParameters, scenario: Scenario) -> di
     return score_episode(result.trajectory, scenario, params)
 
 
-def _compute_reference(args: tuple[PlantParameters, Scenario, bool]) -> DayReference:
-    params, scenario, bound = args
-    reference = _adjusted_cost(REFERENCE_CONTROLLER, params, scenario)
-    bound_cost = _adjusted_cost(BOUND_CONTROLLER, params, scenario)["adjusted_cost"] if bound else math.nan
-    return DayReference(scenario.name, scenario.content_hash, reference["adjusted_cost"], reference["energy_mwh"],
-                        reference["mean_abs_price"], bound_cost)
-
-
-def default_cache_dir(store_path: str | Path | None = None) -> Path:
-    """$ASU_BENCH_CACHE/validation, else cache/validation beside the result store, else results/cache/validation."""
-    env = os.environ.get("ASU_BENCH_CACHE")
-    if env:
-        return Path(env) / "validation"
-    base = Path(store_path).resolve().parent / "cache" if store_path else Path("results") / "cache"
-    return base / "validation"
-
-
-def day_references(params: PlantParameters, scenarios: Sequence[Scenario], bound: bool = True,
-                   cache_dir: str | Path | None = None, jobs: int = 1) -> list[DayReference]:
-    """References of each day, from the disk cache or computed (in ``jobs`` processes) and cached."""
-    directory = Path(cache_dir) if cache_dir else default_cache_dir()
-    directory.mkdir(parents=True, exist_ok=True)
-    files = [_cache_file(directory, params, s, bound) for s in scenarios]
-    todo = [(params, s, bound) for s, f in zip(scenarios, files, strict=True) if not f.is_file()]
-    if todo:
-        if jobs > 1 and len(todo) > 1:
-            with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
-                computed = list(pool.map(_compute_reference, todo))
-        else:
-            computed = [_compute_reference(job) for job in todo]
-        for (_, scenario, _), reference in zip(todo, computed, strict=True):
-            _cache_file(directory, params, scenario, bound).write_text(json.dumps(asdict(reference)))
-    return [DayReference(**json.loads(f.read_text())) for f in files]
+def day_references(params: PlantParameters, scenarios: Sequence[Scenario], bound: bool = True
+                   ) -> list[ValidationReference]:
+    """Each day's references computed here, in this process (for a training outside a run; the runner computes
+    them as cells on its executor and stores them like any cell)."""
+    return [ValidationReference.from_kpis(s, _kpis(REFERENCE_CONTROLLER, params, s),
+                                          _kpis(BOUND_CONTROLLER, params, s) if bound else None)
+            for s in scenarios]
 
 
 # --------------------------------------------------------------------------------------------- scoring
@@ -185,7 +116,7 @@ class ValidationScore:
 
 
 def score_days(controller: Controller, params: PlantParameters, scenarios: Sequence[Scenario],
-               references: Sequence[DayReference],
+               references: Sequence[ValidationReference],
                episode_return: Callable[[pd.DataFrame, Scenario], float] | None = None) -> ValidationScore:
     """Play ``controller`` on each day and pool its scores against the days' references; ``episode_return``
     (trajectory, day) → the agent's return of a day (finished or not), averaged into ``return_``."""

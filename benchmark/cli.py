@@ -8,19 +8,22 @@ import json
 import os
 import sqlite3
 import sys
+import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pandas as pd
 
-from benchmark.controller import TRAINED_CONTROLLERS, available_controller_names, controller_names
-from benchmark.experiment import Experiment, TrainingSpec, load_experiment
+from benchmark.controller import available_controller_names, controller_names, trained_controller_names
+from benchmark.experiment import ControllerSpec, Experiment, load_experiment
 from benchmark.store import DEFAULT_STORE, Store
 
+if TYPE_CHECKING:
+    from benchmark.runner import RunSummary
+
 # Commands that live in packages `benchmark` must not import statically (dependencies point one way).
-_TRAIN = "agents.training:train_and_store"
-_PREPARE_VALIDATION = "agents.training:prepare_validation"
 _REPORT = "reports.build:build_report"
 _README = "reports.readme:update_readme"
 
@@ -100,7 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="worker processes for the local pool (1 = in-process; at most one per core)")
     run.add_argument("--executor", default="local", help="'local' (process pool) or 'dask://HOST:PORT'")
     run.add_argument("--run-id", type=_run_name, help="run name; running again with the same id resumes and adds cells")
-    run.add_argument("--no-train", action="store_true", help="do not train RL agents that have no policy")
+    run.add_argument("--no-train", action="store_true",
+                     help="do not train policies not yet trained (their play cells wait for a later run)")
+    run.add_argument("--dry-run", action="store_true",
+                     help="print the plan (cells and trainings by phase, cached or to do, a time estimate) and exit")
     run.add_argument("--no-bound", action="store_true",
                      help="skip the eNMPC perfect-information bound (capture and gap stay empty)")
     store_arg(run)
@@ -133,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = command("train", "train RL agents and store curves and best policies",
                     "train --agent rl_lmpc --seeds 5 --run-id default",
                     "train --agent direct_rl --experiment seed --run-id seed")
-    train.add_argument("--agent", required=True, choices=("direct_rl", "rl_lmpc"), help="which agent to train")
+    train.add_argument("--agent", required=True, choices=trained_controller_names(), help="which agent to train")
     train.add_argument("--experiment", default="default",
                        help="TOML file or bundled profile whose [training] table is used (default: default)")
     train.add_argument("--algo", help="any stable-baselines3 algorithm name (default: the experiment's, TD3)")
@@ -143,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--run-id", type=_run_name, default="default",
                        help="run the policies belong to (default: default)")
     train.add_argument("--jobs", type=_positive_int, default=2, help="seeds trained in parallel processes")
+    train.add_argument("--executor", default="local", help="'local' (process pool) or 'dask://HOST:PORT'")
     store_arg(train)
 
     report = command("report", "generate the HTML report of a run", "report default", "report default --readme")
@@ -171,82 +178,19 @@ def _experiment_from_args(args: argparse.Namespace) -> Experiment:
     return experiment.with_overrides(controllers, scenarios or None, args.seeds, no_bound=args.no_bound)
 
 
-def _train_job(job: TrainingJob) -> str:
-    """Train and store one policy; a one-line summary for the log."""
-    kwargs = job.spec.train_kwargs()
-    result = _hook(_TRAIN)(agent=job.agent, algo=kwargs.pop("algo"), steps=job.spec.steps, seed=job.seed,
-                           store=Store(job.store_path), run_id=job.run_id, operating_point=job.operating_point,
-                           **kwargs)
-    if result.interrupted:  # stored as interrupted (trained again next time); stop here like any Ctrl-C
-        raise KeyboardInterrupt
-    return (f"{job.agent} seed {job.seed}, {result.timesteps} steps in {result.wall_time_s / 60:.1f} min, best "
-            f"validation score {result.best_score:.1f} % at step {result.best_timesteps}")
-
-
-def _ensure_policies(experiment: Experiment, store: Store, run_id: str, jobs: int) -> None:
-    """Train the run's RL agents that have no stored policy (run --all then works on a fresh clone)."""
-    todo = [
-        TrainingJob(spec.name, seed, experiment.training.for_agent(spec.name), experiment.operating_point,
-                    str(store.path), run_id)
-        for spec in experiment.controllers
-        if spec.name in TRAINED_CONTROLLERS
-        for seed in experiment.seeds_for(spec)
-        if not _finished_policy(store.load_policy(run_id, spec.name, seed))
-    ]
-    if todo:
-        _train_all(todo, jobs)
-
-
-def _finished_policy(stored: tuple | None) -> bool:
-    """A stored policy whose training ran to its budget (one stopped by Ctrl-C is trained again)."""
-    return stored is not None and not stored[2].get("interrupted", False)
-
-
-@dataclass(frozen=True)
-class TrainingJob:
-    agent: str
-    seed: int
-    spec: TrainingSpec
-    operating_point: str
-    store_path: str
-    run_id: str
-
-
-def _train_all(todo: list[TrainingJob], jobs: int) -> None:
-    """Train independent (agent, seed) jobs, in parallel processes when jobs > 1; each stores its own result."""
-    spec, operating_point = todo[0].spec, todo[0].operating_point
-    print(f"validation references: {'steady state and eNMPC bound' if spec.bound else 'steady state'} on the "
-          "validation days (computed once, then cached)", file=sys.stderr)
-    _hook(_PREPARE_VALIDATION)(bound=spec.bound, validation_days=spec.validation_days,
-                               operating_point=operating_point, jobs=jobs, store_path=todo[0].store_path)
-    names = ", ".join(f"{job.agent} seed {job.seed}" for job in todo)
-    print(f"training {len(todo)} policies ({spec.algo}, {spec.steps} steps each): {names}", file=sys.stderr)
-    if jobs <= 1 or len(todo) == 1:
-        for done, job in enumerate(todo, start=1):
-            print(f"trained {done}/{len(todo)}: {_train_job(job)}", file=sys.stderr, flush=True)
-        return
-    from benchmark.runner import process_pool
-
-    # Workers leave Ctrl-C to this process, which stops them: a policy cut short is never stored as trained.
-    with process_pool(jobs) as pool:
-        for done, job in enumerate(pool.map(_train_job, todo), start=1):
-            print(f"trained {done}/{len(todo)}: {job}", file=sys.stderr, flush=True)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     from benchmark.runner import run_experiment
 
     experiment = _experiment_from_args(args)
-    store = Store(args.store)
     run_id = args.run_id or experiment.name
     jobs = _jobs(args.jobs)
-    if not args.no_train:
-        _ensure_policies(experiment, store, run_id, jobs)
-    summary = run_experiment(experiment, store, run_id, jobs=jobs, executor_spec=args.executor)
-    print(
-        f"{summary.finished} of {summary.total} cells ok, {summary.failed} failed, {summary.computed} computed now",
-        file=sys.stderr,
-    )
+    if args.dry_run:
+        _print_plan(experiment, args.store, run_id, jobs)
+        return 0
+    store = Store(args.store)
+    summary = run_experiment(experiment, store, run_id, jobs=jobs, executor_spec=args.executor,
+                             train=not args.no_train)
+    _print_summary(summary)
     if summary.interrupted:
         print(f"interrupted: run again with --run-id {run_id} to resume", file=sys.stderr)
     print(f"run: {run_id}")
@@ -257,6 +201,22 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+def _print_plan(experiment: Experiment, store_path: str, run_id: str, jobs: int) -> None:
+    """The plan against the store as it is (read-only; an empty store where there is none yet)."""
+    from benchmark.runner import describe_plan, plan_run
+
+    with tempfile.TemporaryDirectory() as empty:
+        store = Store(store_path, read_only=True) if Path(store_path).is_file() else Store(Path(empty) / "empty.db")
+        print(describe_plan(plan_run(experiment, store, run_id), store, jobs))
+
+
+def _print_summary(summary: RunSummary) -> None:
+    trained = (f"; {summary.trained} of {summary.trainings} trainings done now, {summary.training_failed} failed"
+               if summary.trainings else "")
+    print(f"{summary.finished} of {summary.total} cells ok, {summary.failed} failed, {summary.computed} computed now"
+          f"{trained}", file=sys.stderr)
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -362,16 +322,20 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    store = Store(args.store)
-    store.ensure_run(args.run_id, {"created_by": "train"}, replace_manifest=False)
+    from benchmark.runner import run_experiment
+
     experiment = load_experiment(args.experiment)
-    spec = experiment.training.for_agent(args.agent)
     overrides = {"algo": args.algo, "steps": args.steps, "eval_every": args.eval_every}
-    spec = replace(spec, **{k: v for k, v in overrides.items() if v is not None})
-    _train_all([TrainingJob(args.agent, seed, spec, experiment.operating_point, str(store.path), args.run_id)
-                for seed in range(args.seeds)], _jobs(args.jobs))
+    training = replace(experiment.training, **{k: v for k, v in overrides.items() if v is not None})
+    spec = next((s for s in experiment.controllers if s.name == args.agent), ControllerSpec(args.agent))
+    experiment = replace(experiment, controllers=(replace(spec, seeds=tuple(range(args.seeds))),), training=training)
+    summary = run_experiment(experiment, Store(args.store), args.run_id, jobs=_jobs(args.jobs),
+                             executor_spec=args.executor, play=False)
+    _print_summary(summary)
     print(f"run: {args.run_id}")
-    return 0
+    if summary.interrupted:
+        return 130
+    return 1 if summary.training_failed else 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import importlib.metadata
 import importlib.util
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -65,62 +66,134 @@ class Controller(Protocol):
 
 
 @dataclass(frozen=True)
+class TrainedPolicy:
+    """A policy a training cell produced: its algorithm, the SB3 zip, and the training's record (options it was
+    trained with, checkpoint selection). ``training_hash`` is the training cell's identity."""
+
+    training_hash: str
+    algo: str
+    policy: bytes
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
-    """Everything a controller factory receives; options come from the experiment file."""
+    """Everything a controller factory receives: options from the experiment file; for a trained controller the
+    ``policy`` its training cell produced (the runner passes it in; nothing below the runner opens the store)."""
 
     name: str
     params: PlantParameters
     options: Mapping[str, Any] = field(default_factory=dict)
     seed: int = 0
-    store_path: str | None = None
-    run_id: str | None = None
+    store_path: str | None = None  # where caches beside the result store go (SBM's identified model)
+    policy: TrainedPolicy | None = None
 
 
 ControllerFactory = Callable[[ControllerConfig], Controller]
 
-# Name -> "module:attribute" of a factory. Imported on first use, so `benchmark` never imports the packages
-# that implement controllers (dependencies point one way).
-_REGISTRY: dict[str, str] = {
-    "steady_state": "baselines.steady_state:SteadyStateController",
-    "lmpc": "baselines.lmpc:LmpcController",
-    "sbm": "baselines.sbm:SbmController",
-    "enmpc": "baselines.enmpc:EnmpcController",
-    "direct_rl": "agents.policy:direct_rl_controller",
-    "rl_lmpc": "agents.policy:rl_lmpc_controller",
+
+@dataclass(frozen=True)
+class ControllerEntry:
+    """What the suite knows of a controller: the registry's one place for it.
+
+    ``target``: "module:attribute" of its factory (a class or function taking a `ControllerConfig`).
+    ``options``: "module:attribute" of its options class (``from_mapping(options)``) or check function
+    (``check(options)``), raising ValueError for an unknown key or a bad value; "" when only building the
+    controller checks its options. ``seeded``: its behaviour depends on the seed, so it runs once per experiment
+    seed (the others once per day). ``trainer``: for a trained controller, "module:attribute" of its `Trainer`
+    (`benchmark.training`); the runner trains a policy per seed as a cell and plays it.
+    Targets are imported on first use, so `benchmark` never imports the packages that implement controllers.
+    """
+
+    target: str
+    options: str = ""
+    seeded: bool = False
+    trainer: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("target", "options", "trainer"):
+            value = getattr(self, name)
+            if (value or name == "target") and ":" not in value:
+                raise ValueError(f"controller {name} must look like 'module:attribute', got {value!r}")
+        if self.trainer and not self.seeded:
+            raise ValueError("a trained controller is seeded (one policy per seed)")
+
+    @property
+    def trained(self) -> bool:
+        return bool(self.trainer)
+
+
+_BUILT_IN: dict[str, ControllerEntry] = {
+    "steady_state": ControllerEntry("baselines.steady_state:SteadyStateController"),
+    "lmpc": ControllerEntry("baselines.lmpc:LmpcController"),
+    "sbm": ControllerEntry("baselines.sbm:SbmController", options="baselines.sbm:SbmOptions"),
+    "enmpc": ControllerEntry("baselines.enmpc:EnmpcController", options="baselines.enmpc:EnmpcOptions"),
+    "direct_rl": ControllerEntry("agents.policy:direct_rl_controller", options="agents.policy:check_options",
+                                 seeded=True, trainer="agents.training:TRAINER"),
+    "rl_lmpc": ControllerEntry("agents.policy:rl_lmpc_controller", options="agents.policy:check_options",
+                               seeded=True, trainer="agents.training:TRAINER"),
 }
+BUILT_IN_CONTROLLERS = frozenset(_BUILT_IN)
+ENTRY_POINT_GROUP = "asu_dr_bench.controllers"
+_REGISTRY: dict[str, ControllerEntry] = dict(_BUILT_IN)
+_ENTRY_POINTS_LOADED = False
 
 
-# Controllers whose behaviour depends on the seed (trained policies); the others are deterministic and are run
-# once per scenario unless the forecast itself is seeded.
-_SEEDED: set[str] = {"direct_rl", "rl_lmpc"}
+def _registry() -> dict[str, ControllerEntry]:
+    """The registry, with the controllers third-party packages declare under the entry-point group
+    ``asu_dr_bench.controllers`` (name = "module:attribute" of a `ControllerEntry`, or of a factory)."""
+    global _ENTRY_POINTS_LOADED
+    if not _ENTRY_POINTS_LOADED:
+        _ENTRY_POINTS_LOADED = True
+        for point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+            if point.name not in _BUILT_IN:
+                loaded = point.load()
+                _REGISTRY.setdefault(point.name, loaded if isinstance(loaded, ControllerEntry)
+                                     else ControllerEntry(point.value))
+    return _REGISTRY
 
 
-BUILT_IN_CONTROLLERS = frozenset(_REGISTRY)
+def register_controller(name: str, target: str | ControllerEntry, seeded: bool = False) -> None:
+    """Register a controller under a new name: a factory given as 'module:attribute', or a whole
+    `ControllerEntry`. A built-in name cannot be taken over (its cells would be mistaken for the real one's)."""
+    entry = target if isinstance(target, ControllerEntry) else ControllerEntry(target, seeded=seeded)
+    if name in BUILT_IN_CONTROLLERS:
+        if entry.target != _BUILT_IN[name].target:
+            raise ValueError(f"{name!r} is a built-in controller and cannot be registered again; choose another "
+                             f"name for {entry.target!r}")
+        return
+    _registry()[name] = entry
 
 
-def register_controller(name: str, target: str, seeded: bool = False) -> None:
-    """Register a controller factory given as 'module:attribute' under a new name (a built-in name cannot be
-    taken over: its cells would be mistaken for the real controller's)."""
-    if ":" not in target:
-        raise ValueError(f"controller target must look like 'module:attribute', got {target!r}")
-    if name in BUILT_IN_CONTROLLERS and _REGISTRY[name] != target:
-        raise ValueError(f"{name!r} is a built-in controller and cannot be registered again; choose another name "
-                         f"for {target!r}")
-    _REGISTRY[name] = target
-    if seeded:
-        _SEEDED.add(name)
+def unregister_controller(name: str) -> None:
+    """Remove a registered (not built-in) controller."""
+    if name in BUILT_IN_CONTROLLERS:
+        raise ValueError(f"{name!r} is a built-in controller and cannot be removed")
+    _registry().pop(name, None)
+
+
+def controller_entry(name: str) -> ControllerEntry:
+    registry = _registry()
+    if name not in registry:
+        raise ValueError(f"unknown controller {name!r}; valid names: {', '.join(sorted(registry))}")
+    return registry[name]
 
 
 def is_seeded(name: str) -> bool:
-    return name in _SEEDED
+    return controller_entry(name).seeded
 
 
-# Controllers that play a policy trained by `python -m benchmark train` and stored in the run.
-TRAINED_CONTROLLERS = ("direct_rl", "rl_lmpc")
+def is_trained(name: str) -> bool:
+    return controller_entry(name).trained
+
+
+def trained_controller_names() -> list[str]:
+    """Registered controllers that play a trained policy."""
+    return [name for name in controller_names() if is_trained(name)]
 
 
 def controller_names() -> list[str]:
-    return sorted(_REGISTRY)
+    return sorted(_registry())
 
 
 def available_controller_names() -> list[str]:
@@ -136,9 +209,18 @@ def available_controller_names() -> list[str]:
 
 
 def controller_target(name: str) -> str:
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown controller {name!r}; valid names: {', '.join(controller_names())}")
-    return _REGISTRY[name]
+    return controller_entry(name).target
+
+
+def check_options(name: str, options: Mapping[str, Any]) -> bool:
+    """Check ``options`` with the controller's options class or function (ValueError names the problem); False
+    when the entry names none (then only building the controller checks them)."""
+    target = controller_entry(name).options
+    if not target:
+        return False
+    checker = load_factory(target)
+    getattr(checker, "from_mapping", checker)(dict(options))
+    return True
 
 
 def target_source_hash(target: str) -> str:

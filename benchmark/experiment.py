@@ -8,7 +8,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from benchmark.controller import TRAINED_CONTROLLERS, controller_names, is_seeded, register_controller
+from benchmark.controller import controller_names, is_seeded, register_controller, trained_controller_names
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
@@ -63,12 +63,13 @@ class TrainingSpec:
             raise ValueError(f"{source}: [training] must be a table")
         valid = [f.name for f in fields(cls) if f.name != "agents"]
         per_agent = [k for k in valid if k not in ("train_days", "validation_days", "bound")]
-        values = {k: v for k, v in data.items() if k not in TRAINED_CONTROLLERS}
-        agents = {k: v for k, v in data.items() if k in TRAINED_CONTROLLERS}
+        trained = trained_controller_names()
+        values = {k: v for k, v in data.items() if k not in trained}
+        agents = {k: v for k, v in data.items() if k in trained}
         unknown = sorted(set(values) - set(valid))
         if unknown:
             raise ValueError(f"{source}: unknown [training] key(s) {unknown}; valid: {', '.join(valid)}, or a "
-                             f"sub-table per agent ({', '.join(TRAINED_CONTROLLERS)})")
+                             f"sub-table per agent ({', '.join(trained)})")
         for agent, table in agents.items():
             bad = sorted(set(table) - set(per_agent)) if isinstance(table, dict) else ["(not a table)"]
             if bad:

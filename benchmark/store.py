@@ -2,24 +2,31 @@
 
 Results are content-addressed: a cell's hash covers the controller and its options, the scenario, the seed, the
 plant parameters and the code, so a finished cell is never computed twice, in any run. A run is a named set of
-cells plus a manifest. Every finished cell is written in its own transaction: an interrupted run loses at most
-the cells in flight.
+cells, trainings and a manifest. Trainings are content-addressed the same way (`benchmark.training`): a run links
+(controller, seed) to the training whose policy it plays. Every finished cell or training is written in its own
+transaction: an interrupted run loses at most the work in flight.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sqlite3
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import closing, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
+from benchmark.controller import TrainedPolicy
 from benchmark.episode import TRAJECTORY_COLUMNS
+
+if TYPE_CHECKING:
+    from benchmark.training import TrainingRecord
 
 DEFAULT_STORE = Path("results") / "benchmark.db"
 
@@ -60,23 +67,25 @@ CREATE TABLE IF NOT EXISTS trajectories (
     {trajectory_columns},
     PRIMARY KEY (cell_hash, step)
 );
-CREATE TABLE IF NOT EXISTS learning_curves (
-    run_id TEXT NOT NULL,
+CREATE TABLE IF NOT EXISTS trainings (
+    training_hash TEXT PRIMARY KEY,
     controller TEXT NOT NULL,
     seed INTEGER NOT NULL,
-    timesteps INTEGER NOT NULL,
-    eval_return REAL NOT NULL,
-    extra TEXT NOT NULL,
-    PRIMARY KEY (run_id, controller, seed, timesteps)
-);
-CREATE TABLE IF NOT EXISTS policies (
-    run_id TEXT NOT NULL,
-    controller TEXT NOT NULL,
-    seed INTEGER NOT NULL,
+    status TEXT NOT NULL,
+    error TEXT,
     algo TEXT NOT NULL,
     policy BLOB NOT NULL,
     meta TEXT NOT NULL,
-    created_at REAL NOT NULL,
+    curve TEXT NOT NULL,
+    wall_time_s REAL,
+    created_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS run_trainings (
+    run_id TEXT NOT NULL REFERENCES runs(run_id),
+    controller TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    training_hash TEXT NOT NULL REFERENCES trainings(training_hash),
+    added_at REAL NOT NULL,
     PRIMARY KEY (run_id, controller, seed)
 );
 """
@@ -351,60 +360,105 @@ class Store:
                 "SELECT * FROM trajectories WHERE cell_hash = ? ORDER BY step", con, params=[cell_hash]
             ).drop(columns=["cell_hash"])
 
-    # --- learning ---
-    def write_learning_curve(self, run_id: str, controller: str, seed: int, curve: pd.DataFrame) -> None:
-        """Replace the stored curve of (run, controller, seed); extra columns are kept as JSON."""
-        extra_cols = [c for c in curve.columns if c not in ("timesteps", "eval_return")]
+    # --- trainings ---
+    def write_training(self, record: TrainingRecord, run_id: str | None) -> None:
+        """Write one finished training (and link it to the run); like cells, a failure never replaces an ok."""
+        curve = record.curve.to_dict(orient="records")
         with closing(self._connect()) as con, con:
-            con.execute(
-                "DELETE FROM learning_curves WHERE run_id = ? AND controller = ? AND seed = ?",
-                (run_id, controller, seed),
-            )
-            con.executemany(
-                "INSERT INTO learning_curves VALUES (?, ?, ?, ?, ?, ?)",
-                (
-                    (run_id, controller, seed, int(row["timesteps"]), float(row["eval_return"]),
-                     dumps({c: _sql_value(row[c]) for c in extra_cols}))
-                    for _, row in curve.iterrows()
-                ),
-            )
+            con.execute("BEGIN IMMEDIATE")
+            existing = con.execute("SELECT status FROM trainings WHERE training_hash = ?",
+                                   (record.training_hash,)).fetchone()
+            if not (existing is not None and existing[0] == "ok" and record.status != "ok"):
+                con.execute(
+                    "INSERT OR REPLACE INTO trainings VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (record.training_hash, record.agent, record.seed, record.status, record.error, record.algo,
+                     record.policy, dumps(record.meta), dumps(curve), record.wall_time_s, time.time()),
+                )
+            if run_id is not None:
+                self._link_training(con, run_id, record.agent, record.seed, record.training_hash)
+
+    def link_trainings(self, run_id: str, rows: Iterable[tuple[str, int, str]]) -> None:
+        """Make (controller, seed, training hash) the run's trainings."""
+        with closing(self._connect()) as con, con:
+            for controller, seed, training_hash in rows:
+                self._link_training(con, run_id, controller, seed, training_hash)
+
+    @staticmethod
+    def _link_training(con: sqlite3.Connection, run_id: str, controller: str, seed: int, training_hash: str) -> None:
+        con.execute("INSERT OR REPLACE INTO run_trainings VALUES (?, ?, ?, ?, ?)",
+                    (run_id, controller, seed, training_hash, time.time()))
+
+    def ok_training_hashes(self, hashes: Iterable[str]) -> set[str]:
+        """Which of these trainings are finished (in any run)."""
+        wanted = list(hashes)
+        with closing(self._connect()) as con:
+            marks = ",".join("?" * len(wanted))
+            rows = con.execute(f"SELECT training_hash FROM trainings WHERE status = 'ok' AND training_hash IN "
+                               f"({marks})", wanted) if wanted else []
+            return {r[0] for r in rows}
+
+    def training_status(self, hashes: Iterable[str]) -> pd.DataFrame:
+        """training_hash, status, error of those of these trainings that are stored as failed."""
+        wanted = list(hashes)
+        if not wanted:
+            return pd.DataFrame(columns=["training_hash", "status", "error"])
+        with closing(self._connect()) as con:
+            marks = ",".join("?" * len(wanted))
+            return pd.read_sql_query(f"SELECT training_hash, status, error FROM trainings WHERE training_hash IN "
+                                     f"({marks}) AND status != 'ok'", con, params=wanted)
+
+    def trained_policy(self, training_hash: str) -> TrainedPolicy | None:
+        """The policy of a finished training, or None."""
+        with closing(self._connect()) as con:
+            row = con.execute("SELECT algo, policy, meta FROM trainings WHERE training_hash = ? AND status = 'ok'",
+                              (training_hash,)).fetchone()
+        return TrainedPolicy(training_hash, row[0], bytes(row[1]), json.loads(row[2])) if row else None
+
+    def cell_wall_times(self) -> pd.DataFrame:
+        """controller, wall_time_s of every finished cell (for time estimates)."""
+        with closing(self._connect()) as con:
+            return pd.read_sql_query("SELECT controller, wall_time_s FROM results WHERE status = 'ok'", con)
+
+    def training_wall_times(self) -> pd.DataFrame:
+        """controller, steps, wall_time_s of every finished training (for time estimates)."""
+        with closing(self._connect()) as con:
+            frame = pd.read_sql_query("SELECT controller, meta, wall_time_s FROM trainings WHERE status = 'ok'", con)
+        frame["steps"] = [json.loads(m).get("timesteps", math.nan) for m in frame["meta"]]
+        return frame.drop(columns=["meta"])
+
+    def _run_trainings(self, run_id: str) -> pd.DataFrame:
+        with closing(self._connect()) as con:
+            return pd.read_sql_query(
+                "SELECT r.controller, r.seed, t.training_hash, t.status, t.error, t.algo, t.meta, t.curve, "
+                "t.wall_time_s, t.created_at FROM run_trainings r JOIN trainings t "
+                "ON t.training_hash = r.training_hash WHERE r.run_id = ? ORDER BY r.controller, r.seed",
+                con, params=[run_id])
 
     def learning_curves(self, run_id: str) -> pd.DataFrame:
-        with closing(self._connect()) as con:
-            frame = pd.read_sql_query(
-                "SELECT controller, seed, timesteps, eval_return, extra FROM learning_curves WHERE run_id = ? "
-                "ORDER BY controller, seed, timesteps",
-                con,
-                params=[run_id],
-            )
-        extra = pd.DataFrame([json.loads(e) for e in frame["extra"]], index=frame.index)
-        return pd.concat([frame.drop(columns=["extra"]), extra], axis=1)
-
-    def write_policy(self, run_id: str, controller: str, seed: int, algo: str, policy: bytes,
-                     meta: Mapping[str, object]) -> None:
-        with closing(self._connect()) as con, con:
-            con.execute(
-                "INSERT OR REPLACE INTO policies VALUES (?, ?, ?, ?, ?, ?, ?)",
-                (run_id, controller, seed, algo, policy, dumps(meta), time.time()),
-            )
+        """One row per evaluation of every training of the run: controller, seed, timesteps, then the curve's
+        columns (eval_capture_pct, eval_return, ...)."""
+        frames = [pd.DataFrame(json.loads(row.curve)).assign(controller=row.controller, seed=row.seed)
+                  for row in self._run_trainings(run_id).itertuples() if row.status == "ok"]
+        frames = [f for f in frames if not f.empty]
+        if not frames:
+            return pd.DataFrame(columns=["controller", "seed", "timesteps", "eval_return"])
+        curves = pd.concat(frames, ignore_index=True)
+        first = ["controller", "seed", "timesteps"]
+        return curves[first + [c for c in curves.columns if c not in first]]
 
     def load_policy(self, run_id: str, controller: str, seed: int) -> tuple[str, bytes, dict] | None:
-        """(algo, policy bytes, meta) of a trained policy, or None."""
+        """(algo, policy bytes, meta) of the run's finished training of (controller, seed), or None."""
         with closing(self._connect()) as con:
             row = con.execute(
-                "SELECT algo, policy, meta FROM policies WHERE run_id = ? AND controller = ? AND seed = ?",
-                (run_id, controller, seed),
-            ).fetchone()
+                "SELECT t.algo, t.policy, t.meta FROM run_trainings r JOIN trainings t "
+                "ON t.training_hash = r.training_hash WHERE r.run_id = ? AND r.controller = ? AND r.seed = ? "
+                "AND t.status = 'ok'", (run_id, controller, seed)).fetchone()
         return (row[0], bytes(row[1]), json.loads(row[2])) if row else None
 
     def policies(self, run_id: str) -> pd.DataFrame:
-        with closing(self._connect()) as con:
-            return pd.read_sql_query(
-                "SELECT controller, seed, algo, meta, created_at FROM policies WHERE run_id = ? "
-                "ORDER BY controller, seed",
-                con,
-                params=[run_id],
-            )
+        """The run's trained policies: controller, seed, training_hash, algo, meta (JSON), wall time, created_at."""
+        frame = self._run_trainings(run_id)
+        return frame[frame["status"] == "ok"].drop(columns=["curve", "status", "error"]).reset_index(drop=True)
 
 
 def _sql_value(v: object) -> object:

@@ -35,7 +35,7 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint
-from benchmark.controller import TRAINED_CONTROLLERS
+from benchmark.controller import trained_controller_names
 from benchmark.episode import STEPS_PER_DAY
 from benchmark.metrics import BOUND_TOLERANCE, aggregate, iqm_interval
 from benchmark.store import Store
@@ -1121,7 +1121,7 @@ def compute_figure(trajectories: pd.DataFrame, training: pd.DataFrame | None = N
     ax.set_xscale("log")
     ax.set_xlabel("wall time of one decision, act() [s] (log scale)")
     ax.set_ylabel("")
-    rl = [c for c in controllers if c in TRAINED_CONTROLLERS]
+    rl = [c for c in controllers if c in trained_controller_names()]
     ax.set_title("decision time per 15-min step" + ("\n(RL agents: policy inference)" if rl else ""))
     if has_training:
         ax_t = axes[0, 1]

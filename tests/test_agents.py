@@ -52,6 +52,7 @@ from benchmark.episode import initial_state, run_episode, score_episode, step_co
 from benchmark.plant import PlantError, economic_steady_state, evaluate_outputs
 from benchmark.scenarios import MARKETS, Scenario, get_set, load_market_scenarios
 from benchmark.store import Store
+from benchmark.training import TrainingRecord
 
 TOLERANCE = 34_560.0  # the economic reward's terminal tolerance [mol]
 
@@ -67,13 +68,8 @@ def train_days():
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("validation-cache")
-
-
-@pytest.fixture(scope="module")
-def references(params, day, cache_dir):
-    return validation.day_references(params, [day], bound=False, cache_dir=cache_dir)
+def references(params, day):
+    return validation.day_references(params, [day], bound=False)
 
 
 def _short(agent="direct_rl", steps=200, eval_every=50, learning_starts=100, **kwargs):
@@ -84,9 +80,8 @@ def _short(agent="direct_rl", steps=200, eval_every=50, learning_starts=100, **k
 
 
 @pytest.fixture(scope="module")
-def direct_run(day, train_days, references, cache_dir):
-    return train(**_short(), seed=0, train_scenarios=train_days, eval_scenarios=[day], references=references,
-                 cache_dir=str(cache_dir))
+def direct_run(day, train_days, references):
+    return train(**_short(), seed=0, train_scenarios=train_days, eval_scenarios=[day], references=references)
 
 
 # --------------------------------------------------------------------------------------------- environments
@@ -475,23 +470,13 @@ def test_day_weights_are_shift_value_plus_its_mean():
 # --------------------------------------------------------------------------------------------- validation scores
 
 
-def test_day_references_are_cached_on_disk(params, day, tmp_path, monkeypatch):
-    first = validation.day_references(params, [day], bound=False, cache_dir=tmp_path)
-    assert len(list(tmp_path.glob("*.json"))) == 1
-    ref = first[0]
+def test_day_references_are_the_scores_of_the_steady_state(params, day, references):
+    ref = references[0]
     assert ref.scenario == day.name and ref.scenario_hash == day.content_hash and math.isnan(ref.bound_cost)
     steady = run_episode(make_controller(ControllerConfig("steady_state", params)), day, params).trajectory
     kpis = score_episode(steady, day, params)
     assert ref.reference_cost == pytest.approx(kpis["adjusted_cost"], rel=1e-12)
     assert ref.money_at_stake == pytest.approx(kpis["energy_mwh"] * kpis["mean_abs_price"], rel=1e-12)
-
-    def no_compute(*args, **kwargs):
-        raise AssertionError("a cached reference was computed again")
-
-    monkeypatch.setattr(validation, "_compute_reference", no_compute)
-    (again,) = validation.day_references(params, [day], bound=False, cache_dir=tmp_path)
-    assert dataclasses.replace(again, bound_cost=0.0) == dataclasses.replace(ref, bound_cost=0.0)
-    assert math.isnan(again.bound_cost)
 
 
 def test_score_days_pools_savings_and_counts_a_failed_day_as_the_money_at_stake(params, day, references):
@@ -689,10 +674,10 @@ def test_direct_policy_controller_plays_a_day_like_the_env(params, direct_run, d
 
 def test_policies_round_trip_through_the_store(params, direct_run, day, tmp_path):
     store = Store(tmp_path / "results.db")
-    config = ControllerConfig("direct_rl", params, {}, seed=0, store_path=str(store.path), run_id="r1")
-    with pytest.raises(LookupError, match="no trained direct_rl policy for seed 0 in run 'r1'"):
-        make_controller(config)
-    training.save_to_store(store, "r1", direct_run)
+    with pytest.raises(ValueError, match="direct_rl needs a trained policy"):
+        make_controller(ControllerConfig("direct_rl", params, {}, seed=0))
+    record = _save(store, "r1", direct_run)
+    config = ControllerConfig("direct_rl", params, {}, seed=0, policy=store.trained_policy(record.training_hash))
     curves = store.learning_curves("r1")
     assert len(curves) == 5 and list(curves["timesteps"]) == [0, 50, 100, 150, 200]
     algo, policy, meta = store.load_policy("r1", "direct_rl", 0)
@@ -709,10 +694,19 @@ def test_policies_round_trip_through_the_store(params, direct_run, day, tmp_path
         make_controller(ControllerConfig("direct_rl", params, {"policy_path": str(path), "env": {"price_hours": 6}}))
 
 
+def _save(store, run_id, result):
+    """Store a training result as the runner stores a training cell's (under a made-up training hash)."""
+    record = TrainingRecord(f"test-{result.agent}-{result.seed}", result.agent, result.seed, "ok", None, result.algo,
+                            result.best_policy, training.outcome_meta(result), result.curve, result.wall_time_s)
+    store.ensure_run(run_id, {}, replace_manifest=False)
+    store.write_training(record, run_id)
+    return record
+
+
 def _store_and_load(result, params, tmp_path, agent):
     store = Store(tmp_path / "r.db")
-    training.save_to_store(store, "run", result)
-    config = ControllerConfig(agent, params, {}, seed=result.seed, store_path=str(store.path), run_id="run")
+    record = _save(store, "run", result)
+    config = ControllerConfig(agent, params, {}, seed=result.seed, policy=store.trained_policy(record.training_hash))
     return store, make_controller(config)
 
 
@@ -751,8 +745,8 @@ def test_rl_lmpc_policy_replays_with_its_stored_options(params, day, references,
     assert reward_from_options(meta["config"]["reward"]) == EconomicReward(terminal_weight=30.0)
     _replays_the_final_evaluation(controller, result, params, day)
     # The LMPC options of the experiment override the stored ones.
-    override = make_controller(ControllerConfig("rl_lmpc", params, {"lmpc": {"horizon": 12}}, seed=1,
-                                                store_path=str(store.path), run_id="run"))
+    policy = store.trained_policy("test-rl_lmpc-1")
+    override = make_controller(ControllerConfig("rl_lmpc", params, {"lmpc": {"horizon": 12}}, seed=1, policy=policy))
     assert override.action_map.options == LmpcOptions(horizon=12)
 
 
@@ -781,8 +775,6 @@ def test_unknown_policy_option_and_missing_file(params, tmp_path):
         make_controller(ControllerConfig("direct_rl", params, {"policy": "x"}))
     with pytest.raises(FileNotFoundError, match="does not exist"):
         make_controller(ControllerConfig("direct_rl", params, {"policy_path": str(tmp_path / "none.zip")}))
-    with pytest.raises(ValueError, match="python -m benchmark train --agent direct_rl"):
-        make_controller(ControllerConfig("direct_rl", params, {}))
 
 
 # --------------------------------------------------------------------------------------------- sample efficiency

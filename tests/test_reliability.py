@@ -309,17 +309,3 @@ def test_a_day_of_zero_prices_is_skipped_with_its_reason(tmp_path):
     loaded = read_price_file(path)
     assert [s.day.isoformat() for s in loaded.scenarios] == ["2024-03-05"]
     assert "2024-03-04 (every price is 0)" in loaded.note
-
-
-def test_a_policy_cut_short_by_ctrl_c_is_trained_again(tmp_path, monkeypatch):
-    from benchmark import cli
-
-    store = Store(tmp_path / "s.db")
-    store.ensure_run("r", {})
-    store.write_policy("r", "direct_rl", 0, "TD3", b"zip", {"interrupted": True})
-    store.write_policy("r", "direct_rl", 1, "TD3", b"zip", {"interrupted": False})
-    planned: list = []
-    monkeypatch.setattr(cli, "_train_all", lambda todo, jobs: planned.extend(todo))
-    experiment = Experiment("r", (ControllerSpec("direct_rl"),), scenarios=("epex3",), seeds=(0, 1, 2), bound=None)
-    cli._ensure_policies(experiment, store, "r", jobs=1)
-    assert [job.seed for job in planned] == [0, 2]

@@ -10,6 +10,7 @@ import nbformat
 import numpy as np
 import pandas as pd
 import pytest
+from stored import write_training
 
 from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.controller import register_controller
@@ -51,14 +52,13 @@ def store(tmp_path_factory) -> Store:
                 "wall_time_s": 2.0 * (1.0 + steps / 500.0),
             }
         )
-        store.write_learning_curve("full", "direct_rl", seed, curve)
+        write_training(store, "full", "direct_rl", seed, curve)
     for seed in range(2):  # rl_lmpc in the layout training writes now (capture, candidates, a shipped checkpoint)
         curve = _new_layout_curve(seed)
-        store.write_learning_curve("full", "rl_lmpc", seed, curve.drop(columns=["controller", "seed"]))
         meta = {"best_timesteps": 4000, "best_capture_pct": float(curve["eval_capture_pct"].iloc[4]),
                 "final_capture_pct": float(curve["eval_capture_pct"].iloc[-1]), "timesteps": 5000,
                 "wall_time_s": 50.0, "eval_time_s": 10.0, "config": {"algo": "TD3", "steps": 6000}}
-        store.write_policy("full", "rl_lmpc", seed, "TD3", b"not a real policy", meta)
+        write_training(store, "full", "rl_lmpc", seed, curve.drop(columns=["controller", "seed"]), meta)
     bare = Experiment("bare", (ControllerSpec("steady_state"),), scenarios=("epex3",), bound=None)
     run_experiment(bare, store, "bare", jobs=1, progress=False)
     return store

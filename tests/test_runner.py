@@ -251,18 +251,3 @@ def test_training_overrides_per_agent():
 
 def test_terminal_target_is_the_seed_value():
     assert TERMINAL_TANK_MOL == 1_728_000.0
-
-
-def test_progress_in_a_log_is_a_line_at_most_every_interval_and_the_last(capsys):
-    from benchmark.runner import LogProgress
-
-    quiet = LogProgress("play", 3, every_s=3600.0)
-    for cell in ("a", "b", "c"):
-        quiet.update(cell)
-    lines = capsys.readouterr().err.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("play: 3/3 cells") and "(last: c)" in lines[0]
-    chatty = LogProgress("bound", 2, every_s=0.0)
-    chatty.update("x")
-    chatty.update("y")
-    assert [line.split(",")[0] for line in capsys.readouterr().err.splitlines()] == ["bound: 1/2 cells",
-                                                                                   "bound: 2/2 cells"]

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from stored import write_training
 
 from benchmark.store import Store
 from reports.figures import ReportData
@@ -246,7 +247,7 @@ def seed_store(tmp_path) -> Store:
     store = Store(tmp_path / "s.db")
     store.ensure_run("seed", {"experiment": {"name": "seed"}, "git": "0123abcd"})
     for (agent, seed), curve in _curves(JUMPS).groupby(["controller", "seed"]):
-        store.write_learning_curve("seed", agent, seed, curve.drop(columns=["controller", "seed"]))
+        write_training(store, "seed", agent, seed, curve.drop(columns=["controller", "seed"]))
     return store
 
 

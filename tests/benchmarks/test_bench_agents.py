@@ -32,7 +32,7 @@ def day():
 
 @pytest.fixture(scope="module")
 def references(params, day, tmp_path_factory):
-    return validation.day_references(params, [day], bound=False, cache_dir=tmp_path_factory.mktemp("cache"))
+    return validation.day_references(params, [day], bound=False)
 
 
 def _stepper(env, action):

@@ -1,0 +1,172 @@
+"""Training as cells: a trained controller's policy per seed is a content-addressed unit of work like a play cell.
+
+A `TrainingCell` names the agent, its `TrainingSpec` (algorithm and options, budget, training and validation
+days), the seed, the operating point, the plant and the code version; its hash is the policy's identity, so a
+policy is trained once and found again by every later run (and a play cell's identity holds that hash). The runner
+computes the validation days' references first (the steady state and the eNMPC bound on each day, ordinary cells
+in the store), hands them to the cell, and runs the cell on its executor (local pool or Dask) with
+`execute_training`, which returns a `TrainingRecord`: the shipped checkpoint, the learning curve and the record
+of the run. A controller's `Trainer` (named by its registry entry) does the training itself.
+
+A running training writes its step count to ``progress_file`` (when given) every few hundred steps, so the
+runner's progress display can add up steps across workers that share its file system.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Protocol
+
+import pandas as pd
+
+from benchmark.controller import TrainedPolicy, load_factory, target_source_hash
+from benchmark.experiment import TrainingSpec
+from benchmark.identity import code_version
+from benchmark.plant import PlantParameters
+from benchmark.scenarios import Scenario
+from benchmark.store import dumps
+
+
+@dataclass(frozen=True)
+class ValidationReference:
+    """A validation day's references: the reference's adjusted cost and energy, the bound's adjusted cost."""
+
+    scenario: str
+    scenario_hash: str
+    reference_cost: float
+    reference_energy_mwh: float
+    mean_abs_price: float
+    bound_cost: float  # NaN without a bound (or when the bound failed on the day)
+
+    @property
+    def money_at_stake(self) -> float:
+        return self.reference_energy_mwh * self.mean_abs_price
+
+    @property
+    def opportunity(self) -> float:
+        return self.reference_cost - self.bound_cost
+
+    @classmethod
+    def from_kpis(cls, scenario: Scenario, reference: Mapping[str, float],
+                  bound: Mapping[str, float] | None) -> ValidationReference:
+        return cls(scenario.name, scenario.content_hash, float(reference["adjusted_cost"]),
+                   float(reference["energy_mwh"]), float(reference["mean_abs_price"]),
+                   float(bound["adjusted_cost"]) if bound else math.nan)
+
+
+@dataclass(frozen=True)
+class TrainingCell:
+    """One (agent, seed) training; picklable for any executor. ``references`` and ``progress_file`` are inputs
+    of the run, not of the identity (the references are themselves a function of the validation days and the
+    code)."""
+
+    agent: str
+    seed: int
+    spec: TrainingSpec
+    operating_point: str
+    params: PlantParameters
+    trainer: str
+    references: tuple[ValidationReference, ...] = ()
+    progress_file: str = ""
+
+    @cached_property
+    def training_hash(self) -> str:
+        identity = {
+            "agent": self.agent,
+            "seed": self.seed,
+            "spec": asdict(self.spec),
+            "operating_point": self.operating_point,
+            "params": repr(self.params),
+            "code": code_version(),
+            "trainer": self.trainer,
+            "trainer_source": target_source_hash(self.trainer),
+        }
+        return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
+
+    @property
+    def label(self) -> str:
+        return f"{self.agent} seed {self.seed}"
+
+
+@dataclass(frozen=True)
+class TrainingRecord:
+    """A finished training as the runner hands it to the store."""
+
+    training_hash: str
+    agent: str
+    seed: int
+    status: str  # "ok" | "failed"
+    error: str | None
+    algo: str
+    policy: bytes  # SB3 zip of the shipped (best) checkpoint; b"" when failed
+    meta: Mapping[str, Any]  # selection, scores, timings, the options it was trained with
+    curve: pd.DataFrame  # one row per evaluation
+    wall_time_s: float
+
+    def trained_policy(self) -> TrainedPolicy:
+        return TrainedPolicy(self.training_hash, self.algo, self.policy, dict(self.meta))
+
+
+@dataclass(frozen=True)
+class TrainingOutcome:
+    """What a `Trainer` returns; ``interrupted`` when Ctrl-C stopped it (then nothing is stored)."""
+
+    algo: str
+    policy: bytes
+    meta: Mapping[str, Any]
+    curve: pd.DataFrame
+    interrupted: bool = False
+
+
+class Trainer(Protocol):
+    """What a trained controller's registry entry names (``trainer``)."""
+
+    def validation_scenarios(self, spec: TrainingSpec) -> list[Scenario]:
+        """The days a training validates on (the runner computes their references as cells)."""
+        ...
+
+    def train(self, cell: TrainingCell) -> TrainingOutcome: ...
+
+
+def load_trainer(target: str) -> Trainer:
+    return load_factory(target)
+
+
+def execute_training(cell: TrainingCell) -> TrainingRecord:
+    """Train one policy; runs in a worker. A training error fails this training only; Ctrl-C propagates."""
+    started = time.perf_counter()
+    try:
+        outcome = load_trainer(cell.trainer).train(cell)
+    except Exception as err:
+        return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "failed", f"{type(err).__name__}: {err}",
+                              cell.spec.algo, b"", {}, pd.DataFrame(), time.perf_counter() - started)
+    if outcome.interrupted:
+        raise KeyboardInterrupt
+    return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "ok", None, outcome.algo, outcome.policy,
+                          dict(outcome.meta), outcome.curve, time.perf_counter() - started)
+
+
+def read_progress(path: str | Path) -> int:
+    """Steps a running training has reported in its progress file (0 when none yet)."""
+    try:
+        return int(Path(path).read_text().strip() or 0)
+    except (OSError, ValueError):
+        return 0
+
+
+def write_progress(path: str | Path, steps: int) -> None:
+    """Report ``steps`` (replaced atomically, so a reader never sees half a number). Best effort: a worker that
+    cannot reach the file (another machine of a cluster) trains on, its progress seen only when it finishes."""
+    target = Path(path)
+    partial = target.with_suffix(".partial")
+    try:
+        partial.write_text(str(int(steps)))
+        partial.replace(target)
+    except OSError:
+        pass
