@@ -57,7 +57,7 @@ class ValidationReference:
                   bound: Mapping[str, float] | None) -> ValidationReference:
         return cls(scenario.name, scenario.content_hash, float(reference["adjusted_cost"]),
                    float(reference["energy_mwh"]), float(reference["mean_abs_price"]),
-                   float(bound["adjusted_cost"]) if bound else math.nan)
+                   float(bound["adjusted_cost"]) if bound is not None else math.nan)
 
 
 @dataclass(frozen=True)

@@ -23,3 +23,19 @@ def nominal(params: PlantParameters) -> tuple[PlantState, np.ndarray]:
     for arr in (state.x, state.z, inputs):
         arr.flags.writeable = False
     return state, inputs
+
+
+@pytest.fixture
+def registered():
+    """``registered(name, target_or_entry, seeded=False)`` registers a controller for one test only."""
+    from benchmark.controller import register_controller, unregister_controller
+
+    names: list[str] = []
+
+    def register(name, target, seeded: bool = False) -> None:
+        register_controller(name, target, seeded)
+        names.append(name)
+
+    yield register
+    for name in names:
+        unregister_controller(name)

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 
 import numpy as np
+import pandas as pd
 
-from benchmark.controller import Action, ControllerConfig, Observation
-from benchmark.scenarios import Scenario
+from benchmark.controller import Action, ControllerConfig, ControllerEntry, Observation
+from benchmark.experiment import TrainingSpec
+from benchmark.scenarios import Scenario, resolve_scenarios
+from benchmark.training import TrainingCell, TrainingOutcome
 
 # xi_top below nominal: more product than demand, all of it liquefied into the tank.
 OVERPRODUCING_INPUTS = np.array([44.0, 0.05, 0.515, 1.1])
@@ -67,3 +72,60 @@ class InterruptSwallower(OverProducer):
             except KeyboardInterrupt:
                 return Action(inputs=OVERPRODUCING_INPUTS.copy(), solver_status="interrupted", solver_failed=True)
         return super().act(observation)
+
+
+# --- a trained controller in one registry entry ----------------------------------------------------------------
+
+STOP_NEXT_TRAINING = False  # a test sets it (in-process runs): the next training stops as Ctrl-C stops SB3's
+FAIL_NEXT_TRAINING = False  # ... or fails with an error
+
+
+class ToyTrainer:
+    """Trains in no time: the 'policy' is an air flow picked by the seed, the curve one evaluation per 100 steps.
+    Validates on one 2023 day (or the spec's set), so the runner computes that day's references first."""
+
+    def validation_scenarios(self, spec: TrainingSpec) -> list[Scenario]:
+        return resolve_scenarios(spec.validation_days or "epex_da/2023-03-02")
+
+    def train(self, cell: TrainingCell) -> TrainingOutcome:
+        if not cell.references:
+            raise ValueError("the runner hands every training its validation references")
+        policy = json.dumps({"n_mac_mol_s": 43.0 + 0.5 * cell.seed}).encode()
+        steps = np.arange(0, cell.spec.steps + 1, 100)
+        curve = pd.DataFrame({"timesteps": steps, "eval_return": -1.0 / (1.0 + steps),
+                              "eval_capture_pct": np.linspace(-50.0, 10.0 + cell.seed, steps.size)})
+        if FAIL_NEXT_TRAINING:
+            raise RuntimeError("the toy trainer failed on purpose")
+        meta = {"timesteps": cell.spec.steps, "best_timesteps": cell.spec.steps,
+                "best_capture_pct": float(curve["eval_capture_pct"].iloc[-1]), "wall_time_s": 0.01,
+                "references": [dataclasses.asdict(r) for r in cell.references]}
+        return TrainingOutcome("toy", policy, meta, curve, interrupted=STOP_NEXT_TRAINING)
+
+
+TOY_TRAINER = ToyTrainer()
+
+
+class ToyPolicy(OverProducer):
+    """Plays its trained air flow (over-producing into the tank)."""
+
+    name = "toy_rl"
+
+    def __init__(self, config: ControllerConfig) -> None:
+        super().__init__(config)
+        if config.policy is None:
+            raise ValueError("toy_rl needs a trained policy")
+        self.n_mac = float(json.loads(config.policy.policy)["n_mac_mol_s"])
+
+    def act(self, observation: Observation) -> Action:
+        inputs = OVERPRODUCING_INPUTS.copy()
+        inputs[0] = self.n_mac
+        return Action(inputs=inputs)
+
+
+def check_toy_options(options: dict) -> None:
+    if set(options) - {"delay_s"}:
+        raise ValueError(f"unknown toy_rl option(s) {sorted(set(options) - {'delay_s'})}; valid options: delay_s")
+
+
+TOY_ENTRY = ControllerEntry("fixture_controllers:ToyPolicy", options="fixture_controllers:check_toy_options",
+                            seeded=True, trainer="fixture_controllers:TOY_TRAINER")

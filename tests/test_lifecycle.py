@@ -1,0 +1,171 @@
+"""One life cycle in the runner: trainings are cells, play cells receive their policy, one progress display."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+from dataclasses import replace
+from pathlib import Path
+
+import fixture_controllers
+import pandas as pd
+import pytest
+
+from benchmark import cli
+from benchmark.experiment import ControllerSpec, Experiment, TrainingSpec
+from benchmark.progress import RunProgress
+from benchmark.runner import plan_run, run_experiment
+from benchmark.store import Store
+from benchmark.tables import kpi_table
+
+ROOT = Path(__file__).resolve().parent.parent
+DAYS = ("epex_da/2024-03-10", "epex_da/2024-06-02")
+
+
+@pytest.fixture
+def toy(registered):
+    registered("toy_rl", fixture_controllers.TOY_ENTRY)
+    return "toy_rl"
+
+
+def _experiment(*controllers: str, seeds=(0, 1), steps: int = 300) -> Experiment:
+    return Experiment("life", tuple(ControllerSpec(c) for c in controllers), scenarios=DAYS, seeds=seeds,
+                      training=TrainingSpec(steps=steps, bound=False), bound=None)
+
+
+def test_a_trained_toy_controller_is_one_registry_entry_through_run_show_export_and_report(toy, tmp_path, capsys):
+    (tmp_path / "life.toml").write_text(
+        'name = "life"\nscenarios = ["epex_da/2024-03-10"]\nseeds = [0, 1]\n[bound]\ncontroller = "none"\n'
+        '[training]\nsteps = 200\nbound = false\n[controllers.steady_state]\n[controllers.toy_rl]\n')
+    store = str(tmp_path / "s.db")
+    assert cli.main(["run", "--experiment", str(tmp_path / "life.toml"), "--store", store, "--jobs", "1"]) == 0
+    table = kpi_table(Store(store), "life")
+    toy_rows = table[table["controller"] == "toy_rl"]
+    assert sorted(toy_rows["seed"]) == [0, 1] and (toy_rows["status"] == "ok").all()
+    # each seed played its own policy: air flow 43 + 0.5 seed
+    energy = toy_rows.set_index("seed")["energy_mwh"]
+    assert energy[1] > energy[0]
+    curves = Store(store).learning_curves("life")
+    assert sorted(curves.groupby("seed").size()) == [3, 3]
+    capsys.readouterr()
+    assert cli.main(["show", "life", "--store", store]) == 0
+    assert "toy_rl" in capsys.readouterr().out
+    assert cli.main(["export", "life", "--csv", str(tmp_path / "out"), "--store", store]) == 0
+    exported = pd.read_csv(tmp_path / "out" / "learning_curves.csv")
+    assert set(exported["controller"]) == {"toy_rl"}
+    assert cli.main(["report", "life", "--store", store, "--out", str(tmp_path / "report")]) == 0
+    assert "toy_rl" in (tmp_path / "report" / "report.html").read_text()
+
+
+def test_a_second_run_trains_and_plays_nothing_and_keeps_every_timestamp(toy, tmp_path):
+    store = Store(tmp_path / "s.db")
+    first = run_experiment(_experiment("steady_state", toy), store, "life", progress=False)
+    assert (first.trainings, first.trained, first.failed) == (2, 2, 0) and first.finished == first.total == 6
+    stamps = (store.cells("life")[["cell_hash", "created_at"]], store.policies("life")[["training_hash", "created_at"]])
+    again = run_experiment(_experiment("steady_state", toy), store, "life", progress=False)
+    assert (again.trained, again.computed, again.finished) == (0, 0, 6)
+    assert stamps[0].equals(store.cells("life")[["cell_hash", "created_at"]])
+    assert stamps[1].equals(store.policies("life")[["training_hash", "created_at"]])
+    # Another run with the same trainings finds them too: a policy is never trained twice.
+    other = run_experiment(_experiment(toy), store, "other", progress=False)
+    assert other.trained == 0 and set(store.policies("other")["training_hash"]) == set(stamps[1]["training_hash"])
+
+
+def test_trainings_get_their_validation_references_from_cells_of_the_experiments_reference_and_bound(toy, tmp_path):
+    store = Store(tmp_path / "s.db")
+    experiment = replace(_experiment(toy, seeds=(0,)), training=TrainingSpec(steps=100),
+                         bound=ControllerSpec("lmpc"))  # any controller can be the bound; the LMPC is quick
+    run_experiment(experiment, store, "life", progress=False)
+    (reference,) = json.loads(store.policies("life")["meta"].iloc[0])["references"]
+    cells = store.cells(hashes=store.ok_cell_hashes(store.cells()["cell_hash"])).set_index("controller")
+    validation = cells[cells["scenario"] == "epex_da/2023-03-02"]
+    assert reference["reference_cost"] == validation.loc["steady_state", "adjusted_cost"]
+    assert reference["bound_cost"] == validation.loc["lmpc", "adjusted_cost"]
+
+
+def test_budget_and_options_are_part_of_a_trainings_identity(toy, tmp_path):
+    store = Store(tmp_path / "s.db")
+    short, long = (plan_run(_experiment(toy, steps=s), store, "x").trainings[("toy_rl", 0)] for s in (300, 600))
+    assert short.training_hash != long.training_hash
+    play = {s: plan_run(_experiment(toy, steps=s), store, "x").play[0] for s in (300, 600)}
+    assert play[300].policy_hash == short.training_hash and play[300].cell_hash != play[600].cell_hash
+
+
+def test_a_training_stopped_by_ctrl_c_is_not_stored_and_is_trained_next_time(toy, tmp_path, monkeypatch):
+    store = Store(tmp_path / "s.db")
+    monkeypatch.setattr(fixture_controllers, "STOP_NEXT_TRAINING", True)
+    stopped = run_experiment(_experiment(toy, seeds=(0,)), store, "life", progress=False)
+    assert stopped.interrupted and store.policies("life").empty and store.cells("life").empty
+    monkeypatch.setattr(fixture_controllers, "STOP_NEXT_TRAINING", False)
+    resumed = run_experiment(_experiment(toy, seeds=(0,)), store, "life", progress=False)
+    assert (resumed.trained, resumed.finished, resumed.failed) == (1, 2, 0)
+
+
+def test_a_failed_training_fails_its_play_cells_only_and_is_trained_again(toy, tmp_path, monkeypatch):
+    store = Store(tmp_path / "s.db")
+    monkeypatch.setattr(fixture_controllers, "FAIL_NEXT_TRAINING", True)
+    summary = run_experiment(_experiment("steady_state", toy, seeds=(0,)), store, "life", progress=False)
+    assert (summary.training_failed, summary.failed, summary.finished) == (1, 2, 2)
+    errors = store.cells("life").set_index("controller")["error"]
+    assert errors["toy_rl"].str.contains("training failed: RuntimeError: the toy trainer failed on purpose").all()
+    monkeypatch.setattr(fixture_controllers, "FAIL_NEXT_TRAINING", False)
+    again = run_experiment(_experiment("steady_state", toy, seeds=(0,)), store, "life", progress=False)
+    assert (again.trained, again.failed, again.finished) == (1, 0, 4)
+
+
+def test_no_train_leaves_play_cells_of_untrained_policies_waiting(toy, tmp_path):
+    store = Store(tmp_path / "s.db")
+    summary = run_experiment(_experiment("steady_state", toy), store, "life", progress=False, train=False)
+    assert (summary.trained, summary.waiting, summary.finished, summary.total) == (0, 4, 2, 6)
+
+
+def test_dry_run_prints_the_plan_with_cached_work_and_an_estimate_from_stored_timings(toy, tmp_path, capsys):
+    (tmp_path / "life.toml").write_text(
+        'name = "life"\nscenarios = ["epex_da/2024-03-10"]\nseeds = [0, 1]\n[bound]\ncontroller = "none"\n'
+        '[training]\nsteps = 200\nbound = false\n[controllers.lmpc]\n[controllers.toy_rl]\n')
+    args = ["run", "--experiment", str(tmp_path / "life.toml"), "--store", str(tmp_path / "s.db"), "--jobs", "1"]
+    assert cli.main([*args, "--dry-run"]) == 0
+    before = capsys.readouterr().out
+    assert not (tmp_path / "s.db").exists()  # a dry run computes and stores nothing
+    assert re.search(r"training\s+toy_rl \(TD3, 200 steps\)\s+2\s+0\s+2", before)
+    assert re.search(r"play\s+lmpc\s+1\s+0\s+1", before) and "estimate: none" in before
+    assert cli.main(args) == 0
+    capsys.readouterr()
+    assert cli.main([*args, "--dry-run"]) == 0
+    after = capsys.readouterr().out
+    assert re.search(r"play\s+toy_rl\s+2\s+2\s+0", after) and re.search(r"estimate: ≈0\.0 min", after)
+
+
+def test_train_command_trains_without_playing(toy, tmp_path):
+    store = tmp_path / "s.db"
+    (tmp_path / "t.toml").write_text('[training]\nbound = false\n[controllers.toy_rl]\n')
+    assert cli.main(["train", "--agent", "toy_rl", "--seeds", "2", "--steps", "100", "--run-id", "t",
+                     "--experiment", str(tmp_path / "t.toml"), "--store", str(store), "--jobs", "1"]) == 0
+    policies = Store(store).policies("t")
+    assert sorted(policies["seed"]) == [0, 1] and Store(store).cells("t").empty
+
+
+def test_progress_in_a_log_is_a_line_at_most_every_interval_and_the_last():
+    stream = io.StringIO()
+    quiet = RunProgress(None, every_s=3600.0, stream=stream)
+    assert quiet.mode == "log"  # not a terminal
+    with quiet.phase("play", 3) as phase:
+        for cell in ("a", "b", "c"):
+            phase.advance(1, cell)
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 1 and re.match(r"\[\d+\.\d min\] play: 3/3 cells, .* \(last: c\)$", lines[0])
+    stream = io.StringIO()
+    chatty = RunProgress(None, every_s=0.0, stream=stream)
+    with chatty.phase("training", 1000, unit="step") as phase:
+        phase.set_done(400)
+        phase.set_done(1000, "done")
+    lines = stream.getvalue().splitlines()
+    assert "training: 400/1000 steps" in lines[0] and "left" in lines[0] and "1000/1000 steps" in lines[1]
+    assert RunProgress(False, stream=(silent := io.StringIO())).mode == "off" and not silent.getvalue()
+
+
+def test_nothing_below_the_runner_opens_the_store():
+    for package in ("agents", "baselines"):
+        for path in (ROOT / package).rglob("*.py"):
+            assert "Store(" not in path.read_text() and "benchmark.store" not in path.read_text(), path
