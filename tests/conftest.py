@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 
@@ -23,6 +26,20 @@ def nominal(params: PlantParameters) -> tuple[PlantState, np.ndarray]:
     for arr in (state.x, state.z, inputs):
         arr.flags.writeable = False
     return state, inputs
+
+
+@contextmanager
+def controllers_registered(**targets: str | tuple[str, bool]) -> Iterator[None]:
+    """Register name=target (or name=(target, seeded)) for the duration of the block; for module fixtures."""
+    from benchmark.controller import register_controller, unregister_controller
+
+    for name, target in targets.items():
+        register_controller(name, *(target if isinstance(target, tuple) else (target,)))
+    try:
+        yield
+    finally:
+        for name in targets:
+            unregister_controller(name)
 
 
 @pytest.fixture

@@ -39,11 +39,11 @@ def test_a_registered_name_cannot_take_over_a_built_in_controller():
     register_controller("steady_state", "baselines.steady_state:SteadyStateController")  # the same target is fine
 
 
-def test_editing_a_registered_controller_makes_new_cells(tmp_path, monkeypatch):
+def test_editing_a_registered_controller_makes_new_cells(tmp_path, monkeypatch, registered):
     module = tmp_path / "user_controller_mod.py"
     module.write_text(FAKE)
     monkeypatch.syspath_prepend(str(tmp_path))
-    register_controller("user_fake", "user_controller_mod:Fake")
+    registered("user_fake", "user_controller_mod:Fake")
     day = get_set("epex3")[0]
 
     def cell(target: str) -> Cell:
@@ -116,10 +116,10 @@ def test_bad_command_line_values_are_rejected(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_run_exits_non_zero_when_a_cell_failed(tmp_path, capsys):
+def test_run_exits_non_zero_when_a_cell_failed(tmp_path, capsys, registered):
     from benchmark.cli import main
 
-    register_controller("raiser", "fixture_controllers:Raiser")  # fails at step 3
+    registered("raiser", "fixture_controllers:Raiser")  # fails at step 3
     store = str(tmp_path / "s.db")
     code = main(["run", "--controller", "raiser", "--scenarios", "epex3", "--jobs", "1", "--no-bound", "--store",
                  store, "--run-id", "r"])
@@ -202,8 +202,8 @@ def test_a_controller_that_cannot_be_built_stops_the_run_before_any_cell(spec, m
     assert store.runs().empty  # no cell ran, no empty run was left behind
 
 
-def test_a_register_target_that_does_not_import_stops_the_run(tmp_path):
-    register_controller("ghost", "no_such_module_anywhere:Ghost")
+def test_a_register_target_that_does_not_import_stops_the_run(tmp_path, registered):
+    registered("ghost", "no_such_module_anywhere:Ghost")
     experiment = Experiment("t", (ControllerSpec("ghost"),), scenarios=("epex3",), bound=None)
     with pytest.raises(ValueError, match="ModuleNotFoundError"):
         run_experiment(experiment, Store(tmp_path / "s.db"), "t", jobs=1, progress=False)
@@ -279,8 +279,8 @@ def test_a_user_price_file_says_its_currency_or_is_not_labelled_eur(tmp_path):
         load_price_file(tmp_path / "mixed.csv")
 
 
-def test_ctrl_c_swallowed_inside_a_solve_stops_the_run_and_stores_no_failed_cell(tmp_path):
-    register_controller("swallower", "fixture_controllers:InterruptSwallower")
+def test_ctrl_c_swallowed_inside_a_solve_stops_the_run_and_stores_no_failed_cell(tmp_path, registered):
+    registered("swallower", "fixture_controllers:InterruptSwallower")
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (ControllerSpec("swallower"),), scenarios=("epex3",), bound=None)
     summary = run_experiment(experiment, store, "t", jobs=1, progress=False)

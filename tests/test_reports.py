@@ -10,10 +10,10 @@ import nbformat
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import controllers_registered
 from stored import write_training
 
 from benchmark.constraints import PATH_CONSTRAINTS
-from benchmark.controller import register_controller
 from benchmark.experiment import ControllerSpec, Experiment
 from benchmark.metrics import derive_relative_kpis, iqm
 from benchmark.runner import run_experiment
@@ -24,8 +24,12 @@ from reports import capture, figures
 from reports.build import SECTIONS, build_report, make_notebook
 from reports.readme import END, HEADLINE_COLUMNS, START, headline_table, update_readme
 
-register_controller("shifter", "fixture_controllers:OverProducer")
-register_controller("blowup", "fixture_controllers:Raiser")  # fails at step 3
+
+@pytest.fixture(scope="module", autouse=True)
+def _fixture_controllers():
+    # blowup fails at step 3
+    with controllers_registered(shifter="fixture_controllers:OverProducer", blowup="fixture_controllers:Raiser"):
+        yield
 
 FIGURES = ("capture_strip", "learning_curves", "day_power", "day_constraints", "compute")
 

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import controllers_registered
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
-from benchmark.controller import ControllerConfig, register_controller
+from benchmark.controller import ControllerConfig
 from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode
 from benchmark.experiment import ControllerSpec, Experiment, parse_experiment
 from benchmark.metrics import KPI_COLUMNS
@@ -29,9 +30,13 @@ from benchmark.tables import export_run, kpi_table
 ROOT = Path(__file__).resolve().parent.parent
 TIMING_KPIS = {"solve_p50_s", "solve_p95_s", "solve_max_s"}  # wall-clock: never bit-identical
 
-register_controller("overproducer", "fixture_controllers:OverProducer", seeded=True)
-register_controller("raiser", "fixture_controllers:Raiser")
-register_controller("nan", "fixture_controllers:NanController")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _fixture_controllers():
+    with controllers_registered(overproducer=("fixture_controllers:OverProducer", True),
+                                raiser="fixture_controllers:Raiser", nan="fixture_controllers:NanController"):
+        yield
 
 
 @pytest.fixture(scope="module")
