@@ -8,7 +8,13 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from benchmark.controller import controller_names, is_seeded, register_controller, trained_controller_names
+from benchmark.controller import (
+    ControllerEntry,
+    controller_names,
+    is_seeded,
+    register_controller,
+    trained_controller_names,
+)
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
@@ -183,13 +189,15 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
     unknown = set(data) - known
     if unknown:
         raise ValueError(f"{source}: unknown keys {sorted(unknown)}; valid: {sorted(known)}")
-    # [register] name = "module:attribute" adds a user's own controller; it is treated as seeded so that the
-    # experiment's seeds reach it.
+    # [register] name = "module:attribute" adds a user's own controller (treated as seeded, so that the
+    # experiment's seeds reach it); a table [register.NAME] gives a whole registry entry (target, options, seeded,
+    # trainer: see `benchmark.controller.ControllerEntry`).
     register = data.get("register", {})
-    if not isinstance(register, dict) or not all(isinstance(t, str) for t in register.values()):
-        raise ValueError(f"{source}: [register] maps names to \"module:attribute\" strings, got {register!r}")
+    if not isinstance(register, dict) or not all(isinstance(t, str | dict) for t in register.values()):
+        raise ValueError(f"{source}: [register] maps names to \"module:attribute\" strings or tables, got {register!r}")
     for name, target in register.items():
-        register_controller(name, target, seeded=True)
+        register_controller(name, _registry_entry(target, source, name) if isinstance(target, dict) else target,
+                            seeded=True)
     specs = []
     for name, options in _table(data, "controllers", source).items():
         options = dict(options)
@@ -209,6 +217,18 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         operating_point=data.get("operating_point", "economic"),
         **roles,
     )
+
+
+def _registry_entry(table: dict[str, Any], source: str, name: str) -> ControllerEntry:
+    valid = [f.name for f in fields(ControllerEntry)]
+    unknown = sorted(set(table) - set(valid))
+    if unknown or "target" not in table:
+        raise ValueError(f"{source}: [register.{name}] needs target = \"module:attribute\"; valid keys: "
+                         f"{', '.join(valid)}" + (f"; unknown: {unknown}" if unknown else ""))
+    try:
+        return ControllerEntry(**table)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{source}: [register.{name}]: {err}") from err
 
 
 def _role_spec(table: object, source: str, role: str) -> ControllerSpec | None:

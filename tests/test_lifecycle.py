@@ -169,3 +169,29 @@ def test_nothing_below_the_runner_opens_the_store():
     for package in ("agents", "baselines"):
         for path in (ROOT / package).rglob("*.py"):
             assert "Store(" not in path.read_text() and "benchmark.store" not in path.read_text(), path
+
+
+def test_an_experiment_file_registers_a_whole_entry_trained_controllers_included(tmp_path):
+    from benchmark.controller import is_trained, unregister_controller
+    from benchmark.experiment import load_experiment
+
+    (tmp_path / "mine.toml").write_text(
+        'scenarios = ["epex_da/2024-03-10"]\n[bound]\ncontroller = "none"\n[training]\nsteps = 100\nbound = false\n'
+        '[register.my_rl]\ntarget = "fixture_controllers:ToyPolicy"\nseeded = true\n'
+        'trainer = "fixture_controllers:TOY_TRAINER"\noptions = "fixture_controllers:check_toy_options"\n'
+        '[controllers.my_rl]\n')
+    try:
+        experiment = load_experiment(tmp_path / "mine.toml")
+        assert is_trained("my_rl")
+        summary = run_experiment(experiment, Store(tmp_path / "s.db"), "mine", progress=False)
+        assert (summary.trained, summary.finished, summary.failed) == (1, 1, 0)
+        bad = (tmp_path / "mine.toml").read_text().replace("[controllers.my_rl]", "[controllers.my_rl]\nspeed = 1")
+        (tmp_path / "bad.toml").write_text(bad)
+        with pytest.raises(ValueError, match=r"unknown toy_rl option\(s\) \['speed'\]"):
+            run_experiment(load_experiment(tmp_path / "bad.toml"), Store(tmp_path / "s.db"), "bad", progress=False)
+    finally:
+        unregister_controller("my_rl")
+    with pytest.raises(ValueError, match=r"\[register.x\] needs target"):
+        from benchmark.experiment import parse_experiment
+
+        parse_experiment({"register": {"x": {"seeded": True}}, "controllers": {"steady_state": {}}}, "y.toml")
