@@ -28,8 +28,8 @@ PATH_CONSTRAINTS: tuple[PathConstraint, ...] = (
     PathConstraint("impurity", "impurity_ppm", 0.0, 1500.0, "ppm", "[SEED] Table 1"),
     PathConstraint("dt_irc", "dt_irc_k", 2.0, 5.0, "K", "[SEED] Table 1"),
     PathConstraint("tank", "n_tank_mol", 864_000.0, 3_456_000.0, "mol", "[SEED] Table 1"),
-    # Plant safety: the seed names vessel holdup among its constraints; bounds 0.5-1.5 M_S0 (plant-spec §0.1).
-    PathConstraint("sump", "sump_holdup_mol", 5_000.0, 15_000.0, "mol", "[EST] plant-spec §0.1"),
+    # Plant safety: the seed names vessel holdup among its constraints; bounds 0.5-1.5 M_S0 (docs/plant.md §0.1).
+    PathConstraint("sump", "sump_holdup_mol", 5_000.0, 15_000.0, "mol", "[EST] docs/plant.md §0.1"),
 )
 TERMINAL_TANK_MOL = 1_728_000.0  # [SEED] terminal constraint: tank holdup at the end of the day
 

@@ -199,7 +199,7 @@ def test_output_rises_with_air_flow(params, box_steady_states, name):
     assert np.all(np.diff(values, axis=0) > 0.0)
 
 
-# plant-spec §4.3 table (xi_tur = 0): ΔT_IRC at (n_MAC, xi_top).
+# docs/plant.md §4.3 table (xi_tur = 0): ΔT_IRC at (n_MAC, xi_top).
 SPEC_DT_IRC = {
     (30.0, 0.51): 2.57, (30.0, 0.54): 2.73,
     (40.0, 0.51): 3.43, (40.0, 0.52): 3.50, (40.0, 0.54): 3.63,

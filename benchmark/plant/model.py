@@ -1,4 +1,4 @@
-"""The nitrogen ASU as one symbolic, semi-explicit index-1 DAE (plant-spec §0.1 and §4).
+"""The nitrogen ASU as one symbolic, semi-explicit index-1 DAE (docs/plant.md §0.1 and §4).
 
 Differential states (61): per tray j = 1..N (1 = top) the total holdup M_j and the O2 and Ar holdups; the kettle
 and the IRC sump likewise; the product tank. Algebraic states (21): tray temperatures (bubble points), the kettle
@@ -147,7 +147,7 @@ def _equilibrium_vapour(params: PlantParameters, fractions, temperature_k, press
 def _weir_flow_mol_s(params: PlantParameters, holdup, fractions, temperature_k):
     rho = thermo.mixture_liquid_density_mol_m3(params, fractions, temperature_k)
     crest_m = holdup / (rho * params.column_active_area_m2) - params.weir_height_m
-    # Guard: below the weir crest nothing flows (plant-spec §0.1).
+    # Guard: below the weir crest nothing flows (docs/plant.md §0.1).
     return rho * params.francis_coefficient * params.weir_length_m * ca.fmax(crest_m, 0.0) ** 1.5
 
 
@@ -211,7 +211,7 @@ def _equations(params: PlantParameters, x, z, u, p):
     alg = [_bubble_residual_bar(params, fracs[j], temps[j], pressures[j]) for j in range(n)]
     alg.append(_bubble_residual_bar(params, x_kettle, t_kettle, p_top + params.dp_column_bar))
     alg.append(_bubble_residual_bar(params, x_sump, t_sump, params.p_low_bar))
-    # IRC closure written in kelvin: ∂g/∂z stays well conditioned (plant-spec §0.1).
+    # IRC closure written in kelvin: ∂g/∂z stays well conditioned (docs/plant.md §0.1).
     alg.append(dt_irc - q_irc / ua)
 
     p_mac = p_top + params.dp_feed_bar

@@ -31,24 +31,24 @@ class InputBounds:
 
 @dataclass(frozen=True)
 class PlantParameters:
-    """Frozen parameter set of the nitrogen ASU (plant-spec §0, §0.1 and §4)."""
+    """Frozen parameter set of the nitrogen ASU (docs/plant.md §0, §0.1 and §4)."""
 
     # --- components and thermodynamics (N2, O2, Ar) ---
-    # Dry-air feed composition [SRC: standard dry air, plant-spec §3 stream 1].
+    # Dry-air feed composition [SRC: standard dry air, docs/plant.md §3 stream 1].
     z_air: tuple[float, float, float] = (0.7812, 0.2096, 0.0092)
-    # Antoine log10(Psat/bar) = A - B/(T + C), T in K [CALC: CoolProp fits, plant-spec §4.1, pinned in §0.1].
+    # Antoine log10(Psat/bar) = A - B/(T + C), T in K [CALC: CoolProp fits, docs/plant.md §4.1, pinned in §0.1].
     antoine_a: tuple[float, float, float] = (3.9024, 3.8594, 3.8926)
     antoine_b: tuple[float, float, float] = (298.896, 326.298, 331.123)
     antoine_c: tuple[float, float, float] = (-0.681, -5.526, -2.109)
     # Critical temperatures for Watson scaling [SRC: NIST WebBook].
     t_crit_k: tuple[float, float, float] = (126.19, 154.58, 150.69)
-    # Latent heat at the normal boiling point [CALC: CoolProp, plant-spec §4.1 table, 1.013 bar].
+    # Latent heat at the normal boiling point [CALC: CoolProp, docs/plant.md §4.1 table, 1.013 bar].
     dh_vap_ref_j_mol: tuple[float, float, float] = (5580.0, 6818.0, 6437.0)
     t_vap_ref_k: tuple[float, float, float] = (77.35, 90.19, 87.30)
-    # Watson exponents [EST, plant-spec §0.1].
+    # Watson exponents [EST, docs/plant.md §0.1].
     watson_exponent: tuple[float, float, float] = (0.34, 0.32, 0.32)
     # Saturated-liquid molar densities at 1.013 / 4 / 7 bar and the matching saturation temperatures
-    # [CALC: CoolProp, plant-spec §4.1]; a quadratic in T through the three points (plant-spec §0.1).
+    # [CALC: CoolProp, docs/plant.md §4.1]; a quadratic in T through the three points (docs/plant.md §0.1).
     rho_liq_points_mol_m3: tuple[tuple[float, float, float], ...] = (
         (28775.0, 26366.0, 24928.0),
         (35663.0, 33118.0, 31655.0),
@@ -59,39 +59,39 @@ class PlantParameters:
         (90.19, 105.73, 113.80),
         (87.30, 102.74, 110.78),
     )
-    # Liquid heat capacity near 100 K [EST from CALC range 55-65 J/mol/K, plant-spec §0.1].
+    # Liquid heat capacity near 100 K [EST from CALC range 55-65 J/mol/K, docs/plant.md §0.1].
     cp_liq_j_mol_k: float = 58.0
-    # Ideal-gas heat capacity of air at 300 K [CALC, plant-spec §4.1].
+    # Ideal-gas heat capacity of air at 300 K [CALC, docs/plant.md §4.1].
     cp_air_j_mol_k: float = 29.1
     r_gas_j_mol_k: float = 8.314462618
 
     # --- column ---
-    n_stages: int = 18  # equilibrium stages, 1 = top [EST, plant-spec §4.2 and §4.10]
-    dp_column_bar: float = 0.1  # linear tray pressure drop over the column [EST, plant-spec §0.1]
-    column_diameter_m: float = 0.46  # [EST, plant-spec §4.2]
-    active_area_fraction: float = 0.8  # A_a = 0.8 A [EST, plant-spec §4.2]
-    weir_length_m: float = 0.34  # [EST, plant-spec §4.2]
-    weir_height_m: float = 0.05  # [EST, plant-spec §4.2]
+    n_stages: int = 18  # equilibrium stages, 1 = top [EST, docs/plant.md §4.2 and §4.10]
+    dp_column_bar: float = 0.1  # linear tray pressure drop over the column [EST, docs/plant.md §0.1]
+    column_diameter_m: float = 0.46  # [EST, docs/plant.md §4.2]
+    active_area_fraction: float = 0.8  # A_a = 0.8 A [EST, docs/plant.md §4.2]
+    weir_length_m: float = 0.34  # [EST, docs/plant.md §4.2]
+    weir_height_m: float = 0.05  # [EST, docs/plant.md §4.2]
     francis_coefficient: float = 1.84  # Francis weir formula, SI units [SRC: standard weir hydraulics]
-    # Kettle below the bottom stage, liquid drawn by a level loop B = M_K / tau_K [EST, plant-spec §0.1].
+    # Kettle below the bottom stage, liquid drawn by a level loop B = M_K / tau_K [EST, docs/plant.md §0.1].
     kettle_time_constant_s: float = 150.0
 
     # --- integrated reboiler/condenser (IRC) ---
-    ua_irc_ref_w_k: float = 26_700.0  # at sump holdup M_S0 [CALC: ΔT 3.5 K at 40 mol/s, plant-spec §4.3]
-    sump_ref_holdup_mol: float = 10_000.0  # M_S0 [EST, plant-spec §0.1]
-    ua_holdup_exponent: float = 1.0  # UA = UA0 (M_S/M_S0)^beta, wetted-area law [EST, plant-spec §0.1]
-    p_low_bar: float = 3.3  # boiling-side pressure, set by the waste back-pressure [EST, plant-spec §4.3]
-    # Cold-box heat in-leak to the sump [EST, tuned so the nominal drain is ≈1 mol/s, plant-spec §0.1].
+    ua_irc_ref_w_k: float = 26_700.0  # at sump holdup M_S0 [CALC: ΔT 3.5 K at 40 mol/s, docs/plant.md §4.3]
+    sump_ref_holdup_mol: float = 10_000.0  # M_S0 [EST, docs/plant.md §0.1]
+    ua_holdup_exponent: float = 1.0  # UA = UA0 (M_S/M_S0)^beta, wetted-area law [EST, docs/plant.md §0.1]
+    p_low_bar: float = 3.3  # boiling-side pressure, set by the waste back-pressure [EST, docs/plant.md §4.3]
+    # Cold-box heat in-leak to the sump [EST, tuned so the nominal drain is ≈1 mol/s, docs/plant.md §0.1].
     q_leak_w: float = 3_800.0
 
     # --- machines ---
-    p_ambient_bar: float = 1.013  # compressor suction [EST, plant-spec §4.5]
-    t_ambient_k: float = 300.0  # compressor suction temperature [EST, plant-spec §4.5]
-    dp_feed_bar: float = 0.3  # p_MAC = P_top + 0.3 bar [EST, plant-spec §0.1]
-    eta_mac_isothermal: float = 0.70  # [EST, plant-spec §4.5]
-    t_turbine_in_k: float = 150.0  # turbine take-off between PHX1 and PHX2 [EST, plant-spec §3]
-    p_turbine_out_bar: float = 1.3  # waste pressure [EST, plant-spec §3]
-    eta_turbine: float = 0.85  # [EST, plant-spec §4.5]
+    p_ambient_bar: float = 1.013  # compressor suction [EST, docs/plant.md §4.5]
+    t_ambient_k: float = 300.0  # compressor suction temperature [EST, docs/plant.md §4.5]
+    dp_feed_bar: float = 0.3  # p_MAC = P_top + 0.3 bar [EST, docs/plant.md §0.1]
+    eta_mac_isothermal: float = 0.70  # [EST, docs/plant.md §4.5]
+    t_turbine_in_k: float = 150.0  # turbine take-off between PHX1 and PHX2 [EST, docs/plant.md §3]
+    p_turbine_out_bar: float = 1.3  # waste pressure [EST, docs/plant.md §3]
+    eta_turbine: float = 0.85  # [EST, docs/plant.md §4.5]
     # Specific liquefier work: minimum work 8.9 kJ/mol [CALC] over a 2nd-law efficiency 0.45 [EST].
     w_liq_j_mol: float = 20_000.0
     # Smoothing width of max(0, surplus) in the liquefaction logic [EST]: keeps the model twice
@@ -99,12 +99,12 @@ class PlantParameters:
     liquefaction_smoothing_mol_s: float = 0.02
 
     # --- demand and storage ---
-    demand_mol_s: float = 18.24  # nominal product at 40 mol/s, xi_tur 0.05, xi_top 0.52 [CALC, plant-spec §4.9]
+    demand_mol_s: float = 18.24  # nominal product at 40 mol/s, xi_tur 0.05, xi_top 0.52 [CALC, docs/plant.md §4.9]
     tank_initial_mol: float = 1_728_000.0  # [SEED]
 
     bounds: InputBounds = field(default_factory=InputBounds)
 
-    # Integrator tolerances: top-tray component holdups are ≈0.1 mol, hence the tight atol [EST, §0.1].
+    # Integrator tolerances: top-tray component holdups are ≈0.1 mol, hence the tight atol [EST, docs/plant.md §0.1].
     integrator_rtol: float = 1e-6
     integrator_atol: float = 1e-8
 

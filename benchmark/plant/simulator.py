@@ -100,7 +100,7 @@ def _initial_guess(params: PlantParameters, lay: StateLayout) -> tuple[np.ndarra
 def _steady_state_solver(params: PlantParameters) -> ca.Function:
     """Newton solve of 0 = f(x, z, u), 0 = g(x, z, u) with the two integrators pinned.
 
-    The sump holdup and the tank are integrators (plant-spec §0.1): the steady state fixes M_S = M_S0 and the tank
+    The sump holdup and the tank are integrators (docs/plant.md §0.1): the steady state fixes M_S = M_S0 and the tank
     level, and solves for the drain that balances the sump.
     """
     fn = plant_functions(params)
