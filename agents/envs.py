@@ -43,7 +43,7 @@ from gymnasium import spaces
 from agents.rewards import DayContext, Reward, reward_from_options
 from benchmark.constraints import TERMINAL_TANK_MOL, path_constraint
 from benchmark.controller import Observation
-from benchmark.episode import STEPS_PER_DAY, initial_state
+from benchmark.episode import initial_state
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     PlantError,
@@ -54,6 +54,7 @@ from benchmark.plant import (
     target_calculator,
 )
 from benchmark.scenarios import LOOKAHEAD_STEPS, OBSERVATION_HOURS, Scenario, get_set
+from benchmark.units import STEPS_PER_DAY
 
 SEED_OBS_LIMIT = 100.0
 SUITE_OBS_LIMIT = 5.0

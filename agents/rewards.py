@@ -51,12 +51,11 @@ import pandas as pd
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint, path_constraint
 from benchmark.episode import step_cost
-from benchmark.plant import CONTROL_INTERVAL_S
+from benchmark.units import CONTROL_INTERVAL_S, J_PER_MWH
 
 TANK_CONSTRAINT = path_constraint("tank")
 REWARD_KINDS = ("economic", "seed")
 _CONSTRAINT_NAMES = tuple(c.name for c in PATH_CONSTRAINTS)
-J_PER_MWH = 3.6e9
 
 
 @dataclass(frozen=True)

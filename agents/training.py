@@ -61,11 +61,11 @@ from agents.sb3 import (
     model_bytes,
 )
 from benchmark import metrics
-from benchmark.episode import STEPS_PER_DAY
 from benchmark.experiment import TrainingSpec
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario, get_set, resolve_scenarios
 from benchmark.training import TrainingCell, TrainingOutcome, ValidationReference, write_progress
+from benchmark.units import STEPS_PER_DAY
 
 PROGRESS_EVERY = 200  # steps between progress-file updates
 CURVE_KEYS = ("timesteps", "eval_capture_pct")  # the rest of a curve's columns are extras; wall times vary by run

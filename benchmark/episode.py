@@ -25,8 +25,8 @@ from benchmark.plant import (
     target_calculator,
 )
 from benchmark.scenarios import Scenario
+from benchmark.units import J_PER_MWH, STEPS_PER_DAY
 
-STEPS_PER_DAY = 96
 # Set by the runner's Ctrl-C / SIGTERM handler. Solvers (CasADi's integrator, Ipopt) catch the KeyboardInterrupt the
 # handler raises and report a failed solve; the episode checks this before every step so the day stops within one
 # step instead of playing on.
@@ -71,7 +71,7 @@ def initial_state(params: PlantParameters, scenario: Scenario) -> tuple[PlantSta
 
 def step_cost(price_per_mwh: float, p_net_w: float, dt_s: float) -> float:
     """Electricity cost of one interval [currency]: price [currency/MWh] · energy [MWh]."""
-    return price_per_mwh * p_net_w * dt_s / 3.6e9
+    return price_per_mwh * p_net_w * dt_s / J_PER_MWH
 
 
 def _validated_action(action: object) -> Action:

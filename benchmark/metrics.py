@@ -22,6 +22,7 @@ from benchmark.statistics import (  # re-exported: agents/ and reports/ import t
     iqm,
     iqm_interval,
 )
+from benchmark.units import J_PER_MWH
 
 __all__ = [
     "CELL_KPI_COLUMNS", "DEFAULT_AGGREGATE_KPIS", "DERIVED_KPI_COLUMNS", "EXTRA_KPI_COLUMNS", "KPI_COLUMNS",
@@ -82,7 +83,7 @@ def cost(trajectory: pd.DataFrame) -> float:
 
 
 def energy_mwh(trajectory: pd.DataFrame, dt_s: float) -> float:
-    return float(trajectory["p_net_w"].sum() * dt_s / 3.6e9)
+    return float(trajectory["p_net_w"].sum() * dt_s / J_PER_MWH)
 
 
 # An interval counts towards time in violation only beyond this fraction of the constraint's range: an optimiser
@@ -126,7 +127,7 @@ def adjusted_cost(cost_value: float, terminal_dev_mol: float, terminal_value_j_p
     """
     if terminal_dev_mol == 0.0:  # exactly the cost: no 0 · inf = NaN from a degenerate price or value
         return cost_value
-    return cost_value - terminal_dev_mol * terminal_value_j_per_mol * mean_price / 3.6e9
+    return cost_value - terminal_dev_mol * terminal_value_j_per_mol * mean_price / J_PER_MWH
 
 
 def _flags(column: pd.Series, missing: bool) -> np.ndarray:

@@ -35,7 +35,7 @@ from benchmark.controller import (
     make_controller,
     target_source_hash,
 )
-from benchmark.episode import STEPS_PER_DAY, STOP_REQUESTED, empty_trajectory, run_episode, score_episode
+from benchmark.episode import STOP_REQUESTED, empty_trajectory, run_episode, score_episode
 from benchmark.experiment import ControllerSpec, Experiment
 from benchmark.identity import code_version
 from benchmark.plant import PlantParameters
@@ -50,6 +50,7 @@ from benchmark.training import (
     load_trainer,
     read_progress,
 )
+from benchmark.units import STEPS_PER_DAY
 
 REFERENCE_CONTROLLER = "steady_state"
 

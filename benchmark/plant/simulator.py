@@ -17,8 +17,7 @@ from benchmark.plant.model import (
     plant_functions,
 )
 from benchmark.plant.parameters import INPUT_NAMES, NOMINAL_INPUTS, PlantParameters
-
-CONTROL_INTERVAL_S = 900.0
+from benchmark.units import CONTROL_INTERVAL_S
 
 
 class PlantError(RuntimeError):
