@@ -205,7 +205,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _print_plan(experiment: Experiment, store_path: str, run_id: str, jobs: int) -> None:
     """The plan against the store as it is (read-only; an empty store where there is none yet)."""
-    from benchmark.runner import describe_plan, plan_run
+    from benchmark.plan import describe_plan, plan_run
 
     with tempfile.TemporaryDirectory() as empty:
         store = Store(store_path, read_only=True) if Path(store_path).is_file() else Store(Path(empty) / "empty.db")

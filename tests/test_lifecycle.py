@@ -14,8 +14,9 @@ import pytest
 
 from benchmark import cli
 from benchmark.experiment import ControllerSpec, Experiment, TrainingSpec
+from benchmark.plan import plan_run
 from benchmark.progress import RunProgress
-from benchmark.runner import plan_run, run_experiment
+from benchmark.runner import run_experiment
 from benchmark.store import Store
 from benchmark.tables import kpi_table
 

@@ -11,10 +11,12 @@ from datetime import datetime, timedelta
 import pandas as pd
 import pytest
 
+from benchmark.cells import Cell
 from benchmark.controller import BUILT_IN_CONTROLLERS, controller_target, register_controller
 from benchmark.experiment import ControllerSpec, Experiment, parse_experiment
+from benchmark.plan import scenarios_for
 from benchmark.plant import PlantParameters
-from benchmark.runner import Cell, run_experiment, scenarios_for
+from benchmark.runner import run_experiment
 from benchmark.scenarios import get_set
 from benchmark.store import Store
 from benchmark.tables import kpi_table
@@ -246,8 +248,8 @@ def test_every_subcommand_help_describes_its_arguments_and_ends_with_an_example(
 def test_a_failure_never_replaces_a_finished_cell(tmp_path):
     from dataclasses import replace
 
+    from benchmark.cells import execute_cell
     from benchmark.controller import controller_target
-    from benchmark.runner import execute_cell
 
     day = get_set("epex3")[0]
     store = Store(tmp_path / "s.db")

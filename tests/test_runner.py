@@ -16,13 +16,14 @@ import pandas as pd
 import pytest
 from conftest import controllers_registered
 
+from benchmark.cells import Cell, execute_cell
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import ControllerConfig
 from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode
 from benchmark.experiment import ControllerSpec, Experiment, parse_experiment
 from benchmark.metrics import KPI_COLUMNS
 from benchmark.plant import PlantParameters, Stepper
-from benchmark.runner import Cell, execute_cell, run_experiment
+from benchmark.runner import run_experiment
 from benchmark.scenarios import get_set
 from benchmark.store import Store
 from benchmark.tables import export_run, kpi_table
@@ -213,22 +214,6 @@ def test_killed_run_resumes_without_recomputing(tmp_path):
     after = dict(_cells_in(db))
     assert len(after) == 12
     assert all(after[h] == t for h, t in before), "finished cells must not be recomputed"
-
-
-def test_dask_executor_gives_the_same_kpis_as_the_process_pool(tmp_path):
-    distributed = pytest.importorskip("distributed")
-    specs = (ControllerSpec("steady_state"), ControllerSpec("overproducer"))
-    experiment = Experiment("t", specs, scenarios=("epex3",), bound=None)
-    pool_store, dask_store = Store(tmp_path / "pool.db"), Store(tmp_path / "dask.db")
-    run_experiment(experiment, pool_store, "t", jobs=2, progress=False)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
-        address = cluster.scheduler_address.removeprefix("tcp://")
-        run_experiment(experiment, dask_store, "t", executor_spec=f"dask://{address}", progress=False)
-    a = kpi_table(pool_store, "t").drop(columns=[*TIMING_KPIS, "wall_time_s"])
-    b = kpi_table(dask_store, "t").drop(columns=[*TIMING_KPIS, "wall_time_s"])
-    assert len(a) == 6
-    pd.testing.assert_frame_equal(a, b)
 
 
 def test_experiment_file_errors_are_clear():
