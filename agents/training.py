@@ -60,7 +60,6 @@ from agents.sb3 import (
     learning_starts,
     model_bytes,
 )
-from benchmark import metrics
 from benchmark.experiment import TrainingSpec
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario, get_set, resolve_scenarios
@@ -397,17 +396,3 @@ def sample_efficiency(curve: pd.DataFrame, budget: float, levels: Sequence[float
         out[f"steps_to_{level:g}"] = steps
         out[f"steps_to_{level:g}_censored"] = censored
     return out
-
-
-def iqm_ci(values: Sequence[float], confidence: float = 0.95, n_resamples: int = 2_000, seed: int = 0
-           ) -> tuple[float, float, float]:
-    """(IQM, lower, upper): percentile bootstrap CI across seeds; NaN bounds with fewer than two values.
-
-    Seeds that never reached a level enter at the budget (censored), so a failing seed counts against the method.
-    """
-    v = np.asarray(values, dtype=float)
-    if v.size == 0:
-        raise ValueError("the IQM of no values is undefined")
-    if np.any(np.isnan(v)):
-        raise ValueError("NaN in values: pass seeds that never reached the level as the step budget")
-    return metrics.iqm_interval(v, confidence, n_resamples, seed)

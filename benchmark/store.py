@@ -446,15 +446,6 @@ class Store:
         first = ["controller", "seed", "timesteps"]
         return curves[first + [c for c in curves.columns if c not in first]]
 
-    def load_policy(self, run_id: str, controller: str, seed: int) -> tuple[str, bytes, dict] | None:
-        """(algo, policy bytes, meta) of the run's finished training of (controller, seed), or None."""
-        with closing(self._connect()) as con:
-            row = con.execute(
-                "SELECT t.algo, t.policy, t.meta FROM run_trainings r JOIN trainings t "
-                "ON t.training_hash = r.training_hash WHERE r.run_id = ? AND r.controller = ? AND r.seed = ? "
-                "AND t.status = 'ok'", (run_id, controller, seed)).fetchone()
-        return (row[0], bytes(row[1]), json.loads(row[2])) if row else None
-
     def policies(self, run_id: str) -> pd.DataFrame:
         """The run's trained policies: controller, seed, training_hash, algo, meta (JSON), wall time, created_at."""
         frame = self._run_trainings(run_id)

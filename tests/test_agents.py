@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import math
 import warnings
 from datetime import date, timedelta
@@ -37,7 +38,6 @@ from agents.envs import (
 from agents.policy import PolicyController
 from agents.rewards import EconomicReward, SeedReward, reward_from_options, trajectory_rewards
 from agents.training import (
-    iqm_ci,
     sample_efficiency,
     selection_score,
     steps_to_fraction,
@@ -680,7 +680,9 @@ def test_policies_round_trip_through_the_store(params, direct_run, day, tmp_path
     config = ControllerConfig("direct_rl", params, {}, seed=0, policy=store.trained_policy(record.training_hash))
     curves = store.learning_curves("r1")
     assert len(curves) == 5 and list(curves["timesteps"]) == [0, 50, 100, 150, 200]
-    algo, policy, meta = store.load_policy("r1", "direct_rl", 0)
+    (policy_row,) = store.policies("r1").itertuples()
+    algo, policy = policy_row.algo, store.trained_policy(policy_row.training_hash).policy
+    meta = json.loads(policy_row.meta)
     assert algo == "TD3" and policy == direct_run.best_policy
     assert meta["best_timesteps"] == direct_run.best_timesteps and meta["validation_days"] == [day.name]
     controller = make_controller(config)
@@ -728,7 +730,7 @@ def test_direct_policy_replays_with_its_stored_options(params, day, references, 
     store, controller = _store_and_load(result, params, tmp_path, "direct_rl")
     assert controller.encoder.options == EnvOptions(**env_options)
     assert len(controller.encoder.names) == 17 and controller.action_map.kind == "seed"
-    meta = store.load_policy("run", "direct_rl", 3)[2]
+    meta = store.trained_policy("test-direct_rl-3").meta
     assert reward_from_options(meta["config"]["reward"]) == SeedReward(terminal_weight=5_000.0)
     _replays_the_final_evaluation(controller, result, params, day)
 
@@ -741,7 +743,7 @@ def test_rl_lmpc_policy_replays_with_its_stored_options(params, day, references,
     assert controller.encoder.options == EnvOptions(price_hours=24)
     assert len(controller.encoder.names) == 4 + 24 + 3 + 1
     assert controller.action_map.options == LmpcOptions(horizon=8)
-    meta = store.load_policy("run", "rl_lmpc", 1)[2]
+    meta = store.trained_policy("test-rl_lmpc-1").meta
     assert reward_from_options(meta["config"]["reward"]) == EconomicReward(terminal_weight=30.0)
     _replays_the_final_evaluation(controller, result, params, day)
     # The LMPC options of the experiment override the stored ones.
@@ -818,21 +820,6 @@ def test_sample_efficiency_counts_only_checkpoint_candidates():
                                                      "steps_to_80": 6000.0, "steps_to_80_censored": True}
     none = curve.assign(candidate=False)
     assert sample_efficiency(none, budget=6000)["steps_to_50"] == 6000.0
-
-
-def test_iqm_and_its_bootstrap_interval():
-    # sorted −50, 1, 2, 2.5, 3, 3.5, 4, 100: the middle half is 2, 2.5, 3, 3.5
-    point, lo, hi = iqm_ci([1.0, 2.0, 3.0, 4.0, 100.0, -50.0, 2.5, 3.5])
-    assert point == pytest.approx(2.75)
-    assert -50.0 <= lo <= point <= hi <= 100.0
-    point, lo, hi = iqm_ci([3000.0, 4000.0, 5000.0, 7000.0, 10_000.0])
-    assert lo <= point <= hi and lo >= 3000.0 and hi <= 10_000.0
-    assert iqm_ci([4000.0])[0] == 4000.0 and math.isnan(iqm_ci([4000.0])[1])
-    assert iqm_ci([5.0, 5.0, 5.0]) == (5.0, 5.0, 5.0)
-    with pytest.raises(ValueError, match="budget"):
-        iqm_ci([1.0, float("nan")])
-    with pytest.raises(ValueError, match="no values"):
-        iqm_ci([])
 
 
 # --------------------------------------------------------------------------------------------- known bugs

@@ -23,6 +23,7 @@ from benchmark.metrics import (
     cell_kpis,
     derive_relative_kpis,
     iqm,
+    iqm_interval,
     power_price_correlation,
     violation_kpis,
 )
@@ -279,6 +280,14 @@ def _kpi_table(values: dict[str, dict[str, list[float]]]) -> pd.DataFrame:
 
 def test_iqm_ignores_the_tails():
     assert iqm([0, 1, 2, 3, 4, 5, 6, 1000]) == pytest.approx(3.5)
+
+
+def test_iqm_interval_brackets_the_iqm_and_degenerates_honestly():
+    # sorted −50, 1, 2, 2.5, 3, 3.5, 4, 100: the middle half is 2, 2.5, 3, 3.5
+    point, lo, hi = iqm_interval([1.0, 2.0, 3.0, 4.0, 100.0, -50.0, 2.5, 3.5])
+    assert point == pytest.approx(2.75) and -50.0 <= lo <= point <= hi <= 100.0
+    assert iqm_interval([4000.0])[0] == 4000.0 and np.isnan(iqm_interval([4000.0])[1])
+    assert iqm_interval([5.0, 5.0, 5.0]) == (5.0, 5.0, 5.0)
 
 
 def test_aggregate_uses_per_day_seed_means():

@@ -116,9 +116,6 @@ class StateLayout:
             "N_tank",
         )
 
-    def algebraic_names(self) -> tuple[str, ...]:
-        return (*(f"T_tray{j}" for j in range(1, self.n_stages + 1)), "T_kettle", "T_sump", "P_top")
-
 
 @dataclass(frozen=True)
 class PlantFunctions:

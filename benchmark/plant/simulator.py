@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cache
 
 import casadi as ca
@@ -30,11 +30,6 @@ class PlantState:
 
     x: np.ndarray
     z: np.ndarray
-
-    def with_tank(self, n_tank_mol: float, layout: StateLayout) -> PlantState:
-        x = self.x.copy()
-        x[layout.tank] = n_tank_mol
-        return replace(self, x=x)
 
 
 @dataclass(frozen=True)
