@@ -89,10 +89,6 @@ class TrainingCell:
         }
         return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
 
-    @property
-    def label(self) -> str:
-        return f"{self.agent} seed {self.seed}"
-
 
 @dataclass(frozen=True)
 class TrainingRecord:
