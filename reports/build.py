@@ -2,7 +2,8 @@
 
 `build_report` writes into ``reports/out/<run>/`` (or ``out_dir``): ``report.ipynb`` (executed, with outputs),
 ``report.html`` (self-contained: figures are embedded PNGs, no network needed to see them) and every figure as
-``fig_<name>.png``. The notebook is thin: its code cells load the store and call `reports.figures`.
+``fig_<name>.png``. The notebook is thin: its code cells load the store (`reports.data`) and show the items
+of the section functions (`reports.capture`, `reports.sections`, `reports.seed_claims`).
 
 The kernel always runs this interpreter (`sys.executable`), whatever ``python3`` kernelspec Jupyter would find
 on the machine (a user-level one may point at another Python without the suite installed): the kernel manager
@@ -41,7 +42,7 @@ same price days and is scored by the same code. The report leads with *capture*:
 perfect-information saving (eNMPC knowing the day's prices, 100 %) over the economic steady state (0 %) that a
 controller realises. Generated from the result store by `python -m benchmark report`."""
 
-# (heading, explanation, the call of the section's code cell: a function of reports.capture, .figures or .seed_claims)
+# (heading, explanation, the call of the section's code cell: a function of reports.capture, .sections or .seed_claims)
 SECTIONS = (
     (
         "1. Capture of the perfect-information saving",
@@ -62,7 +63,7 @@ pooled over the days. Thin lines are single seeds, the thick line is the interqu
 with its 95 % bootstrap band, stars the shipped checkpoints; evaluations before `learning_starts` are never
 shipped. The lower row is the time the validation days spent in path violation. Sample efficiency (steps to 50 %
 and 80 % capture) is in the compute section.""",
-        "figures.learning_curves_section(data)",
+        "sections.learning_curves_section(data)",
     ),
     (
         "3. One day: price, net power and production",
@@ -70,7 +71,7 @@ and 80 % capture) is in the compute section.""",
 Price, the plant's net electrical power (interval means) and the product rate of every controller on one day.
 The day is the report parameter `DAY`; by default the run's most volatile day (largest daily price spread,
 max - min).""",
-        "figures.day_power_section(data, DAY)",
+        "sections.day_power_section(data, DAY)",
     ),
     (
         "4. One day: constrained outputs",
@@ -78,7 +79,7 @@ max - min).""",
 Product tank holdup, product impurity, the temperature difference at the integrated reboiler-condenser and the
 sump holdup, with the path bounds of the constraint table (dashed) and the terminal tank target (diamond at
 24 h).""",
-        "figures.day_constraints_section(data, DAY)",
+        "sections.day_constraints_section(data, DAY)",
     ),
     (
         "5. KPIs across the run's days",
@@ -87,7 +88,7 @@ Cost, savings against the economic steady state and capture of the bound's savin
 bootstrap 95 % confidence intervals over days and seeds (at least 10 days); constraint violation integrals,
 terminal tank and sump deviations and solver failures. A day is *suspicious* when some controller beat the
 bound on it.""",
-        "figures.kpi_section(data)",
+        "sections.kpi_section(data)",
     ),
     (
         "6. Compute",
@@ -96,7 +97,7 @@ Wall time of every decision (`act()`, once per 15-minute step; for the RL agents
 inference, plus the tracking LMPC for RL-LMPC; a controller that re-plans every few steps looks its plan up in
 between, so the median over the decisions that solved something is given apart) and the training cost of the RL
 agents.""",
-        "figures.compute_section(data)",
+        "sections.compute_section(data)",
     ),
     (
         "7. The seed paper's claims",
@@ -199,14 +200,16 @@ def make_notebook(
         _md(f"# Benchmark report: run `{run_id}`\n\n{INTRO}"),
         params,
         _code(
-            "from reports import capture, figures, seed_claims\n\n"
-            "data = figures.load_run(STORE_PATH, RUN_ID, OUT_DIR)\n"
-            "DAY = figures.resolve_day(data.table['scenario'], DAY, data.trajectories)\n"
-            "figures.show(figures.header_section(data), OUT_DIR)"
+            "from reports import capture, sections, seed_claims\n"
+            "from reports.data import load_run, resolve_day\n"
+            "from reports.display import show\n"
+            "data = load_run(STORE_PATH, RUN_ID, OUT_DIR)\n"
+            "DAY = resolve_day(data.table['scenario'], DAY, data.trajectories)\n"
+            "show(sections.header_section(data), OUT_DIR)"
         ),
     ]
     for heading, text, call in SECTIONS:
-        nb.cells += [_md(f"## {heading}\n\n{text}"), _code(f"figures.show({call}, OUT_DIR)")]
+        nb.cells += [_md(f"## {heading}\n\n{text}"), _code(f"show({call}, OUT_DIR)")]
     return nb
 
 
@@ -248,7 +251,7 @@ def build_report(
     store = Store(store_file, read_only=True)
     store.require_run(run_id)
     if day is not None:
-        from reports.figures import resolve_day
+        from reports.data import resolve_day
 
         day = resolve_day(store.cells(run_id)["scenario"], day)
     out = Path(out_dir).resolve() if out_dir is not None else DEFAULT_OUT / _safe_name(run_id)

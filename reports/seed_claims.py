@@ -50,7 +50,9 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from reports.figures import Item, ReportData, _styled
+from reports.data import ReportData
+from reports.display import Item
+from reports.style import styled
 
 SEED_EXPERIMENT = "seed"
 AGENTS = ("rl_lmpc", "direct_rl")
@@ -342,6 +344,6 @@ def claims_section(data: ReportData) -> list[Item]:
         "range (convergence: median and range); *converged at* is the first evaluation from which the trailing "
         "3-evaluation mean of the validation score stays within 10 % of the seed's total improvement of its final "
         "value (definitions in `reports/seed_claims.py`).",
-        _styled(claims.set_index("claim"), "The seed paper's claims, measured").set_properties(
+        styled(claims.set_index("claim"), "The seed paper's claims, measured").set_properties(
             **{"text-align": "left", "white-space": "normal"}),
     ]

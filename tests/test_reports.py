@@ -20,8 +20,10 @@ from benchmark.runner import run_experiment
 from benchmark.scenarios import get_set, set_day_types
 from benchmark.store import Store
 from benchmark.tables import kpi_table
-from reports import capture, figures
+from reports import capture, fig_capture, fig_days, fig_learning, opportunity, sections, tables
 from reports.build import SECTIONS, build_report, make_notebook
+from reports.curves import curve_band, iqm_with_ci
+from reports.data import default_day, load_run, resolve_day
 from reports.readme import END, HEADLINE_COLUMNS, START, headline_table, update_readme
 
 
@@ -204,19 +206,19 @@ def test_day_choice_takes_the_largest_spread_and_accepts_a_date():
             "price": [10.0, 50.0, 20.0, -30.0, 40.0, 0.0],
         }
     )
-    assert figures.default_day(traj) == "m/2024-01-02"
-    assert figures.resolve_day(traj["scenario"], None, traj) == "m/2024-01-02"
-    assert figures.resolve_day(traj["scenario"], "2024-01-01") == "m/2024-01-01"
+    assert default_day(traj) == "m/2024-01-02"
+    assert resolve_day(traj["scenario"], None, traj) == "m/2024-01-02"
+    assert resolve_day(traj["scenario"], "2024-01-01") == "m/2024-01-01"
     with pytest.raises(ValueError, match="m/2024-01-01, m/2024-01-02"):
-        figures.resolve_day(traj["scenario"], "2024-02-01")
+        resolve_day(traj["scenario"], "2024-02-01")
 
 
 def test_iqm_band_matches_the_suite_iqm_and_covers_it():
     values = [1.0, 2.0, 3.0, 4.0, 100.0]
-    centre, low, high = figures.iqm_with_ci(values)
+    centre, low, high = iqm_with_ci(values)
     assert centre == pytest.approx(iqm(values))
     assert low <= centre <= high
-    assert np.isnan(figures.iqm_with_ci([3.0])[1])
+    assert np.isnan(iqm_with_ci([3.0])[1])
 
 
 def test_learning_curve_reference_line_only_when_comparable():
@@ -228,13 +230,13 @@ def test_learning_curve_reference_line_only_when_comparable():
             "eval_return": [-9.0, -5, -3, -8, -6, -2],
         }
     )
-    fig, notes = figures.learning_curve_figure(curves)
+    fig, notes = fig_learning.learning_curve_figure(curves)
     assert not [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_linestyle() == "--"]
     assert "evaluation return" in notes[0] and "no eNMPC return reference" in notes[1]
-    fig, notes = figures.learning_curve_figure(curves.assign(enmpc_return=-1.0))
+    fig, notes = fig_learning.learning_curve_figure(curves.assign(enmpc_return=-1.0))
     dashed = [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_linestyle() == "--"]
     assert len(dashed) == 1 and dashed[0].get_ydata()[0] == -1.0
-    band = figures.curve_band(curves)
+    band = curve_band(curves)
     assert band["seeds"].tolist() == [2, 2, 2] and band["iqm"].tolist() == [-8.5, -5.5, -2.5]
 
 
@@ -249,26 +251,26 @@ def test_learning_curve_shows_capture_against_steady_state_and_bound():
     curves = pd.concat([_new_layout_curve(s, a) for a in ("direct_rl", "rl_lmpc") for s in range(3)])
     policies = pd.DataFrame({"controller": "direct_rl", "seed": [0, 1], "algo": "TD3",
                              "meta": ['{"best_timesteps": 4000}', '{"best_timesteps": 3000}']})
-    fig, notes = figures.learning_curve_figure(curves, policies=policies)
+    fig, notes = fig_learning.learning_curve_figure(curves, policies=policies)
     axes = np.array(fig.axes).reshape(2, 2)
     assert "validation capture [%]" in axes[0, 0].get_ylabel() and "violation" in axes[1, 0].get_ylabel()
     for ax in axes[0]:
         lines = _labelled_lines(ax)
-        assert [ln.get_ydata()[0] for ln in lines[figures.STEADY_STATE_LABEL]] == [0.0]
-        assert [ln.get_ydata()[0] for ln in lines[figures.BOUND_LABEL]] == [100.0]
+        assert [ln.get_ydata()[0] for ln in lines[fig_learning.STEADY_STATE_LABEL]] == [0.0]
+        assert [ln.get_ydata()[0] for ln in lines[fig_learning.BOUND_LABEL]] == [100.0]
         low, high = ax.get_ylim()
         assert low < -40.0 and high > 100.0
         # The steps before learning_starts (the evaluations at 0 and 1000) are shaded.
-        spans = [p for p in ax.patches if p.get_label() == figures.NOT_CANDIDATE_LABEL]
+        spans = [p for p in ax.patches if p.get_label() == fig_learning.NOT_CANDIDATE_LABEL]
         assert len(spans) == 1 and spans[0].get_x() == 0.0 and spans[0].get_width() == 1000.0
     # The shipped checkpoints of direct_rl's seeds 0 and 1 sit on their curves, in both rows.
-    stars = _labelled_lines(axes[0, 0])[figures.CHECKPOINT_LABEL]
+    stars = _labelled_lines(axes[0, 0])[fig_learning.CHECKPOINT_LABEL]
     assert sorted((ln.get_xdata()[0], ln.get_ydata()[0]) for ln in stars) == [(3000.0, 75.0), (4000.0, 85.0)]
-    assert len(_labelled_lines(axes[1, 0])[figures.CHECKPOINT_LABEL]) == 2
-    assert figures.CHECKPOINT_LABEL not in _labelled_lines(axes[0, 1])
+    assert len(_labelled_lines(axes[1, 0])[fig_learning.CHECKPOINT_LABEL]) == 2
+    assert fig_learning.CHECKPOINT_LABEL not in _labelled_lines(axes[0, 1])
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
-    for label in (figures.STEADY_STATE_LABEL, figures.BOUND_LABEL, figures.NOT_CANDIDATE_LABEL,
-                  figures.CHECKPOINT_LABEL):
+    for label in (fig_learning.STEADY_STATE_LABEL, fig_learning.BOUND_LABEL, fig_learning.NOT_CANDIDATE_LABEL,
+                  fig_learning.CHECKPOINT_LABEL):
         assert label in legend
     assert not [n for n in notes if "main panel shows" in n]  # no fallback
     assert "direct_rl: stars mark the shipped checkpoint of 2 of 3 seed(s)" in " ".join(notes)
@@ -279,19 +281,20 @@ def test_learning_curve_shows_capture_against_steady_state_and_bound():
 def test_learning_curve_falls_back_to_savings_then_return_and_says_so():
     new = pd.concat([_new_layout_curve(s) for s in range(2)])
     no_bound = new.assign(eval_capture_pct=np.nan)
-    fig, notes = figures.learning_curve_figure(no_bound)
+    fig, notes = fig_learning.learning_curve_figure(no_bound)
     ax = fig.axes[0]
     assert "validation savings" in ax.get_ylabel()
-    assert figures.BOUND_LABEL not in _labelled_lines(ax) and figures.STEADY_STATE_LABEL in _labelled_lines(ax)
+    assert (fig_learning.BOUND_LABEL not in _labelled_lines(ax)
+            and fig_learning.STEADY_STATE_LABEL in _labelled_lines(ax))
     assert "pooled validation savings" in notes[0] and "trained without the eNMPC bound" in notes[0]
     old = new.loc[:, ["controller", "seed", "timesteps", "eval_return", "eval_cost", "wall_time_s"]]
-    fig, notes = figures.learning_curve_figure(old)
+    fig, notes = fig_learning.learning_curve_figure(old)
     assert "evaluation return" in fig.axes[0].get_ylabel() and "evaluation cost" in fig.axes[1].get_ylabel()
     assert "evaluation return" in notes[0] and "an older store" in notes[0]
     labels = {ln.get_label() for ax in fig.axes for ln in ax.get_lines()}
-    assert not labels & {figures.BOUND_LABEL, figures.STEADY_STATE_LABEL, figures.NOT_CANDIDATE_LABEL}
-    assert figures.sample_efficiency_seeds(None, old).empty
-    assert "record no validation capture" in figures.sample_efficiency_items(pd.DataFrame(), old)[0]
+    assert not labels & {fig_learning.BOUND_LABEL, fig_learning.STEADY_STATE_LABEL, fig_learning.NOT_CANDIDATE_LABEL}
+    assert tables.sample_efficiency_seeds(None, old).empty
+    assert "record no validation capture" in sections.sample_efficiency_items(pd.DataFrame(), old)[0]
 
 
 def _hand_curve(agent: str, seed: int, capture: list[float]) -> pd.DataFrame:
@@ -312,7 +315,7 @@ def test_sample_efficiency_by_hand_counts_censored_seeds_at_the_budget():
     meta = ['{"best_capture_pct": 90.0, "final_capture_pct": 90.0, "config": {"steps": 5000}}',
             '{"timesteps": 5000}', '{"config": {"steps": 5000}}']
     policies = pd.DataFrame({"controller": "direct_rl", "seed": [0, 1, 3], "algo": "TD3", "meta": meta})
-    seeds = figures.sample_efficiency_seeds(policies, curves).set_index("seed")
+    seeds = tables.sample_efficiency_seeds(policies, curves).set_index("seed")
     assert set(seeds["controller"]) == {"direct_rl"}
     # Seed 2 has no policy meta: its budget is the end of its curve.
     assert seeds["budget"].tolist() == [5000.0, 5000.0, 4000.0, 5000.0]
@@ -323,7 +326,7 @@ def test_sample_efficiency_by_hand_counts_censored_seeds_at_the_budget():
     # Best: the meta's, else the best candidate (seed 2's 100 % at step 0 is no candidate); final: the last.
     assert seeds["best_capture_pct"].tolist() == [90.0, 60.0, 100.0, 0.0]
     assert seeds["final_capture_pct"].tolist() == [90.0, 60.0, 0.0, 0.0]
-    table = figures.sample_efficiency_table(seeds.reset_index())
+    table = tables.sample_efficiency_table(seeds.reset_index())
     row = table.loc["direct_rl"]
     assert row["seeds"] == 4 and row["budget [steps]"] == "4000–5000"
     assert row["steps to 50 % IQM [95 % CI]"].startswith("3500 [")  # middle two of 3000, 3000, 4000, 5000
@@ -334,14 +337,14 @@ def test_sample_efficiency_by_hand_counts_censored_seeds_at_the_budget():
 
 
 def test_stored_curves_of_both_layouts_make_the_figure_and_the_training_tables(store):
-    data = figures.load_run(store.path, "full")
+    data = load_run(store.path, "full")
     stored = data.curves[data.curves["controller"] == "rl_lmpc"]
     assert stored["candidate"].tolist() == ([False, False] + [True] * 4) * 2  # booleans survive the JSON extra
-    _, notes = figures.learning_curve_figure(data.curves, data.table, data.policies)
+    _, notes = fig_learning.learning_curve_figure(data.curves, data.table, data.policies)
     text = " ".join(notes)
     assert "direct_rl: its curves record no `eval_capture_pct`" in text
     assert "rl_lmpc: stars mark the shipped checkpoint of 2 of 2 seed(s)" in text
-    items = figures.compute_section(data)
+    items = sections.compute_section(data)
     styled = [i for i in items if hasattr(i, "caption")]
     efficiency = next(i.data for i in styled if i.caption.startswith("Sample efficiency of the RL agents"))
     # Rolling means from 2000 on: 3.3, 40, 65, 81.7 (seed 0) and 8.3, 45, 70, 86.7 (seed 1).
@@ -355,7 +358,7 @@ def test_stored_curves_of_both_layouts_make_the_figure_and_the_training_tables(s
 
 def test_constraint_figure_draws_every_bound(store):
     traj = store.trajectories("full")
-    fig = figures.day_constraints_figure(traj, traj["scenario"].iloc[0])
+    fig = fig_days.day_constraints_figure(traj, traj["scenario"].iloc[0])
     dashed = {
         round(float(ln.get_ydata()[0]), 6)
         for ax in fig.axes
@@ -374,25 +377,25 @@ def test_constraint_figure_draws_every_bound(store):
 def test_kpi_summary_counts_days_a_controller_beat_the_bound(store):
     # The bound of run 'full' is the over-producer: the steady state is cheaper on every day.
     table = kpi_table(store, "full")
-    summary = figures.kpi_summary(table, "EUR")
+    summary = tables.kpi_summary(table, "EUR")
     assert summary.loc["steady_state", "days beating the bound"] == 3
     assert summary.loc["shifter", "days beating the bound"] == 0
     assert "capture [%]" in summary and not [c for c in summary if "gap" in c]
     assert (summary["capture [%]"] == "–").all()  # no day has an opportunity
-    beaten = figures.suspicious_days(table)
+    beaten = tables.suspicious_days(table)
     assert len(beaten) == 3 and set(beaten["controller"]) == {"steady_state"}
     assert (beaten["adjusted cost"] < beaten["bound cost"]).all()
-    pivot = figures.savings_pivot(table)
+    pivot = tables.savings_pivot(table)
     assert pivot["suspicious"].all() and (pivot["steady_state"] == 0.0).all()
     assert (pivot["opportunity"] < 0).all()  # the over-producer costs more than the reference
-    bare = figures.kpi_summary(kpi_table(store, "bare"), "EUR")
+    bare = tables.kpi_summary(kpi_table(store, "bare"), "EUR")
     assert bare.loc["steady_state", "days beating the bound"] == "–"
 
 
 def test_day_figures_show_every_controller_and_mark_an_unfinished_day(store):
     traj = store.trajectories("full")
     day = traj["scenario"].iloc[0]
-    for fig in (figures.day_power_figure(traj, day), figures.day_constraints_figure(traj, day)):
+    for fig in (fig_days.day_power_figure(traj, day), fig_days.day_constraints_figure(traj, day)):
         labels = [t.get_text() for legend in fig.legends for t in legend.get_texts()]
         assert labels[:3] == ["steady_state", "blowup (stopped at step 3)", "shifter"]
         assert all(ax.get_xlabel() == "" or "[h]" in ax.get_xlabel() for ax in fig.axes)
@@ -452,16 +455,16 @@ def fake() -> pd.DataFrame:
 
 
 def test_day_opportunities_are_sorted_and_say_why_capture_is_missing(fake):
-    days = capture.day_opportunities(fake)
+    days = opportunity.day_opportunities(fake)
     assert list(days.index) == [V, N, C, X]  # largest opportunity first, the day without a bound last
     assert days["opportunity"].iloc[:3].tolist() == pytest.approx([100.0, 40.0, 2.0])
     assert days["status"].tolist() == ["opportunity", "opportunity", "no opportunity", "no bound"]
-    assert days.loc[V, "day_type"] == "volatile" and days.loc[X, "day_type"] == capture.NO_DAY_TYPE
+    assert days.loc[V, "day_type"] == "volatile" and days.loc[X, "day_type"] == opportunity.NO_DAY_TYPE
     assert days.loc[V, "currency"] == "EUR" and days.loc[X, "market"] == "mymarket"
 
 
 def test_capture_strip_has_one_row_per_day_and_marks_days_without_opportunity(fake):
-    fig = capture.capture_strip_figure(fake)
+    fig = fig_capture.capture_strip_figure(fake)
     ax, ax_o = fig.axes[:2]
     labels = [t.get_text() for t in ax.get_yticklabels()]
     assert len(labels) == 4 and labels[0].startswith(V.split("/")[1]) and "volatile" in labels[0]
@@ -472,7 +475,7 @@ def test_capture_strip_has_one_row_per_day_and_marks_days_without_opportunity(fa
     bands = sorted(round(p.get_y() + p.get_height() / 2, 3) for p in ax.patches)
     assert bands == [2.0, 3.0]
     assert len(ax_o.patches) == 2 + 3  # the two bands and the bars of the three days with a known bound
-    low, high = capture.CAPTURE_RANGE
+    low, high = fig_capture.CAPTURE_RANGE
     points = {}
     for line in ax.get_lines():
         x, y = line.get_xdata(), line.get_ydata()
@@ -527,7 +530,7 @@ def test_no_bound_leaves_capture_empty_without_error():
     assert frame.loc["lmpc", "savings vs economic steady state, IQM (%)"] == "1.00 (n < 10)"
     groups = capture.group_capture(table)
     assert groups.isna().all().all()
-    assert capture.day_opportunities(table)["status"].tolist() == ["no bound"]
+    assert opportunity.day_opportunities(table)["status"].tolist() == ["no bound"]
 
 
 def test_decision_time_over_solves_leaves_look_ups_out(fake):

@@ -11,7 +11,7 @@ import pytest
 from stored import write_training
 
 from benchmark.store import Store
-from reports.figures import ReportData
+from reports.data import ReportData
 from reports.readme import END, SEED_END, SEED_HEADING, SEED_START, START, replace_block, update_readme
 from reports.seed_claims import (
     DOES_NOT_HOLD,

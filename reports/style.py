@@ -1,0 +1,65 @@
+"""How the report looks: the headless backend and seaborn theme, a fixed order and colour per controller, the
+currency label of prices, and the table styling every section shares."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are rendered to PNG, never shown in a window
+
+import pandas as pd
+import seaborn as sns
+
+# Plot order: the baselines from simplest to the perfect-information bound, then the RL agents, then the rest.
+CONTROLLER_ORDER = ("steady_state", "lmpc", "sbm", "enmpc", "direct_rl", "rl_lmpc")
+
+sns.set_theme(style="whitegrid", context="notebook")
+
+
+def ordered_controllers(names: Iterable[str]) -> list[str]:
+    unique = set(names)
+    known = [c for c in CONTROLLER_ORDER if c in unique]
+    return known + sorted(unique - set(known))
+
+
+def controller_palette(names: Iterable[str]) -> dict[str, tuple[float, float, float]]:
+    """A fixed colour per controller, so a controller looks the same in every figure."""
+    ordered = ordered_controllers(names)
+    colours = sns.color_palette("tab10", n_colors=max(10, len(ordered)))
+    fixed = {name: colours[i] for i, name in enumerate(CONTROLLER_ORDER)}
+    spare = iter(colours[len(CONTROLLER_ORDER) :] + colours)
+    return {name: fixed[name] if name in fixed else next(spare) for name in ordered}
+
+
+def currency_of(scenarios: Iterable[str]) -> str:
+    """The price currency of the run's scenarios (from their market), or a neutral word when they differ."""
+    from benchmark.scenarios import get_market
+
+    currencies = set()
+    for name in set(scenarios):
+        try:
+            currencies.add(get_market(name.split("/", 1)[0]).currency)
+        except ValueError:
+            currencies.add("?")
+    return currencies.pop() if len(currencies) == 1 and "?" not in currencies else "currency"
+
+
+def styled(frame: pd.DataFrame, caption: str, precision: int = 3, highlight: str | None = None):
+    styler = frame.style.format(precision=precision, na_rep="–", thousands=None).set_caption(caption)
+    flags = [c for c in frame.columns if frame[c].dtype == bool]
+    if flags:
+        styler = styler.format(lambda v: "yes" if v else "", subset=flags)
+    if highlight is not None and highlight in frame:
+
+        def mark(row: pd.Series) -> list[str]:
+            return ["background-color: #fde2e1" if bool(row[highlight]) else "" for _ in row]
+
+        styler = styler.apply(mark, axis=1)
+    return styler.set_table_styles(
+        [
+            {"selector": "caption", "props": "caption-side: top; font-weight: bold; text-align: left;"},
+            {"selector": "th, td", "props": "padding: 2px 8px; text-align: right;"},
+        ]
+    )
