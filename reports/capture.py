@@ -19,7 +19,7 @@ from reports.data import REFERENCE_CONTROLLER, ReportData, experiment_role
 from reports.display import Item, NamedFigure
 from reports.fig_capture import capture_strip_figure
 from reports.opportunity import NO_DAY_TYPE, OPPORTUNITY, day_opportunities, ok_cells
-from reports.style import ordered_controllers, styled
+from reports.style import fixed, ordered_controllers, styled
 
 SUMMARY_KPIS = ("capture_pct", "savings_pct", "savings_vs_nominal_pct")
 
@@ -88,12 +88,6 @@ def _median_solve_ms(cells: pd.DataFrame, controller: str, trajectories: pd.Data
     return 1e3 * float(p50.median()) if len(p50) else math.nan
 
 
-def _fixed(value: float, digits: int) -> str:
-    """``value`` with ``digits`` decimals; a value that rounds to zero prints as 0, without a noise sign."""
-    text = f"{value:.{digits}f}"
-    return text[1:] if text.startswith("-") and float(text) == 0.0 else text
-
-
 def interval_text(row: pd.Series | dict, kpi: str, digits: int = 1) -> str:
     """``IQM [low, high]``; ``IQM (n < 10)`` when too few days for a CI; ``–`` when the KPI has no value."""
     value = row.get(f"{kpi}_iqm", math.nan)
@@ -101,9 +95,9 @@ def interval_text(row: pd.Series | dict, kpi: str, digits: int = 1) -> str:
         return "–"
     low, high = row.get(f"{kpi}_ci_low", math.nan), row.get(f"{kpi}_ci_high", math.nan)
     if math.isfinite(float(low)) and math.isfinite(float(high)):
-        return f"{_fixed(value, digits)} [{_fixed(low, digits)}, {_fixed(high, digits)}]"
+        return f"{fixed(value, digits)} [{fixed(low, digits)}, {fixed(high, digits)}]"
     note = row.get(f"{kpi}_ci_note") or f"n < {MIN_DAYS_FOR_CI}"
-    return f"{_fixed(value, digits)} ({note})"
+    return f"{fixed(value, digits)} ({note})"
 
 
 def number_text(value: object, digits: int = 2) -> str:
@@ -111,7 +105,7 @@ def number_text(value: object, digits: int = 2) -> str:
         v = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return "–"
-    return _fixed(v, digits) if math.isfinite(v) else "–"
+    return fixed(v, digits) if math.isfinite(v) else "–"
 
 
 CAPTURE_COLUMNS = (

@@ -63,3 +63,9 @@ def styled(frame: pd.DataFrame, caption: str, precision: int = 3, highlight: str
             {"selector": "th, td", "props": "padding: 2px 8px; text-align: right;"},
         ]
     )
+
+
+def fixed(value: float, digits: int) -> str:
+    """``value`` with ``digits`` decimals; a value that rounds to zero prints as 0, without a noise sign."""
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0.0 else text

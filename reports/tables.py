@@ -15,15 +15,15 @@ from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.metrics import BOUND_TOLERANCE, aggregate
 from reports.curves import candidate_flags, has_values, iqm_with_ci
 from reports.data import REFERENCE_CONTROLLER, policy_meta_frame
-from reports.style import ordered_controllers
+from reports.style import fixed, ordered_controllers
 
 
 def _ci_text(value: float, low: float, high: float, digits: int) -> str:
     if not math.isfinite(value):
         return "–"
     if not (math.isfinite(low) and math.isfinite(high)):
-        return f"{value:.{digits}f}"
-    return f"{value:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+        return fixed(value, digits)
+    return f"{fixed(value, digits)} [{fixed(low, digits)}, {fixed(high, digits)}]"
 
 
 def kpi_summary(table: pd.DataFrame, currency: str = "currency") -> pd.DataFrame:
