@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import warnings
 from datetime import date, datetime, timedelta
+from functools import cache
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from benchmark.scenario_selection import DAY_TYPES, pick_day_types, shift_value
@@ -49,6 +52,33 @@ def raw_series(market: str) -> dict[datetime, float]:
         for row in csv.DictReader(fh):
             out.setdefault(datetime.fromisoformat(row["timestamp"]), float(row[spec.column]))
     return out
+
+
+@cache
+def raw_complete_days(market: str) -> dict[date, np.ndarray]:
+    """The bundled file's complete days by pandas, independently of the module: exactly one finite value on every
+    slot of the day's regular grid (so the Belgian DST days, 23 or 25 rows, drop out), in slot order."""
+    spec = MARKETS[market]
+    frame = pd.read_csv(PRICE_DIR / spec.file, usecols=["timestamp", spec.column])
+    stamps = pd.to_datetime(frame["timestamp"], format="ISO8601")
+    frame = frame.assign(day=stamps.dt.date, minute=stamps.dt.hour * 60 + stamps.dt.minute)
+    slots = 24 * 60 // spec.resolution_minutes
+    out: dict[date, np.ndarray] = {}
+    for day, rows in frame.groupby("day"):
+        on_grid = bool((rows["minute"] % spec.resolution_minutes == 0).all())
+        if len(rows) == slots and rows["minute"].is_unique and on_grid and np.isfinite(rows[spec.column]).all():
+            out[day] = rows.sort_values("minute")[spec.column].to_numpy(dtype=float)
+    return out
+
+
+# The train/test split as the module docstring documents it.
+DOCUMENTED_SPLITS = {
+    "epex_da": ((date(2023, 1, 1), date(2023, 12, 31)), (date(2024, 1, 1), date(2024, 12, 31))),
+    "epex_id3": ((date(2023, 1, 1), date(2023, 12, 31)), (date(2024, 1, 1), date(2024, 12, 31))),
+    "belgium_da": ((date(2022, 7, 1), date(2023, 6, 30)), (date(2023, 7, 1), date(2024, 7, 29))),
+    "ercot_dam": ((date(2024, 6, 1), date(2024, 11, 30)), (date(2024, 12, 1), date(2025, 3, 27))),
+    "ercot_rtm": ((date(2024, 6, 1), date(2024, 11, 30)), (date(2024, 12, 1), date(2025, 3, 27))),
+}
 
 
 def make_scenario(**overrides: object) -> Scenario:
@@ -217,7 +247,26 @@ def test_with_forecast_returns_modified_copy() -> None:
 
 def test_content_hash_is_stable_and_covers_every_field() -> None:
     base = make_scenario()
-    assert base.content_hash == make_scenario().content_hash == "6ac2bb41a0a21bcb"
+    # The scheme written out for make_scenario's values: per field in declaration order, "name:length:" and the
+    # payload (arrays as little-endian float64 bytes, the date in ISO form, anything else by its repr).
+    payloads = [
+        ("market", b"'test'"),
+        ("day", b"2024-03-05"),
+        ("currency", b"'EUR'"),
+        ("prices", np.arange(96, dtype="<f8").tobytes()),
+        ("lookahead_prices", np.arange(100, 148, dtype="<f8").tobytes()),
+        ("previous_day_prices", np.arange(200, 296, dtype="<f8").tobytes()),
+        ("forecast_kind", b"'perfect'"),
+        ("forecast_seed", b"0"),
+        ("demand_mol_s", b"18.24"),
+        ("initial_tank_mol", b"1728000.0"),
+        ("noise_eur_per_mwh_per_sqrt_h", b"5.0"),
+        ("operating_point", b"'economic'"),
+    ]
+    digest = hashlib.sha256()
+    for name, payload in payloads:
+        digest.update(f"{name}:{len(payload)}:".encode() + payload)
+    assert base.content_hash == make_scenario().content_hash == digest.hexdigest()[:16]
     assert len(base.content_hash) == 16
     assert base == make_scenario() and hash(base) == hash(make_scenario())
     changed = {
@@ -273,12 +322,14 @@ def test_scenario_validation(overrides: dict[str, object], message: str) -> None
 
 @pytest.mark.parametrize("market", list(MARKETS))
 def test_train_and_test_follow_the_documented_split(market: str) -> None:
-    split = SPLITS[market]
+    (train_start, train_end), (test_start, test_end) = DOCUMENTED_SPLITS[market]
     train, test = get_set(f"{market}:train"), get_set(f"{market}:test")
-    assert train[0].day == split.train_start and train[-1].day == split.train_end
-    assert test[0].day == split.test_start and test[-1].day == split.test_end
-    assert all(split.train_start <= s.day <= split.train_end for s in train)
-    assert all(split.test_start <= s.day <= split.test_end for s in test)
+    assert train[0].day == train_start and train[-1].day == train_end
+    assert test[0].day == test_start and test[-1].day == test_end
+    # Every complete day of the raw file in the documented range, and no other.
+    raw = raw_complete_days(market)
+    assert [s.day for s in train] == [d for d in sorted(raw) if train_start <= d <= train_end]
+    assert [s.day for s in test] == [d for d in sorted(raw) if test_start <= d <= test_end]
     assert not {s.day for s in train} & {s.day for s in test}
     assert all(s.market == market and s.currency == MARKETS[market].currency for s in train + test)
 
@@ -325,14 +376,23 @@ def test_monthly_set_takes_first_day_from_the_15th() -> None:
 
 
 def test_epex3_set_covers_three_regimes() -> None:
-    test = get_set("test")
+    # Expected from the raw hourly rows of the documented test year: in turn the largest spread, the most negative
+    # hours and the smallest spread, each the best-ranked day (earlier date on ties) not yet taken.
+    raw = {d: p for d, p in raw_complete_days("epex_da").items() if d.year == 2024}
+    spread = {d: p.max() - p.min() for d, p in raw.items()}
+    negative_hours = {d: int(np.sum(p < 0)) for d, p in raw.items()}
+    rankings = [
+        sorted(raw, key=lambda d: (-spread[d], d)),
+        sorted((d for d in raw if negative_hours[d]), key=lambda d: (-negative_hours[d], d)),
+        sorted(raw, key=lambda d: (spread[d], d)),
+    ]
+    expected: list[date] = []
+    for ranked in rankings:
+        expected.append(next(d for d in ranked if d not in expected))
     epex3 = get_set("epex3")
-    assert len(epex3) == 3 and len({s.day for s in epex3}) == 3
-    most_volatile = max(test, key=lambda s: (s.daily_spread, -s.day.toordinal()))
-    most_negative = max(test, key=lambda s: (s.negative_quarter_hours, -s.day.toordinal()))
-    calmest = min(test, key=lambda s: (s.daily_spread, s.day))
-    assert set(epex3) == {most_volatile, most_negative, calmest}
-    assert [s.day for s in epex3] == sorted(s.day for s in epex3)
+    assert [s.day for s in epex3] == sorted(expected)
+    for s in epex3:
+        np.testing.assert_array_equal(s.prices, np.repeat(raw[s.day], 4))
 
 
 def pair_shift_value(prices: np.ndarray) -> float:
