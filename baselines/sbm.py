@@ -18,14 +18,13 @@ pile up at the end.
 from __future__ import annotations
 
 import hashlib
-import importlib.metadata
 import json
 import math
 import os
 import sys
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -34,16 +33,15 @@ import numpy as np
 import pyomo.environ as pyo
 from pyomo.opt import check_optimal_termination
 
-import benchmark.plant
-from baselines import lmpc as lmpc_module
 from baselines.lmpc import Lmpc, LmpcOptions, output_limits, product_range
-from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
+from benchmark.constraints import TERMINAL_TANK_MOL, path_constraint
 from benchmark.controller import Action, ControllerConfig, Observation
+from benchmark.identity import code_version
+from benchmark.options import options_from_mapping
 from benchmark.plant import PlantParameters, Stepper, TargetCalculator
 from benchmark.scenarios import Scenario
+from benchmark.units import CONTROL_INTERVAL_S, J_PER_MWH, STEPS_PER_DAY
 
-STEPS_PER_DAY = 96
-INTERVAL_S = 900.0
 # Bump when the identification experiment or the model structure changes: old cache files are then ignored.
 IDENTIFICATION_VERSION = 1
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
@@ -55,15 +53,13 @@ HINGE_WIDTH_MOL_S = 0.02
 SETTLED_AFTER = 2
 
 
-def _tank_bounds() -> tuple[float, float]:
-    for c in PATH_CONSTRAINTS:
-        if c.output == "n_tank_mol":
-            return c.lower, c.upper
-    raise ValueError("benchmark.constraints.PATH_CONSTRAINTS lacks the n_tank_mol bounds")
-
-
 def hinge(x, centre: float, width: float = HINGE_WIDTH_MOL_S):
-    """Smooth max(0, x - centre); works on floats, arrays and Pyomo expressions."""
+    """Smooth max(0, x - centre); works on floats, arrays and Pyomo expressions.
+
+    The formula of ``benchmark.plant.thermo.smooth_positive_part`` (the plant's liquefaction corner), written
+    again because that one is CasADi's ``ca.sqrt``: it turns an array into a casadi.DM and refuses a Pyomo
+    expression, and the SBM needs both (numpy for the fit, Pyomo for the schedule).
+    """
     s = x - centre
     root = np.sqrt(s * s + width * width) if isinstance(s, float | np.ndarray) else pyo.sqrt(s * s + width**2)
     return 0.5 * (s + root)
@@ -106,7 +102,7 @@ class SbmModel:
         """Continuous time constants of the production dynamics' poles (0 for a pole at or below zero)."""
         poles = np.roots(np.concatenate([[1.0], -np.asarray(self.a)]))
         return tuple(
-            float(-INTERVAL_S / np.log(abs(z))) if 0.0 < abs(z) < 1.0 else 0.0 for z in poles
+            float(-CONTROL_INTERVAL_S / np.log(abs(z))) if 0.0 < abs(z) < 1.0 else 0.0 for z in poles
         )
 
     def power_w(self, production):
@@ -114,9 +110,6 @@ class SbmModel:
 
     def impurity_ppm(self, production):
         return np.exp(_poly(self.log_impurity, np.asarray(production, dtype=float)))
-
-    def dt_irc_k(self, production):
-        return _poly(self.dt_irc, production)
 
     def simulate(self, setpoints, production_history, setpoint_history) -> np.ndarray:
         """Production over the setpoints; histories are most recent last (p_{-1}, ... and sp_{-1}, ...)."""
@@ -163,7 +156,7 @@ def identification_setpoints(lo: float, hi: float, demand: float) -> np.ndarray:
 def closed_loop_experiment(params: PlantParameters, lmpc: Lmpc, setpoints, stepper: Stepper | None = None
                            ) -> dict[str, np.ndarray]:
     """LMPC + plant from the LMPC's reference steady state under the setpoints (held per interval, no preview)."""
-    stepper = stepper or Stepper(params, INTERVAL_S)
+    stepper = stepper or Stepper(params, CONTROL_INTERVAL_S)
     state, inputs = lmpc.reference_state, lmpc.reference_inputs
     rows = []
     for sp in np.asarray(setpoints, dtype=float):
@@ -253,20 +246,6 @@ def identify_sbm(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_
 
 
 # ----- caching ----------------------------------------------------------------------------------------------
-def _code_version() -> str:
-    """Package version plus a hash of the sources the identification depends on."""
-    try:
-        version = importlib.metadata.version("asu-dr-bench")
-    except importlib.metadata.PackageNotFoundError:
-        version = "unversioned"
-    sources = [*sorted(Path(benchmark.plant.__file__).parent.glob("*.py")), Path(lmpc_module.__file__),
-               Path(__file__)]
-    digest = hashlib.sha256()
-    for path in sources:
-        digest.update(path.read_bytes())
-    return f"{version}+{digest.hexdigest()[:16]}"
-
-
 def cache_key(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: float,
               operating_point: str = "economic") -> str:
     payload = {
@@ -275,7 +254,10 @@ def cache_key(params: PlantParameters, lmpc_options: LmpcOptions, demand_mol_s: 
         "demand_mol_s": float(demand_mol_s),
         "operating_point": operating_point,
         "identification": IDENTIFICATION_VERSION,
-        "code": _code_version(),
+        # The suite's code version, not a hash of the identification's own sources: those span benchmark.plant,
+        # benchmark.constraints, benchmark.units and baselines.lmpc, and a narrower list goes stale silently when
+        # a dependency moves; the price of the wider hash is a re-identification (seconds) after unrelated edits.
+        "code": code_version(),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:24]
 
@@ -365,15 +347,12 @@ class SbmOptions:
             raise ValueError("SBM ipopt_tol must be > 0 and ipopt_max_iter >= 1")
 
     @classmethod
-    def from_mapping(cls, options: Mapping[str, Any]) -> SbmOptions:
-        valid = tuple(f.name for f in fields(cls))
-        unknown = sorted(set(options) - set(valid))
-        if unknown:
-            raise ValueError(f"unknown SBM option(s) {unknown}; valid options: {', '.join(valid)}")
-        values = dict(options)
+    def from_mapping(cls, options: Mapping[str, Any] | None) -> SbmOptions:
+        """Build from an options dict; the ``lmpc`` sub-mapping becomes LmpcOptions (checked as such) first."""
+        values = dict(options or {})
         lmpc = values.get("lmpc", {})
         values["lmpc"] = lmpc if isinstance(lmpc, LmpcOptions) else LmpcOptions.from_mapping(lmpc)
-        return cls(**values)
+        return options_from_mapping(cls, values, "SBM")
 
 
 @dataclass(frozen=True)
@@ -414,7 +393,8 @@ def schedule_model(model: SbmModel, prices, tank_mol: float, production_history,
     prices = np.asarray(prices, dtype=float)
     n = len(prices)
     lo, hi = model.production_range
-    tank_lo, tank_hi = _tank_bounds()
+    tank = path_constraint("tank")
+    tank_lo, tank_hi = tank.lower, tank.upper
     limits = output_limits()
     p_hist = [float(v) for v in production_history]
     s_hist = [float(v) for v in setpoint_history]
@@ -441,7 +421,7 @@ def schedule_model(model: SbmModel, prices, tank_mol: float, production_history,
                                 + sum(a * p_at(k - 1 - i) for i, a in enumerate(model.a))
                                 + sum(b * sp_at(k - j) for j, b in enumerate(model.b)))
     m.balance = pyo.Constraint(m.K, rule=lambda _, k: m.tank[k + 1]
-                               == m.tank[k] + (m.p[k] - model.demand_mol_s) * INTERVAL_S * kmol)
+                               == m.tank[k] + (m.p[k] - model.demand_mol_s) * CONTROL_INTERVAL_S * kmol)
     m.ramp = pyo.Constraint(m.K, rule=lambda _, k: pyo.inequality(
         -options.ramp_mol_s, m.sp[k] - sp_at(k - 1), options.ramp_mol_s))
     log_imp_max = math.log(limits["impurity_ppm"][1])
@@ -455,7 +435,7 @@ def schedule_model(model: SbmModel, prices, tank_mol: float, production_history,
         count, floor = final_setpoint_floor
         for k in range(max(0, n - count), n):
             m.sp[k].setlb(max(lo, min(hi, floor)))
-    energy = INTERVAL_S / 3.6e9  # W over one interval -> MWh
+    energy = CONTROL_INTERVAL_S / J_PER_MWH  # W over one interval -> MWh
     m.cost = pyo.Expression(expr=sum(float(prices[k]) * model.power_w(m.p[k]) * energy for k in m.K))
     m.objective = pyo.Objective(
         expr=m.cost

@@ -11,6 +11,7 @@ import numpy as np
 
 from benchmark.controller import Action, ControllerConfig, Observation
 from benchmark.episode import initial_state
+from benchmark.options import check_keys
 from benchmark.plant import steady_state
 from benchmark.scenarios import Scenario
 
@@ -27,9 +28,7 @@ class SteadyStateController:
     name = "steady_state"
 
     def __init__(self, config: ControllerConfig) -> None:
-        unknown = sorted(set(config.options) - set(OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown steady_state option(s) {unknown}; valid options: {', '.join(OPTIONS)}")
+        check_keys(config.options, OPTIONS, "steady_state")
         given = [name for name in OPTIONS if name in config.options]
         if given and len(given) != len(OPTIONS):
             raise ValueError(f"steady_state options {', '.join(OPTIONS)} go together; got only {given[0]}")

@@ -14,8 +14,8 @@ from baselines.enmpc import (
     EnmpcController,
     EnmpcOptions,
     EnmpcProblem,
-    _collocation,
     enmpc_problem,
+    radau_collocation,
 )
 from baselines.steady_state import SteadyStateController
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
@@ -125,7 +125,7 @@ def test_registry_builds_the_controller():
 
 @pytest.mark.parametrize("degree", [1, 2, 3, 4])
 def test_radau_collocation_is_exact_on_polynomials_of_its_degree(degree):
-    c, d, b = _collocation(degree)
+    c, d, b = radau_collocation(degree)
     tau = np.append(0.0, ca.collocation_points(degree, "radau"))
     poly = tau**degree
     np.testing.assert_allclose(c.T @ poly, degree * tau[1:] ** (degree - 1), atol=1e-12)  # derivative

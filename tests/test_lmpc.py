@@ -80,10 +80,22 @@ def table1_violations(trajectory) -> dict[str, int]:
 
 def test_product_range_ends_are_feasible_steady_states():
     lo, hi = product_range(PARAMS)
-    assert 12.3 < lo < 12.5 and 24.2 < hi < 24.5
-    # The high end keeps the steady-state impurity 10 % inside the bound (xi_top = 0.51 would give > 1500
-    # ppm).
-    for n_mac, xi_tur, product in ((30.0, 0.1, lo), (50.0, 0.0, hi)):
+    (n_mac_lo, xi_tur_lo, xi_top_lo, _), (n_mac_hi, xi_tur_hi, xi_top_hi, _) = PARAMS.bounds.as_arrays()
+    # At steady state the product is the column's top draw, (1 - xi_tur) n_mac (1 - xi_top): the low end is the
+    # box corner with least air, most turbine flow and most reflux.
+    assert lo == pytest.approx((1.0 - xi_tur_hi) * n_mac_lo * (1.0 - xi_top_hi), rel=1e-9)
+    # The high end (most air, no turbine flow) stops where the steady-state impurity reaches 90 % of the bound,
+    # below the corner with the least reflux (xi_top = 0.51 would give > 1500 ppm), and exactly there: a little
+    # more product would exceed it.
+    assert lo < hi < (1.0 - xi_tur_lo) * n_mac_hi * (1.0 - xi_top_lo)
+
+    def impurity_at_full_air(product: float) -> float:
+        state, u = steady_state(PARAMS, n_mac_hi, xi_tur_lo, 1.0 - product / ((1.0 - xi_tur_lo) * n_mac_hi))
+        return evaluate_outputs(PARAMS, state, u)["impurity_ppm"]
+
+    assert impurity_at_full_air(hi) == pytest.approx(0.9 * 1500.0, abs=1e-3)
+    assert impurity_at_full_air(hi + 0.01) > 0.9 * 1500.0
+    for n_mac, xi_tur, product in ((n_mac_lo, xi_tur_hi, lo), (n_mac_hi, xi_tur_lo, hi)):
         xi_top = 1.0 - product / ((1.0 - xi_tur) * n_mac)
         state, u = steady_state(PARAMS, n_mac, xi_tur, xi_top)
         y = evaluate_outputs(PARAMS, state, u)
@@ -137,19 +149,22 @@ def test_tracks_setpoint_steps_on_the_real_plant():
     controller = make_controller(
         ControllerConfig(name="lmpc", params=PARAMS, options={"setpoint_schedule": schedule.tolist()})
     )
-    result = run_episode(controller, get_set("default")[0], PARAMS)
+    scenario = get_set("default")[0]
+    result = run_episode(controller, scenario, PARAMS)
     traj = result.trajectory
     assert result.status == "ok", result.error
     settle = settling_intervals(traj["product_mol_s"].to_numpy(), schedule, 18.24)
     assert max(settle) <= SETTLE_BOUND_INTERVALS, settle
     assert table1_violations(traj) == {c.name: 0 for c in PATH_CONSTRAINTS}
     assert not traj["solver_failed"].any()
-    # Back at demand the other outputs return near the economic steady state's (impurity, sump held; dT follows
-    # the load).
-    target = economic_steady_state(PARAMS).outputs
+    # Back at demand the LMPC tracks the economic steady state at the demand, the plant's own optimum, and without
+    # disturbances converges to it: 2 h after the last step every output stays in the settling band (2 % of the
+    # target), and 13 h later it is there to 0.1 %.
+    target = economic_steady_state(PARAMS, demand_mol_s=scenario.demand_mol_s).outputs
     tail = traj.iloc[SEGMENT * len(STEPS) + 8:]
-    assert np.all(np.abs(tail["impurity_ppm"] - target["impurity_ppm"]) < 60.0)
-    assert np.all(np.abs(tail["sump_holdup_mol"] - target["sump_holdup_mol"]) < 500.0)
+    for name in ("impurity_ppm", "dt_irc_k", "sump_holdup_mol"):
+        assert np.all(np.abs(tail[name] - target[name]) <= SETTLE_FRACTION * abs(target[name])), name
+        assert tail[name].iloc[-1] == pytest.approx(target[name], rel=1e-3), name
 
 
 def test_tracks_the_ends_of_the_product_range(lmpc, stepper):
