@@ -9,7 +9,8 @@ the eNMPC bound. The policy evaluated at T steps is the one a stop at T would re
 
 Checkpoints: only evaluations after ``learning_starts`` are candidates (before it the policy is its random
 initialisation; the step-0 evaluation starts the curve but is not shipped, unless a budget within learning_starts
-or an early Ctrl-C leaves no candidate at all). The best candidate by validation
+or an early Ctrl-C leaves no candidate at all; the other evaluations up to learning_starts are skipped). The best
+candidate by validation
 capture (pooled savings when there is no bound) is kept as the bytes of an SB3 zip, ties keeping the earliest;
 the final policy's score is reported beside it. Ctrl-C stops training and returns the best checkpoint so far with
 ``interrupted=True``.
@@ -159,8 +160,15 @@ class _EvalCallback(BaseCallback):
             self.evaluate_now()  # the untrained policy: the start of the curve, never a candidate
 
     def _on_rollout_start(self) -> None:
-        if self.model.num_timesteps >= self._next_eval:
+        # An evaluation at or before learning_starts could never be shipped (the policy is still its random
+        # initialisation, already scored at step 0): skip it, its validation episodes cost as much as any other.
+        steps = self.model.num_timesteps
+        if steps < self._next_eval:
+            return
+        if steps > learning_starts(self.model):
             self.evaluate_now()
+        else:
+            self._next_eval = (steps // self.eval_every + 1) * self.eval_every
 
     def _on_step(self) -> bool:
         self.bar.update(1)

@@ -522,7 +522,8 @@ def test_hyperparameter_table_and_presets():
     assert sb3.DEFAULT_ALGO == "TD3"
     td3 = sb3.hyperparameters("TD3")
     assert td3 == {"learning_starts": 1_000, "batch_size": 256, "gamma": 0.99, "buffer_size": 200_000,
-                   "policy_kwargs": {"net_arch": [256, 256]}, "learning_rate": 1e-3}
+                   "policy_kwargs": {"net_arch": [256, 256], "optimizer_kwargs": {"fused": True}},
+                   "learning_rate": 1e-3}
     assert sb3.hyperparameters("sac")["learning_rate"] == 3e-4
     assert sb3.hyperparameters("DDPG", "sb3") == {}
     assert sb3.hyperparameters("TD3", overrides={"learning_starts": 100})["learning_starts"] == 100
@@ -541,7 +542,7 @@ def test_hyperparameter_table_and_presets():
 
 def test_short_direct_training_gives_a_curve_and_a_checkpoint(direct_run, day):
     curve = direct_run.curve
-    assert list(curve["timesteps"]) == [0, 50, 100, 150, 200]
+    assert list(curve["timesteps"]) == [0, 150, 200]  # 50 and 100: not after learning_starts, skipped
     assert {"eval_capture_pct", "eval_savings_pct", "eval_return", "eval_cost", "eval_violation_h",
             "eval_terminal_dev_pct", "eval_failed_days", "candidate", "wall_time_s", "train_time_s"} <= set(curve)
     assert curve["eval_capture_pct"].isna().all()  # no bound: ranked by pooled savings
@@ -561,11 +562,10 @@ def test_short_direct_training_gives_a_curve_and_a_checkpoint(direct_run, day):
 
 
 def test_no_checkpoint_from_before_learning_starts(direct_run, params, day):
-    """The step-0 (and step-100 = learning_starts) policies are untrained: they start the curve, never ship."""
+    """The step-0 policy is untrained: it starts the curve, never ships; evaluations up to learning_starts (100)
+    are skipped (they would score the same initialisation again)."""
     curve = direct_run.curve
-    assert list(curve["candidate"]) == [False, False, False, True, True]
-    # Before the first gradient step the policy is its initialisation: the same evaluation as at step 0.
-    assert curve["eval_cost"].iloc[2] == curve["eval_cost"].iloc[0]
+    assert list(curve["candidate"]) == [False, True, True] and curve["timesteps"].iloc[1] > 100
     assert direct_run.best_timesteps > 100
     candidates = curve[curve["candidate"]]
     assert direct_run.best_score == candidates["eval_savings_pct"].max()
@@ -619,9 +619,9 @@ def test_ctrl_c_keeps_the_best_checkpoint(day, references, monkeypatch):
     result = train(**_short(steps=1_000, learning_starts=50), seed=0, train_scenarios=[day], eval_scenarios=[day],
                    references=references)
     assert result.interrupted and result.timesteps < 1_000
-    assert list(result.curve["timesteps"]) == [0, 50, 100]
-    assert list(result.curve["candidate"]) == [False, False, True]
-    assert result.best_timesteps == 100 and result.best_score == result.curve["eval_savings_pct"].iloc[2]
+    assert list(result.curve["timesteps"]) == [0, 100]
+    assert list(result.curve["candidate"]) == [False, True]
+    assert result.best_timesteps == 100 and result.best_score == result.curve["eval_savings_pct"].iloc[1]
     assert result.best_policy[:2] == b"PK"
 
 
@@ -679,7 +679,7 @@ def test_policies_round_trip_through_the_store(params, direct_run, day, tmp_path
     record = _save(store, "r1", direct_run)
     config = ControllerConfig("direct_rl", params, {}, seed=0, policy=store.trained_policy(record.training_hash))
     curves = store.learning_curves("r1")
-    assert len(curves) == 5 and list(curves["timesteps"]) == [0, 50, 100, 150, 200]
+    assert len(curves) == 3 and list(curves["timesteps"]) == [0, 150, 200]
     (policy_row,) = store.policies("r1").itertuples()
     algo, policy = policy_row.algo, store.trained_policy(policy_row.training_hash).policy
     meta = json.loads(policy_row.meta)
@@ -756,8 +756,8 @@ def test_rl_lmpc_policy_replays_with_its_stored_options(params, day, references,
 def test_short_rl_lmpc_training_and_its_policy_as_a_controller(params, day, references, tmp_path):
     result = train(**_short("rl_lmpc", steps=150, eval_every=75, learning_starts=100), seed=1,
                    train_scenarios=training_scenarios()[:30], eval_scenarios=[day], references=references)
-    assert list(result.curve["timesteps"]) == [0, 75, 150]
-    assert list(result.curve["candidate"]) == [False, False, True] and result.best_timesteps == 150
+    assert list(result.curve["timesteps"]) == [0, 150]
+    assert list(result.curve["candidate"]) == [False, True] and result.best_timesteps == 150
     assert result.curve["eval_violation_h"].max() < 1.0  # the LMPC keeps the plant near its constraints
     path = tmp_path / "rl_lmpc.zip"
     path.write_bytes(result.best_policy)
@@ -832,5 +832,5 @@ def test_hyperparameter_tables_are_independent_of_the_models_built_from_them(par
     monkeypatch.setattr(sb3, "TUNED", copy.deepcopy(sb3.TUNED))  # keep the damage out of the other tests
     env = make_env("direct_rl", params, [day])
     SAC("MlpPolicy", env, device="cpu", **sb3.hyperparameters("SAC"))
-    assert sb3.hyperparameters("TD3")["policy_kwargs"] == {"net_arch": [256, 256]}
+    assert sb3.hyperparameters("TD3")["policy_kwargs"] == {"net_arch": [256, 256], "optimizer_kwargs": {"fused": True}}
     TD3("MlpPolicy", env, device="cpu", **sb3.hyperparameters("TD3"))
