@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,8 +15,10 @@ from baselines.sbm import (
     SbmOptions,
     cache_key,
     closed_loop_experiment,
+    identification,
     plan_schedule,
     sbm_model,
+    schedule,
     sump_return_floor,
 )
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
@@ -134,6 +137,7 @@ def test_sump_return_floor_is_the_lowest_setpoint_that_returns_the_sump():
     assert sump_return_floor(calculator, start - 5000.0, 250.0, dt_floor, 12.42) is None
 
 
+@pytest.mark.slow  # two full-day episodes (≈20 s)
 def test_closed_loop_saves_money_on_a_volatile_day(cache_dir, volatile_day):
     costs, trajectories = {}, {}
     for name, options in (("steady_state", {}), ("sbm", {"cache_dir": cache_dir})):
@@ -166,7 +170,7 @@ def test_identification_is_cached_in_process_and_on_disk(cache_dir, model, monke
     def no_identification(*args, **kwargs):
         raise AssertionError("identification must come from the disk cache")
 
-    monkeypatch.setattr(sbm, "identify_sbm", no_identification)
+    monkeypatch.setattr(identification, "identify_sbm", no_identification)
     sbm_model.cache_clear()
     assert sbm_model(PARAMS, LmpcOptions(), DEMAND, cache_dir, OPERATING_POINT) == model
     # A different LMPC tuning or operating point is a different closed loop: a different key.
@@ -177,7 +181,7 @@ def test_identification_is_cached_in_process_and_on_disk(cache_dir, model, monke
 def test_cache_location_from_environment(monkeypatch, tmp_path):
     monkeypatch.setenv(sbm.CACHE_ENV, str(tmp_path))
     assert sbm.cache_directory() == tmp_path
-    assert sbm.cache_directory("/somewhere/else") == sbm.Path("/somewhere/else")
+    assert sbm.cache_directory("/somewhere/else") == Path("/somewhere/else")
 
 
 def test_cache_follows_the_result_store_when_nothing_else_says(monkeypatch, tmp_path):
@@ -191,15 +195,15 @@ def test_cache_follows_the_result_store_when_nothing_else_says(monkeypatch, tmp_
 
 def test_failed_plan_is_counted_and_the_previous_plan_kept(cache_dir, volatile_day, monkeypatch):
     calls = {"n": 0}
-    real_plan = sbm.plan_schedule
+    real_plan = schedule.plan_schedule
 
     def second_plan_fails(*args, **kwargs):
         calls["n"] += 1
         if calls["n"] >= 2:
-            return sbm._failed_schedule(kwargs.get("start_step", 0), "ipopt maxIterations", 0.0)
+            return schedule._failed_schedule(kwargs.get("start_step", 0), "ipopt maxIterations", 0.0)
         return real_plan(*args, **kwargs)
 
-    monkeypatch.setattr(sbm, "plan_schedule", second_plan_fails)
+    monkeypatch.setattr(schedule, "plan_schedule", second_plan_fails)
     controller = SbmController(ControllerConfig(name="sbm", params=PARAMS, options={"cache_dir": cache_dir}))
     result = run_episode(controller, volatile_day, PARAMS, steps=9)
     traj = result.trajectory
