@@ -42,36 +42,14 @@ def compute_figure(trajectories: pd.DataFrame, training: pd.DataFrame | None = N
     ax = axes[0, 0]
     data = trajectories[["controller", "solve_time_s"]].copy()
     data["decision time [s]"] = data["solve_time_s"].clip(lower=MIN_TIME_S)
-    sns.boxplot(
-        data=data,
-        y="controller",
-        x="decision time [s]",
-        hue="controller",
-        order=controllers,
-        hue_order=controllers,
-        palette=palette,
-        showfliers=False,
-        ax=ax,
-        legend=False,
-        width=0.6,
-        boxprops={"alpha": 0.55},
-    )
-    # A readable cloud: at most 600 points a controller (the box shows the full distribution).
+    layout = {"y": "controller", "x": "decision time [s]", "hue": "controller", "order": controllers,
+              "hue_order": controllers, "palette": palette, "ax": ax, "legend": False}
+    sns.boxplot(data=data, showfliers=False, width=0.6, boxprops={"alpha": 0.55}, **layout)
+    # A readable cloud: at most 600 points a controller (the box shows the full distribution). Seaborn draws the
+    # jitter from NumPy's global generator: seeded, the same run gives the same figure.
     sample = pd.concat([g.sample(min(len(g), 600), random_state=0) for _, g in data.groupby("controller")])
-    sns.stripplot(
-        data=sample,
-        y="controller",
-        x="decision time [s]",
-        hue="controller",
-        order=controllers,
-        hue_order=controllers,
-        palette=palette,
-        size=2.2,
-        alpha=0.45,
-        jitter=0.25,
-        ax=ax,
-        legend=False,
-    )
+    np.random.seed(0)  # noqa: NPY002 (seaborn reads the legacy global generator)
+    sns.stripplot(data=sample, size=2.2, alpha=0.45, jitter=0.25, **layout)
     ax.set_xscale("log")
     ax.set_xlabel("wall time of one decision, act() [s] (log scale)")
     ax.set_ylabel("")
