@@ -4,30 +4,52 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from benchmark.cli import main
+from benchmark.scenarios import get_set, list_sets
 
 
 def test_plant_json_has_the_stable_names(capsys):
     assert main(["plant", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert set(data) == {"nominal", "economic", "corners"} and len(data["corners"]) == 8
-    assert data["nominal"]["outputs"]["p_top_bar"] == pytest.approx(7.91, abs=0.05)
     economic, nominal = data["economic"], data["nominal"]
     assert set(economic["inputs"]) == set(nominal["inputs"]) and set(economic["outputs"]) == set(nominal["outputs"])
-    # Cheaper than nominal at the same production, inside every path bound, its sump holdup stated.
-    assert economic["outputs"]["p_net_w"] < nominal["outputs"]["p_net_w"]
-    assert economic["outputs"]["product_mol_s"] == pytest.approx(nominal["outputs"]["product_mol_s"], abs=1e-6)
+    # The nominal point of the specification (docs/plant.md §4.9, §4.10): its inputs, the [CALC] P_top / T_top of
+    # the design prototype, and its production (1 - xi_tur)(1 - xi_top) n_MAC = 0.95 * 0.48 * 40 = 18.24 mol/s.
+    assert [nominal["inputs"][k] for k in ("n_mac_mol_s", "xi_tur", "xi_top")] == [40.0, 0.05, 0.52]
+    assert nominal["outputs"]["p_top_bar"] == pytest.approx(7.91, abs=0.05)
+    assert nominal["outputs"]["t_top_k"] == pytest.approx(100.19, abs=0.05)
+    assert nominal["outputs"]["product_mol_s"] == pytest.approx(18.24, rel=1e-12)
+    for point in (nominal, economic):
+        out = point["outputs"]
+        assert out["p_net_w"] == pytest.approx(out["p_comp_w"] + out["p_liq_w"] - out["p_tur_w"], rel=1e-12)
+    # The economic point: the nominal production at least 5 % cheaper (docs/plant.md §4.9), inside every path bound,
+    # with its sump on the upper back-off: 15 000 mol less 5 % of the 10 000-mol sump band (docs/plant.md §2).
+    assert economic["outputs"]["product_mol_s"] == pytest.approx(18.24, abs=1e-6)
+    assert economic["outputs"]["p_net_w"] < 0.95 * nominal["outputs"]["p_net_w"]
     assert economic["outputs"]["impurity_ppm"] <= 1500.0 and 2.0 <= economic["outputs"]["dt_irc_k"] <= 5.0
-    assert 5_000.0 <= economic["sump_holdup_mol"] <= 15_000.0
+    assert economic["sump_holdup_mol"] == pytest.approx(15_000.0 - 0.05 * 10_000.0, abs=1.0)
 
 
-def test_list_scenarios_shows_sets_with_statistics(capsys):
+def test_list_scenarios_shows_every_set_with_its_size_and_dates(capsys):
     assert main(["list", "scenarios"]) == 0
-    out = capsys.readouterr().out
-    for name in ("train", "test", "volatile", "negative", "default", "ercot_rtm:test"):
-        assert name in out
+    # A wide frame printed in two blocks: name, description, size, market; then currency, dates and statistics.
+    first, second = capsys.readouterr().out.split("\n\n")[:2]
+    rows, stats = first.splitlines()[1:], second.splitlines()[1:]
+    names = [row.split()[0] for row in rows]
+    assert names == list_sets() and len(stats) == len(rows)
+    size = {name: int(row.split()[-2]) for name, row in zip(names, rows, strict=True)}
+    dates = {name: tuple(row.split()[1:3]) for name, row in zip(names, stats, strict=True)}
+    # Sizes by hand: 4 day types x 4 markets, the three epex3 regimes, 12 test months; the documented epex_da split
+    # (benchmark/scenarios: training 2023, test 2024, a leap year) gives 365 and 366 complete days.
+    assert (size["default"], size["mixed:volatile"], size["epex3"], size["monthly"]) == (16, 4, 3, 12)
+    assert (size["train"], dates["train"]) == (365, ("2023-01-01", "2023-12-31"))
+    assert (size["test"], dates["test"]) == (366, ("2024-01-01", "2024-12-31"))
+    assert size["epex_da:test"] == size["test"] and dates["epex_da:test"] == dates["test"]
 
 
 def test_unknown_controller_is_one_clear_line(capsys, tmp_path):
@@ -56,8 +78,12 @@ def test_run_prints_its_id_last_and_show_export_work(capsys, tmp_path):
                  "--store", store, "--run-id", "mine"]) == 0
     assert capsys.readouterr().out.strip().splitlines()[-1] == "run: mine"
     assert main(["show", "mine", "--store", store]) == 0
-    assert "epex_da/2024-12-12" in capsys.readouterr().out
+    shown = capsys.readouterr().out
+    assert all(day.name in shown for day in get_set("epex3"))  # one row per day of the set
     assert main(["export", "mine", "--parquet", str(tmp_path / "out"), "--store", store]) == 0
-    assert (tmp_path / "out" / "kpis.parquet").exists()
+    kpis = pd.read_parquet(tmp_path / "out" / "kpis.parquet")
+    assert sorted(kpis["scenario"]) == sorted(day.name for day in get_set("epex3"))
+    # The steady state is its own reference: it saves exactly nothing and ends on the terminal target.
+    assert (kpis["savings_pct"] == 0.0).all() and np.allclose(kpis["terminal_dev_mol"], 0.0, atol=1e-3)
     assert main(["show", "nope", "--store", store]) == 2
     assert "stored runs: mine" in capsys.readouterr().err

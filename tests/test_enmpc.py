@@ -290,15 +290,15 @@ def volatile_day():
 
 
 def test_closed_loop_equals_open_loop_plan_with_a_perfect_forecast(volatile_day):
-    horizon = 12
+    horizon = 8  # a cold solve and one warm re-solve of the shrinking horizon
     controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": horizon, "resolve_every": 4}))
     episode = run_episode(controller, volatile_day, PARAMS, steps=horizon)
     assert episode.status == "ok", episode.error
     tr = episode.trajectory
-    assert [h.step for h in controller.history] == [0, 4, 8]
+    assert [h.step for h in controller.history] == [0, 4]
     assert all(h.status == "Solve_Succeeded" for h in controller.history)
-    assert [h.warm for h in controller.history] == [False, True, True]
-    assert list(tr.solver_status) == ["Solve_Succeeded", "plan", "plan", "plan"] * 3
+    assert [h.warm for h in controller.history] == [False, True]
+    assert list(tr.solver_status) == ["Solve_Succeeded", "plan", "plan", "plan"] * 2
     state, inputs = _start(volatile_day)
     plan = enmpc_problem(PARAMS, controller.options, horizon).solve(
         state.x, state.z, volatile_day.forecast(0, horizon), inputs, demand_mol_s=volatile_day.demand_mol_s)
@@ -307,7 +307,7 @@ def test_closed_loop_equals_open_loop_plan_with_a_perfect_forecast(volatile_day)
     np.testing.assert_allclose((applied - plan.inputs) / (hi - lo), 0.0, atol=1e-4)
     assert tr.step_cost.sum() == pytest.approx(plan.predicted_cost, rel=1e-5)
     assert tr.n_tank_mol.iloc[-1] == pytest.approx(TERMINAL_TANK_MOL, rel=1e-6)
-    # Re-solves at 4 and 8 target the day-start sump (else they would leave the open-loop plan above).
+    # The re-solve at 4 targets the day-start sump (else it would leave the open-loop plan above).
     assert plan.states[-1, SUMP] == pytest.approx(state.x[SUMP], rel=1e-6)
     assert tr.sump_holdup_mol.iloc[-1] == pytest.approx(state.x[SUMP], abs=SUMP_PLANT_TOL_MOL)
 

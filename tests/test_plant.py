@@ -475,16 +475,34 @@ def test_overview_has_the_documented_structure(params, nominal, overview):
     assert corner_inputs == set(itertools.product(b.n_mac_mol_s, b.xi_tur, b.xi_top))
 
 
-def test_overview_corners_are_balanced_steady_states(params, overview):
+def test_overview_corners_obey_the_specification_formulas(params, overview):
+    """Each corner against the hand formulas of docs/plant.md with the spec's numbers (§4.2, §4.5, §4.6)."""
+    r_gas, t_amb, p_amb, eta_mac = 8.314462618, 300.0, 1.013, 0.70  # §4.1, §4.5
+    cp_air, t_tur_in, p_waste, eta_tur = 29.1, 150.0, 1.3, 0.85  # §4.1, §4.5
+    w_liq, smoothing, demand = 20_000.0, 0.02, 18.24  # §4.5, §4.6, §4.9
     for point in overview["corners"]:
-        u = point["inputs"]
-        state, inputs = steady_state(params, u["n_mac_mol_s"], u["xi_tur"], u["xi_top"])
-        assert u["f_drain_mol_s"] == pytest.approx(inputs[3], rel=1e-9)
-        out = evaluate_outputs(params, state, inputs)
-        assert point["outputs"] == pytest.approx({k: out[k] for k in OVERVIEW_OUTPUTS}, rel=1e-12)
-        # Product above demand is liquefied, below demand evaporated from the tank.
-        surplus = out["product_mol_s"] - params.demand_mol_s
-        assert (point["outputs"]["p_liq_w"] > 1e3) == (surplus > 0.1)
+        u, out = point["inputs"], point["outputs"]
+        n_mac, xi_tur, xi_top = u["n_mac_mol_s"], u["xi_tur"], u["xi_top"]
+        product = (1.0 - xi_tur) * (1.0 - xi_top) * n_mac  # §4.2: exact at every instant
+        assert out["product_mol_s"] == pytest.approx(product, rel=1e-12)
+        p_mac = out["p_top_bar"] + 0.3
+        assert out["p_comp_w"] == pytest.approx(n_mac * r_gas * t_amb * math.log(p_mac / p_amb) / eta_mac, rel=1e-9)
+        expansion = 1.0 - (p_waste / p_mac) ** (r_gas / cp_air)
+        assert out["p_tur_w"] == pytest.approx(xi_tur * n_mac * eta_tur * cp_air * t_tur_in * expansion,
+                                               rel=1e-9, abs=1e-6)
+        surplus = product - demand
+        f_liq = 0.5 * (surplus + math.sqrt(surplus**2 + smoothing**2))  # smooth max(surplus, 0)
+        assert out["p_liq_w"] == pytest.approx(w_liq * f_liq, rel=1e-9)
+        assert out["p_net_w"] == pytest.approx(out["p_comp_w"] + out["p_liq_w"] - out["p_tur_w"], rel=1e-12)
+        # A steady state: the balancing drain lies inside its box (§0.1).
+        assert 0.0 <= u["f_drain_mol_s"] <= 2.0
+    # The power range of the corners stated in §4.9: 212 kW to 509 kW, the latter corner over the impurity bound.
+    by_inputs = {(p["inputs"]["n_mac_mol_s"], p["inputs"]["xi_tur"], p["inputs"]["xi_top"]): p["outputs"]
+                 for p in overview["corners"]}
+    cheapest, dearest = by_inputs[30.0, 0.1, 0.54], by_inputs[50.0, 0.0, 0.51]
+    assert min(o["p_net_w"] for o in by_inputs.values()) == cheapest["p_net_w"] == pytest.approx(212e3, abs=0.5e3)
+    assert max(o["p_net_w"] for o in by_inputs.values()) == dearest["p_net_w"] == pytest.approx(509e3, abs=0.5e3)
+    assert dearest["impurity_ppm"] > 1500.0
 
 
 def test_format_overview_lists_every_point_with_units(overview):
@@ -494,7 +512,9 @@ def test_format_overview_lists_every_point_with_units(overview):
         assert unit in lines[1]
     rows = [line for line in lines if line.startswith(("nominal", "corner"))]
     assert len(rows) == 9 and rows[0].startswith("nominal")
-    assert f"{overview['nominal']['outputs']['p_net_w'] / 1e3:.1f}" in rows[0].split()
+    # The nominal row as docs/plant.md §4.9 tabulates it: the inputs, 618 ppm, 3.333 K, 18.24 mol/s, 295.5 kW.
+    for figure in ("40.00", "0.050", "0.520", "618", "3.333", "18.24", "295.5"):
+        assert figure in rows[0].split(), figure
     # The last column flags points outside the impurity bound (the 50 mol/s, xi_top 0.51 corner is one).
     points = [overview["nominal"], *overview["corners"]]
     flagged = [row.split()[-1] == "impurity" for row in rows]

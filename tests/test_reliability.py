@@ -215,7 +215,8 @@ def test_terminal_tables_fit_120_columns_and_print_round_off_as_zero(tmp_path, c
     from benchmark.cli import _format_frame, main
 
     store = str(tmp_path / "s.db")
-    assert main(["run", "--controller", "steady_state,lmpc", "--scenarios", "epex3", "--jobs", "1", "--no-bound",
+    day = get_set("epex3")[0].name  # one day is enough for the widths; an LMPC day gives real solve times
+    assert main(["run", "--controller", "steady_state,lmpc", "--scenarios", day, "--jobs", "1", "--no-bound",
                  "--store", store, "--run-id", "r"]) == 0
     capsys.readouterr()
     for argv in (["show", "r"], ["list", "runs"], ["list", "scenarios"]):

@@ -150,21 +150,38 @@ def test_report_of_a_run_with_curves_leads_with_capture_and_has_every_figure(sto
 
 
 def test_report_of_a_bare_run_says_what_is_missing(store, tmp_path):
-    html = build_report(store.path, "bare", out_dir=tmp_path / "bare").read_text()
-    _assert_clean(tmp_path / "bare")
-    text = _text(html)
-    positions = _headings(text)
-    assert positions == sorted(positions)
-    capture_part = text[positions[0] : positions[1]]
+    """The report's sections on a run with no bound, no curves and no trainings: every section still shows, and
+    says what is missing. The section calls are the notebook's (SECTIONS), run in this process: executing them
+    headless in a kernel is what the report test above checks, at ≈5 s a build."""
+    import matplotlib.pyplot as plt
+
+    from reports import seed_claims
+    from reports.display import NamedFigure
+
+    data = load_run(store.path, "bare", tmp_path)
+    namespace = {"capture": capture, "sections": sections, "seed_claims": seed_claims, "data": data,
+                 "DAY": resolve_day(data.table["scenario"], None, data.trajectories)}
+    texts, figures = [], []
+    for _, _, call in SECTIONS:
+        items = list(eval(call, namespace))
+        assert items, call  # every section shows something, if only what is missing
+        part = []
+        for item in items:
+            if isinstance(item, NamedFigure):
+                figures.append(item.name)
+                plt.close(item.figure)
+            else:
+                part.append(_text(item if isinstance(item, str) else item.to_html()).replace("`", ""))
+        texts.append(" ".join(part))
+    capture_part, text = texts[0], " ".join(texts)
     assert "no perfect-information bound in this run, so capture is undefined" in capture_part
     assert "This run has no bound cells, so there is no per-day capture to show" in capture_part
-    assert "No RL learning curves in this run: run python -m benchmark train" in text
-    assert "No RL training records in this run" in text
-    assert "No perfect-information bound (eNMPC) in this run" in text
+    assert "No RL learning curves in this run: run python -m benchmark train" in texts[1]
+    assert "No RL training records in this run" in texts[5]
+    assert "No perfect-information bound (eNMPC) in this run" in texts[4]
     assert "KPIs per controller" in text
-    assert not (tmp_path / "bare" / "fig_learning_curves.png").exists()
-    assert not (tmp_path / "bare" / "fig_capture_strip.png").exists()
-    assert (tmp_path / "bare" / "fig_day_power.png").exists()
+    assert "learning_curves" not in figures and "capture_strip" not in figures
+    assert {"day_power", "day_constraints"} <= set(figures)
 
 
 def test_bad_arguments_fail_before_anything_runs(store, tmp_path):

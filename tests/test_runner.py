@@ -17,9 +17,9 @@ import pytest
 from conftest import controllers_registered
 
 from benchmark.cells import Cell, execute_cell
-from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
+from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, path_constraint
 from benchmark.controller import ControllerConfig
-from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode
+from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode, score_episode
 from benchmark.experiment import ControllerSpec, Experiment, parse_experiment
 from benchmark.metrics import KPI_COLUMNS
 from benchmark.plant import PlantParameters, Stepper
@@ -128,7 +128,7 @@ def test_rerun_with_same_id_skips_finished_cells(params, tmp_path):
     assert (again.total, again.finished, again.computed) == (6, 6, 3)
 
 
-def test_a_play_cell_that_is_also_the_bound_is_computed_once(params, tmp_path, monkeypatch):
+def test_a_play_cell_that_is_also_the_bound_is_computed_once(params, days, tmp_path, monkeypatch, registered):
     import benchmark.runner as runner
 
     played: list[str] = []
@@ -139,11 +139,15 @@ def test_a_play_cell_that_is_also_the_bound_is_computed_once(params, tmp_path, m
         return original(cell)
 
     monkeypatch.setattr(runner, "execute_cell", counting)
+    # An unseeded controller as both play and bound controller (as eNMPC is), on one day: cheap to play.
+    registered("shifter", "fixture_controllers:OverProducer")
     store = Store(tmp_path / "s.db")
-    experiment = Experiment("t", (ControllerSpec("lmpc"),), scenarios=("epex3",), bound=ControllerSpec("lmpc"))
+    experiment = Experiment("t", (ControllerSpec("shifter"),), scenarios=(days[0].name,),
+                            bound=ControllerSpec("shifter"))
     summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
-    assert summary.finished == 3 and summary.computed == 3
-    assert played.count("lmpc") == 3  # the bound's cells are the play cells
+    assert summary.finished == 1 and summary.computed == 1
+    assert played.count("shifter") == 1  # the bound's cell is the play cell
+    assert played.count("steady_state") == 2  # the day's reference and nominal cells, once each
 
 
 def test_a_recomputed_cell_replaces_the_old_one_in_its_run(params, days, tmp_path):
@@ -173,7 +177,11 @@ def test_export_has_the_contract_columns(params, tmp_path):
                 "solver_status"]
     assert set(expected) <= set(traj.columns)
     assert len(traj) == 3 * STEPS_PER_DAY
-    assert np.allclose(traj["step_cost"], traj["price"] * traj["p_net_w"] * 900 / 3.6e9)
+    # The two files agree: each cell's cost is the sum of its exported step costs; and the exported powers keep the
+    # plant's balance P_net = P_comp + P_liq - P_tur (docs/plant.md §4.5).
+    per_day = traj.groupby("scenario")["step_cost"].sum()
+    np.testing.assert_allclose(kpis.set_index("scenario")["cost"].loc[per_day.index], per_day, rtol=1e-9)
+    np.testing.assert_allclose(traj["p_net_w"], traj["p_comp_w"] + traj["p_liq_w"] - traj["p_tur_w"], rtol=1e-9)
     assert list(pd.read_csv(curves_path).columns[:4]) == ["controller", "seed", "timesteps", "eval_return"]
 
 
@@ -188,13 +196,15 @@ def _cells_in(db: Path) -> list[tuple[str, float]]:
         return []
 
 
+@pytest.mark.slow  # two interpreter start-ups (≈2 s each); the resume logic itself is in the in-process rerun test
 def test_killed_run_resumes_without_recomputing(tmp_path):
     db = tmp_path / "s.db"
     exp = tmp_path / "exp.toml"
+    # 3 days; the delay (≈0.5 s a day) leaves the poller time to kill the run between the first and the last cell.
     exp.write_text(
-        'name = "killed"\nscenarios = ["monthly"]\nseeds = [0]\n'
+        'name = "killed"\nscenarios = ["epex3"]\nseeds = [0]\n'
         '[register]\nslow = "fixture_controllers:OverProducer"\n'
-        "[controllers.slow]\ndelay_s = 0.01\n"
+        "[controllers.slow]\ndelay_s = 0.005\n"
         '[bound]\ncontroller = "none"\n'
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "tests"), str(ROOT)])}
@@ -202,17 +212,17 @@ def test_killed_run_resumes_without_recomputing(tmp_path):
            "--store", str(db), "--jobs", "1", "--run-id", "killed"]
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.time() + 120
-    while len(_cells_in(db)) < 3 and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
+    while not _cells_in(db) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     before = _cells_in(db)
-    assert 3 <= len(before) < 12, "the run should have been killed part-way"
+    assert 1 <= len(before) < 3, "the run should have been killed part-way"
     out = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "run: killed"
     after = dict(_cells_in(db))
-    assert len(after) == 12
+    assert len(after) == 3
     assert all(after[h] == t for h, t in before), "finished cells must not be recomputed"
 
 
@@ -239,5 +249,21 @@ def test_training_overrides_per_agent():
     assert (direct.steps, direct.algo, direct.env) == (500, "TD3", {"price_hours": 12})
 
 
-def test_terminal_target_is_the_seed_value():
-    assert TERMINAL_TANK_MOL == 1_728_000.0
+def test_terminal_target_is_the_seeds_day_of_product_and_the_scorer_measures_from_it(params, days):
+    # [SEED] Table 1: the tank holds 10 to 40 mol/s-days and must end the day at 20 mol/s-days (docs/plant.md §2).
+    day_s = 86_400.0
+    assert 20.0 * day_s == TERMINAL_TANK_MOL
+    tank = path_constraint("tank")
+    assert (tank.lower, tank.upper) == (10.0 * day_s, 40.0 * day_s)
+    # The tank starts where it must end (docs/plant.md §0), so a controller that holds production ends on target.
+    assert params.tank_initial_mol == TERMINAL_TANK_MOL
+    assert all(s.initial_tank_mol == TERMINAL_TANK_MOL for s in days)
+    # The scored terminal deviation of the over-producer is its whole day's surplus, integrated by hand.
+    from fixture_controllers import OverProducer
+
+    scenario = days[0]
+    traj = run_episode(OverProducer(ControllerConfig("overproducer", params)), scenario, params).trajectory
+    surplus_mol = float(np.sum((traj["product_mol_s"] - scenario.demand_mol_s) * 900.0))
+    kpis = score_episode(traj, scenario, params)
+    assert kpis["terminal_dev_mol"] == pytest.approx(surplus_mol, rel=1e-6)
+    assert kpis["terminal_dev_pct"] == pytest.approx(100.0 * surplus_mol / TERMINAL_TANK_MOL, rel=1e-6)

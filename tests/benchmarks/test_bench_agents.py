@@ -79,13 +79,15 @@ def _bench_training(benchmark, agent: str, day, references) -> None:
 
     result = benchmark.pedantic(run, rounds=1, iterations=1)
     curve = result.curve.set_index("timesteps")
-    t_warm, t_end = curve.loc[WARMUP_STEPS, "train_time_s"], curve.loc[REDUCED_STEPS, "train_time_s"]
-    per_step = (t_end - t_warm) / (REDUCED_STEPS - WARMUP_STEPS)
+    # The evaluation at learning_starts is skipped (it would repeat step 0's): time from the first one after it.
+    warm = 2 * WARMUP_STEPS
+    t_warm, t_end = curve.loc[warm, "train_time_s"], curve.loc[REDUCED_STEPS, "train_time_s"]
+    per_step = (t_end - t_warm) / (REDUCED_STEPS - warm)
     benchmark.extra_info["train_s_per_step"] = per_step
-    benchmark.extra_info["extrapolated_10k_train_s"] = t_warm + per_step * (FULL_STEPS - WARMUP_STEPS)
+    benchmark.extra_info["extrapolated_10k_train_s"] = t_warm + per_step * (FULL_STEPS - warm)
     benchmark.extra_info["eval_s_per_day"] = result.eval_time_s / len(curve)
     assert result.timesteps == REDUCED_STEPS and result.algo == "TD3"
-    assert list(curve.index) == [0, 100, 200, 300]
+    assert list(curve.index) == [0, warm, REDUCED_STEPS]
 
 
 def test_bench_training_direct_rl(benchmark, day, references):
