@@ -33,7 +33,7 @@ integration failure also terminates, with the reward's bounded failure penalty a
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -44,6 +44,7 @@ from agents.rewards import DayContext, Reward, reward_from_options
 from benchmark.constraints import TERMINAL_TANK_MOL, path_constraint
 from benchmark.controller import Observation
 from benchmark.episode import initial_state
+from benchmark.options import options_from_mapping
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     PlantError,
@@ -95,11 +96,7 @@ class EnvOptions:
     def from_mapping(cls, options: Mapping[str, Any] | EnvOptions | None) -> EnvOptions:
         if isinstance(options, EnvOptions):
             return options
-        valid = {f.name for f in fields(cls)}
-        unknown = sorted(set(options or {}) - valid)
-        if unknown:
-            raise ValueError(f"unknown observation/action option(s) {unknown}; valid: {sorted(valid)}")
-        return cls(**dict(options or {}))
+        return options_from_mapping(cls, options, "observation/action")
 
     def record(self) -> dict[str, Any]:
         return asdict(self)

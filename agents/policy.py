@@ -32,6 +32,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from agents.envs import ActionMap, EnvOptions, ObservationEncoder, make_action_map
 from agents.sb3 import DEFAULT_ALGO, load_model
 from benchmark.controller import Action, ControllerConfig, Observation
+from benchmark.options import check_keys
 from benchmark.scenarios import Scenario
 
 POLICY_OPTIONS = ("policy_path", "algo", "lmpc", "env")
@@ -79,9 +80,7 @@ class PolicyController:
 
 def check_options(options: Mapping[str, Any]) -> None:
     """The registry's options check of both agents."""
-    unknown = sorted(set(options) - set(POLICY_OPTIONS))
-    if unknown:
-        raise ValueError(f"unknown option(s) {unknown}; valid options: {', '.join(POLICY_OPTIONS)}")
+    check_keys(options, POLICY_OPTIONS, "policy")
     if "env" in options:
         EnvOptions.from_mapping(options["env"])
 

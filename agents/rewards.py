@@ -51,6 +51,7 @@ import pandas as pd
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint, path_constraint
 from benchmark.episode import step_cost
+from benchmark.options import options_from_mapping
 from benchmark.units import CONTROL_INTERVAL_S, J_PER_MWH
 
 TANK_CONSTRAINT = path_constraint("tank")
@@ -203,12 +204,7 @@ def reward_from_options(options: Mapping[str, Any] | Reward | None) -> Reward:
     kind = values.get("kind", "economic")
     if kind not in _REWARD_CLASSES:
         raise ValueError(f"unknown reward kind {kind!r}; valid: {', '.join(REWARD_KINDS)}")
-    cls = _REWARD_CLASSES[kind]
-    valid = {f.name for f in fields(cls)}
-    unknown = sorted(set(values) - valid)
-    if unknown:
-        raise ValueError(f"unknown {kind} reward option(s) {unknown}; valid: {sorted(valid)}")
-    return cls(**values)
+    return options_from_mapping(_REWARD_CLASSES[kind], values, f"{kind} reward")
 
 
 def reward_record(reward: Reward) -> dict[str, Any]:
