@@ -19,11 +19,12 @@ def _minutes(seconds: float) -> str:
 
 class PhaseProgress:
     """Progress of one phase: ``advance`` by units (cells), or ``set_done`` (training steps summed across
-    workers)."""
+    workers); the runner also calls ``set_done`` while it waits, so a log gets a line at least every interval."""
 
     def __init__(self, run: RunProgress, name: str, total: int, unit: str) -> None:
         self.run, self.name, self.total, self.unit = run, name, max(int(total), 0), unit
         self.done = 0
+        self.last_note = ""
         self.started = self.last_line = time.perf_counter()
         self.bar = (tqdm(total=self.total, desc=name, unit=unit, file=run.stream, dynamic_ncols=True)
                     if run.mode == "bar" else None)
@@ -38,18 +39,19 @@ class PhaseProgress:
             if note:
                 self.bar.set_postfix_str(note, refresh=False)
         self.done = done
+        self.last_note = note or self.last_note
         if self.run.mode == "log":
             now = time.perf_counter()
             if now - self.last_line >= self.run.every_s or (self.done >= self.total and note):
                 self.last_line = now
-                self.run.stream.write(self.line(note) + "\n")
+                self.run.stream.write(self.line() + "\n")
                 self.run.stream.flush()
 
-    def line(self, note: str = "") -> str:
+    def line(self) -> str:
         elapsed = time.perf_counter() - self.started
         eta = (f", ≈{_minutes(elapsed / self.done * (self.total - self.done))} left" if 0 < self.done < self.total
                else "")
-        last = f" (last: {note})" if note else ""
+        last = f" (last: {self.last_note})" if self.last_note else ""
         return (f"[{_minutes(self.run.elapsed())}] {self.name}: {self.done}/{self.total} {self.unit}s, "
                 f"{_minutes(elapsed)} in this phase{eta}{last}")
 

@@ -116,7 +116,8 @@ def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor:
             store.write_cell(record, run_id)
             phase.advance(1, f"{record.controller} {record.scenario} {record.status}")
 
-        drain(cells, execute_cell, write, executor)
+        # Polled while waiting, so a log shows the phase alive even when no cell finishes for minutes.
+        drain(cells, execute_cell, write, executor, on_wait=lambda: phase.set_done(phase.done), poll_s=5.0)
 
 
 def run_trainings(trainings: Sequence[TrainingCell], store: Store, run_id: str | None, executor: Any,

@@ -164,6 +164,13 @@ def test_progress_in_a_log_is_a_line_at_most_every_interval_and_the_last():
     lines = stream.getvalue().splitlines()
     assert "training: 400/1000 steps" in lines[0] and "left" in lines[0] and "1000/1000 steps" in lines[1]
     assert RunProgress(False, stream=(silent := io.StringIO())).mode == "off" and not silent.getvalue()
+    # Waiting on a long cell: the runner's poll repeats the count, so the log still moves.
+    stream = io.StringIO()
+    with RunProgress(None, every_s=0.0, stream=stream).phase("bound", 16) as phase:
+        phase.advance(1, "enmpc day 1 ok")
+        phase.set_done(phase.done)
+    assert [line.split("] ")[1] for line in stream.getvalue().splitlines()] == [
+        "bound: 1/16 cells, 0.0 min in this phase, ≈0.0 min left (last: enmpc day 1 ok)"] * 2
 
 
 def test_nothing_below_the_runner_opens_the_store():
