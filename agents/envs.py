@@ -1,27 +1,8 @@
 """Gymnasium environments over the shared plant: direct RL and hierarchical RL-LMPC.
 
-Both are one `AsuEnv`, differing only in the `ActionMap` that turns the agent's action into plant inputs:
-`DirectActionMap` maps four numbers onto the input box; `LmpcActionMap` maps one number onto the feasible product
-range and lets its own LMPC move the four inputs to track that setpoint (agent → LMPC → plant). A trained policy
-run as a `Controller` (agents/policy.py) uses the same `ObservationEncoder` and the same maps.
-
-Actions (`EnvOptions.action`): "centred" (default) maps action 0 to the economic steady state at the day's demand
-(direct: its four inputs; RL-LMPC: the demand, which the LMPC tracks at its economic target), −1 and +1 to the
-bounds (or ``action_scale`` of the way there: a residual policy around the economic point), linearly on each
-side, so exploration noise starts around the best steady operation instead of the box's middle; "seed" maps
-[−1, 1] affinely onto the bounds (the seed paper's).
-
-Observation (`EnvOptions.observation`), every value scaled so its usual range is about [−1, 1]:
-- "seed" (17 values, the seed paper's): impurity, ΔT_IRC and tank holdup by their bounds in
-  `benchmark.constraints` (lower → −1, upper → +1), tank flow by ±10 mol/s, the next 12 hourly mean prices as
-  (p − 100)/100 (p in currency/MWh), time of day t as t/12 − 1; clipped to ±100.
-- "suite" (default; 19 + number of actions): the same plant values and time, the prices squashed as
-  arcsinh((p − 100)/100) (a −700 to 4 900 /MWh crisis day stays within ±5, while 0–200 /MWh spans ±0.88),
-  ``price_hours`` hourly means (12 by default, up to 24: a look-ahead to the day's end; hours beyond the forecast
-  repeat its last), then the sump holdup by its bounds (an integrator the direct agent moves through F_drain),
-  the tank's deviation from its terminal target as arcsinh(h / 34 560 mol) (±1 at ≈2.4 %: the precision the
-  terminal target asks for, where the bound-scaled tank moves 0.03), and the previous action. Time of day already
-  says how long to the day's end, where the terminal condition applies. Clipped to ±5 (`SUITE_OBS_LIMIT`).
+Both are one `AsuEnv`, differing only in the `ActionMap` (`agents.actions`) that turns the agent's action into
+plant inputs; it observes through the `ObservationEncoder` (`agents.observations`). A trained policy run as a
+`Controller` (agents/policy.py) uses the same encoder and the same maps.
 
 Episode: one scenario day, 96 intervals of 900 s from the scenario's operating point (`benchmark.episode`);
 `reset(options={"scenario": s})` plays `s`, otherwise a day is drawn from the env's scenarios with its np_random,
@@ -33,18 +14,17 @@ integration failure also terminates, with the reward's bounded failure penalty a
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from agents.actions import ActionMap, make_action_map
+from agents.observations import EnvOptions, ObservationEncoder
 from agents.rewards import DayContext, Reward, reward_from_options
-from benchmark.constraints import TERMINAL_TANK_MOL, path_constraint
 from benchmark.controller import Observation
 from benchmark.episode import initial_state
-from benchmark.options import options_from_mapping
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     PlantError,
@@ -54,247 +34,8 @@ from benchmark.plant import (
     evaluate_outputs,
     target_calculator,
 )
-from benchmark.scenarios import LOOKAHEAD_STEPS, OBSERVATION_HOURS, Scenario, get_set
+from benchmark.scenarios import LOOKAHEAD_STEPS, Scenario, get_set
 from benchmark.units import STEPS_PER_DAY
-
-SEED_OBS_LIMIT = 100.0
-SUITE_OBS_LIMIT = 5.0
-PRICE_CENTRE = 100.0  # currency/MWh
-PRICE_SCALE = 100.0  # currency/MWh
-TANK_FLOW_SCALE_MOL_S = 10.0
-TANK_DEVIATION_SCALE_MOL = 34_560.0  # 2 % of the terminal target
-QUARTERS_PER_HOUR = 4
-LOOKAHEAD_QUARTERS = OBSERVATION_HOURS * QUARTERS_PER_HOUR  # 48: the prices the seed observation averages
-OBSERVATION_KINDS = ("suite", "seed")
-ACTION_KINDS = ("centred", "seed")
-
-
-@dataclass(frozen=True)
-class EnvOptions:
-    """What the agent sees and what its action means (module docstring)."""
-
-    observation: str = "suite"
-    price_hours: int = OBSERVATION_HOURS
-    action: str = "centred"
-    action_scale: float = 1.0
-
-    def __post_init__(self) -> None:
-        if self.observation not in OBSERVATION_KINDS:
-            raise ValueError(f"unknown observation {self.observation!r}; valid: {', '.join(OBSERVATION_KINDS)}")
-        if self.action not in ACTION_KINDS:
-            raise ValueError(f"unknown action {self.action!r}; valid: {', '.join(ACTION_KINDS)}")
-        if not (isinstance(self.price_hours, int) and 1 <= self.price_hours <= 24):
-            raise ValueError(f"price_hours must be an integer in [1, 24], got {self.price_hours!r}")
-        if not 0.0 < self.action_scale <= 1.0:
-            raise ValueError(f"action_scale must be in (0, 1], got {self.action_scale!r}")
-        if self.action == "seed" and self.action_scale != 1.0:
-            raise ValueError("action_scale applies to centred actions only")
-        if self.observation == "seed" and self.price_hours != OBSERVATION_HOURS:
-            raise ValueError(f"the seed observation has {OBSERVATION_HOURS} price hours")
-
-    @classmethod
-    def from_mapping(cls, options: Mapping[str, Any] | EnvOptions | None) -> EnvOptions:
-        if isinstance(options, EnvOptions):
-            return options
-        return options_from_mapping(cls, options, "observation/action")
-
-    def record(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-def _bounds_affine(name: str) -> tuple[float, float]:
-    c = path_constraint(name)
-    return (c.lower + c.upper) / 2, (c.upper - c.lower) / 2
-
-
-# (centre, half-width) of each plant-output entry of the observation.
-_OUTPUT_SCALING: tuple[tuple[str, float, float], ...] = (
-    ("impurity_ppm", *_bounds_affine("impurity")),
-    ("dt_irc_k", *_bounds_affine("dt_irc")),
-    ("n_tank_mol", *_bounds_affine("tank")),
-    ("f_tank_mol_s", 0.0, TANK_FLOW_SCALE_MOL_S),
-)
-_SUMP_SCALING = _bounds_affine("sump")
-
-
-def hourly_prices(forecast: np.ndarray, hours: int = OBSERVATION_HOURS) -> np.ndarray:
-    """Means of the next ``hours`` hours' quarter-hour prices; a forecast shorter than that repeats its last
-    value. For 12 hours equals `Scenario.observation_prices(step)` for `forecast = scenario.forecast(step, ...)`."""
-    f = np.asarray(forecast, dtype=float)
-    quarters = hours * QUARTERS_PER_HOUR
-    if f.shape[0] < min(quarters, LOOKAHEAD_QUARTERS):
-        raise ValueError(f"the observation needs a forecast of >= {LOOKAHEAD_QUARTERS} quarter hours, got {f.shape}")
-    if f.shape[0] < quarters:
-        f = np.concatenate([f, np.full(quarters - f.shape[0], f[-1])])
-    return f[:quarters].reshape(hours, QUARTERS_PER_HOUR).mean(axis=1)
-
-
-def squash_prices(prices: np.ndarray) -> np.ndarray:
-    """arcsinh((p − 100) / 100): linear near typical prices, logarithmic for crisis and negative ones."""
-    return np.arcsinh((np.asarray(prices, dtype=float) - PRICE_CENTRE) / PRICE_SCALE)
-
-
-def encode_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_s: float) -> np.ndarray:
-    """The seed's normalised 17-vector (see the module docstring for the scaling)."""
-    plant = [(outputs[name] - centre) / half for name, centre, half in _OUTPUT_SCALING]
-    prices = (hourly_prices(forecast) - PRICE_CENTRE) / PRICE_SCALE
-    vector = np.concatenate([plant, prices, [time_s / 3600.0 / 12.0 - 1.0]])
-    return np.clip(vector, -SEED_OBS_LIMIT, SEED_OBS_LIMIT).astype(np.float32)
-
-
-def suite_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_s: float,
-                      previous_action: np.ndarray, price_hours: int = OBSERVATION_HOURS) -> np.ndarray:
-    """The suite's observation, unclipped (see the module docstring)."""
-    plant = [(outputs[name] - centre) / half for name, centre, half in _OUTPUT_SCALING]
-    sump = (outputs["sump_holdup_mol"] - _SUMP_SCALING[0]) / _SUMP_SCALING[1]
-    tank_dev = np.arcsinh((outputs["n_tank_mol"] - TERMINAL_TANK_MOL) / TANK_DEVIATION_SCALE_MOL)
-    return np.concatenate([plant, squash_prices(hourly_prices(forecast, price_hours)),
-                           [time_s / 3600.0 / 12.0 - 1.0, sump, tank_dev], np.asarray(previous_action, float)])
-
-
-class ObservationEncoder:
-    """The observation of `EnvOptions` for an agent with ``n_actions`` actions."""
-
-    def __init__(self, options: EnvOptions, n_actions: int) -> None:
-        self.options, self.n_actions = options, n_actions
-        hours = options.price_hours
-        prices = tuple(f"price_h{h}" for h in range(hours))
-        plant = tuple(name for name, _, _ in _OUTPUT_SCALING)
-        if options.observation == "seed":
-            self.names = (*plant, *prices, "time_of_day_h")
-            self.limit = SEED_OBS_LIMIT
-        else:
-            actions = tuple(f"previous_action_{i}" for i in range(n_actions))
-            self.names = (*plant, *prices, "time_of_day_h", "sump_holdup_mol", "tank_deviation", *actions)
-            self.limit = SUITE_OBS_LIMIT
-
-    def __call__(self, observation: Observation, previous_action: np.ndarray) -> np.ndarray:
-        if self.options.observation == "seed":
-            return encode_observation(observation.outputs, observation.forecast, observation.time_s)
-        vector = suite_observation(observation.outputs, observation.forecast, observation.time_s,
-                                   previous_action, self.options.price_hours)
-        return np.clip(vector, -self.limit, self.limit).astype(np.float32)
-
-
-def scale_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Clip to [-1, 1] and map affinely onto [lower, upper]; -1 and +1 land exactly on the bounds."""
-    a = np.clip(np.asarray(action, dtype=float).reshape(np.shape(lower)), -1.0, 1.0)
-    w = (a + 1.0) / 2.0
-    return lower * (1.0 - w) + upper * w  # not lower + w·(upper-lower): that misses upper by round-off
-
-
-def centred_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray, centre: np.ndarray,
-                   scale: float = 1.0) -> np.ndarray:
-    """Clip to [-1, 1]; 0 → centre, ±1 → ``scale`` of the way to the lower / upper bound, linear on each side (a
-    centre on a bound leaves that side flat)."""
-    a = scale * np.clip(np.asarray(action, dtype=float).reshape(np.shape(lower)), -1.0, 1.0)
-    return np.where(a >= 0.0, centre + a * (upper - centre), centre + a * (centre - lower))
-
-
-@dataclass(frozen=True)
-class MappedAction:
-    """Plant inputs for one interval and what the map wants recorded (solver health for RL-LMPC).
-
-    ``info`` goes into the env's step info, so it must be reproducible; wall times go into ``stats`` only
-    (the controller reports them).
-    """
-
-    inputs: np.ndarray
-    info: Mapping[str, Any] = field(default_factory=dict)
-    stats: Mapping[str, float] = field(default_factory=dict)
-    solver_status: str = "ok"
-    solver_failed: bool = False
-
-
-class ActionMap(Protocol):
-    """Turns an agent action in [-1, 1]^n into plant inputs, given what a controller would observe."""
-
-    n_actions: int
-
-    def reset(self, scenario: Scenario) -> None: ...
-
-    def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction: ...
-
-
-class DirectActionMap:
-    """Direct RL: (n_MAC, ξ_tur, ξ_top, F_drain) mapped onto the input box ("centred": 0 is the scenario's
-    economic steady state; "seed": affine)."""
-
-    n_actions = 4
-
-    def __init__(self, params: PlantParameters, kind: str = "centred", scale: float = 1.0) -> None:
-        self.params, self.kind, self.scale = params, kind, scale
-        self.lower, self.upper = params.bounds.as_arrays()
-        self.centre = (self.lower + self.upper) / 2.0
-
-    def reset(self, scenario: Scenario) -> None:
-        if self.kind == "centred":
-            point = economic_steady_state(self.params, None, scenario.demand_mol_s, scenario.initial_tank_mol)
-            self.centre = np.clip(point.inputs, self.lower, self.upper)
-
-    def inputs(self, action: np.ndarray) -> np.ndarray:
-        if self.kind == "seed":
-            return scale_action(action, self.lower, self.upper)
-        return centred_action(action, self.lower, self.upper, self.centre, self.scale)
-
-    def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
-        return MappedAction(inputs=self.inputs(action))
-
-
-class LmpcActionMap:
-    """RL-LMPC: one product-flow setpoint on `product_range(params)` ("centred": 0 is the demand), tracked by an
-    LMPC at the scenario's operating point (economic targets from the target calculator, or the nominal point).
-
-    One LMPC is built per (demand, operating point) (normally one).
-    """
-
-    n_actions = 1
-
-    def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred", scale: float = 1.0
-                 ) -> None:
-        from baselines.lmpc import LmpcOptions, product_range
-
-        self.params, self.kind, self.scale = params, kind, scale
-        if options is None:
-            options = LmpcOptions()
-        elif isinstance(options, Mapping):
-            options = LmpcOptions.from_mapping(options)
-        self.options = options
-        lo, hi = product_range(params)
-        self.lower, self.upper = np.array([float(lo)]), np.array([float(hi)])
-        self.centre = np.array([float(params.demand_mol_s)])
-        self._lmpcs: dict[tuple[float, str], Any] = {}
-        self._lmpc: Any = None
-        self.reset_demand(params.demand_mol_s)
-
-    def reset_demand(self, demand_mol_s: float, operating_point: str = "economic") -> None:
-        from baselines.lmpc import Lmpc
-
-        key = (float(demand_mol_s), operating_point)
-        if key not in self._lmpcs:
-            self._lmpcs[key] = Lmpc(self.params, self.options, demand_mol_s=key[0], operating_point=operating_point)
-        self._lmpc = self._lmpcs[key]
-        self.centre = np.clip(np.array([key[0]]), self.lower, self.upper)
-
-    def reset(self, scenario: Scenario) -> None:
-        self.reset_demand(scenario.demand_mol_s, scenario.operating_point)
-
-    def setpoint(self, action: np.ndarray) -> float:
-        if self.kind == "seed":
-            return float(scale_action(action, self.lower, self.upper)[0])
-        return float(centred_action(action, self.lower, self.upper, self.centre, self.scale)[0])
-
-    def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
-        setpoint = self.setpoint(action)
-        solution = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
-        inputs = np.asarray(solution.inputs, dtype=float)
-        failed = bool(solution.failed)
-        if inputs.shape != (4,) or not np.all(np.isfinite(inputs)):
-            # Hold the last inputs rather than crash: the failure is recorded, not hidden.
-            inputs, failed = np.asarray(observation.previous_inputs, dtype=float).copy(), True
-        info = {"product_setpoint_mol_s": setpoint, "lmpc_status": str(solution.status), "lmpc_failed": failed}
-        stats = {"lmpc_solve_time_s": float(solution.solve_time_s)}
-        return MappedAction(inputs, info, stats, solver_status=str(solution.status), solver_failed=failed)
 
 
 def day_context(params: PlantParameters, scenario: Scenario) -> DayContext:
@@ -425,19 +166,6 @@ def _probabilities(weights: Sequence[float] | None, n: int) -> np.ndarray | None
         raise ValueError(f"day_weights must be {n} finite non-negative numbers with a positive sum")
     return w / w.sum()
 
-
-AGENTS = ("direct_rl", "rl_lmpc")
-
-
-def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None,
-                    options: EnvOptions | Mapping[str, Any] | None = None) -> ActionMap:
-    """The action map of ``agent`` ('direct_rl' or 'rl_lmpc') for the action options of ``options``."""
-    o = EnvOptions.from_mapping(options)
-    if agent == "direct_rl":
-        return DirectActionMap(params, o.action, o.action_scale)
-    if agent == "rl_lmpc":
-        return LmpcActionMap(params, lmpc_options, o.action, o.action_scale)
-    raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
 
 
 def make_env(

@@ -29,7 +29,8 @@ import numpy as np
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from agents.envs import ActionMap, EnvOptions, ObservationEncoder, make_action_map
+from agents.actions import ActionMap, make_action_map
+from agents.observations import EnvOptions, ObservationEncoder
 from agents.sb3 import DEFAULT_ALGO, load_model
 from benchmark.controller import Action, ControllerConfig, Observation
 from benchmark.options import check_keys

@@ -42,7 +42,9 @@ from stable_baselines3.common.utils import set_random_seed
 from tqdm import tqdm
 
 from agents import validation
-from agents.envs import AGENTS, EnvOptions, day_context, make_action_map, make_env
+from agents.actions import AGENTS, make_action_map
+from agents.envs import day_context, make_env
+from agents.observations import EnvOptions
 from agents.policy import PolicyController
 from agents.rewards import (
     EconomicReward,

@@ -33,7 +33,7 @@ class TrainingSpec:
 
     ``algo`` any SB3 algorithm (TD3 default); ``preset`` "tuned" (the table of `agents.sb3`) or "sb3" (SB3's
     defaults); ``algo_kwargs`` single SB3 constructor arguments over the preset; ``reward`` the reward's kind and
-    weights (`agents.rewards`); ``env`` observation and action options (`agents.envs.EnvOptions`); ``lmpc`` the
+    weights (`agents.rewards`); ``env`` observation and action options (`agents.observations.EnvOptions`); ``lmpc`` the
     RL-LMPC's LMPC options; ``sampling`` "opportunity" (over-sample days with more to gain) or "uniform";
     ``bound`` False validates against savings instead of the eNMPC bound; ``train_days`` / ``validation_days``
     scenario sets replacing the default training period and its held-out validation days. A sub-table named after

@@ -21,17 +21,15 @@ import torch
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from agents import envs, sb3, training, validation
-from agents.envs import (
+from agents import actions, sb3, training, validation
+from agents.actions import DirectActionMap, LmpcActionMap
+from agents.envs import day_context, make_env
+from agents.observations import (
     SUITE_OBS_LIMIT,
-    DirectActionMap,
     EnvOptions,
-    LmpcActionMap,
     ObservationEncoder,
-    day_context,
     encode_observation,
     hourly_prices,
-    make_env,
     squash_prices,
     suite_observation,
 )
@@ -262,7 +260,7 @@ def test_centred_direct_action_map(params, day):
     assert half == pytest.approx(economic + 0.5 * (upper - economic))
     assert amap(np.full(4, -0.5), None).inputs == pytest.approx(economic - 0.5 * (economic - lower))
     # A residual map: ±1 reaches a quarter of the way to the bounds.
-    residual = envs.make_action_map("direct_rl", params, None, {"action_scale": 0.25})
+    residual = actions.make_action_map("direct_rl", params, None, {"action_scale": 0.25})
     residual.reset(day)
     assert residual(np.ones(4), None).inputs == pytest.approx(economic + 0.25 * (upper - economic))
     assert residual(-np.ones(4), None).inputs == pytest.approx(economic - 0.25 * (economic - lower))

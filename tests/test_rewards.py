@@ -200,7 +200,7 @@ def test_shaping_telescopes_to_minus_the_initial_potential(params, day, gamma):
 
 def _replay(params, scenario, actions):
     """The benchmark episode of the env's direct action map fed ``actions``."""
-    from agents.envs import DirectActionMap
+    from agents.actions import DirectActionMap
 
     class Replay:
         name = "replay"

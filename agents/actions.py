@@ -1,0 +1,163 @@
+"""What an RL agent's action means: the `ActionMap` of each agent, shared by the environments and by a trained
+policy played as a controller.
+
+`DirectActionMap` maps four numbers onto the input box; `LmpcActionMap` maps one number onto the feasible product
+range and lets its own LMPC move the four inputs to track that setpoint (agent → LMPC → plant).
+
+Actions (`EnvOptions.action`): "centred" (default) maps action 0 to the economic steady state at the day's demand
+(direct: its four inputs; RL-LMPC: the demand, which the LMPC tracks at its economic target), −1 and +1 to the
+bounds (or ``action_scale`` of the way there: a residual policy around the economic point), linearly on each
+side, so exploration noise starts around the best steady operation instead of the box's middle; "seed" maps
+[−1, 1] affinely onto the bounds (the seed paper's).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from agents.observations import EnvOptions
+from benchmark.controller import Observation
+from benchmark.plant import (
+    PlantParameters,
+    economic_steady_state,
+)
+from benchmark.scenarios import Scenario
+
+
+def scale_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Clip to [-1, 1] and map affinely onto [lower, upper]; -1 and +1 land exactly on the bounds."""
+    a = np.clip(np.asarray(action, dtype=float).reshape(np.shape(lower)), -1.0, 1.0)
+    w = (a + 1.0) / 2.0
+    return lower * (1.0 - w) + upper * w  # not lower + w·(upper-lower): that misses upper by round-off
+
+
+def centred_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray, centre: np.ndarray,
+                   scale: float = 1.0) -> np.ndarray:
+    """Clip to [-1, 1]; 0 → centre, ±1 → ``scale`` of the way to the lower / upper bound, linear on each side (a
+    centre on a bound leaves that side flat)."""
+    a = scale * np.clip(np.asarray(action, dtype=float).reshape(np.shape(lower)), -1.0, 1.0)
+    return np.where(a >= 0.0, centre + a * (upper - centre), centre + a * (centre - lower))
+
+
+@dataclass(frozen=True)
+class MappedAction:
+    """Plant inputs for one interval and what the map wants recorded (solver health for RL-LMPC).
+
+    ``info`` goes into the env's step info, so it must be reproducible; wall times go into ``stats`` only
+    (the controller reports them).
+    """
+
+    inputs: np.ndarray
+    info: Mapping[str, Any] = field(default_factory=dict)
+    stats: Mapping[str, float] = field(default_factory=dict)
+    solver_status: str = "ok"
+    solver_failed: bool = False
+
+
+class ActionMap(Protocol):
+    """Turns an agent action in [-1, 1]^n into plant inputs, given what a controller would observe."""
+
+    n_actions: int
+
+    def reset(self, scenario: Scenario) -> None: ...
+
+    def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction: ...
+
+
+class DirectActionMap:
+    """Direct RL: (n_MAC, ξ_tur, ξ_top, F_drain) mapped onto the input box ("centred": 0 is the scenario's
+    economic steady state; "seed": affine)."""
+
+    n_actions = 4
+
+    def __init__(self, params: PlantParameters, kind: str = "centred", scale: float = 1.0) -> None:
+        self.params, self.kind, self.scale = params, kind, scale
+        self.lower, self.upper = params.bounds.as_arrays()
+        self.centre = (self.lower + self.upper) / 2.0
+
+    def reset(self, scenario: Scenario) -> None:
+        if self.kind == "centred":
+            point = economic_steady_state(self.params, None, scenario.demand_mol_s, scenario.initial_tank_mol)
+            self.centre = np.clip(point.inputs, self.lower, self.upper)
+
+    def inputs(self, action: np.ndarray) -> np.ndarray:
+        if self.kind == "seed":
+            return scale_action(action, self.lower, self.upper)
+        return centred_action(action, self.lower, self.upper, self.centre, self.scale)
+
+    def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
+        return MappedAction(inputs=self.inputs(action))
+
+
+class LmpcActionMap:
+    """RL-LMPC: one product-flow setpoint on `product_range(params)` ("centred": 0 is the demand), tracked by an
+    LMPC at the scenario's operating point (economic targets from the target calculator, or the nominal point).
+
+    One LMPC is built per (demand, operating point) (normally one).
+    """
+
+    n_actions = 1
+
+    def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred", scale: float = 1.0
+                 ) -> None:
+        from baselines.lmpc import LmpcOptions, product_range
+
+        self.params, self.kind, self.scale = params, kind, scale
+        if options is None:
+            options = LmpcOptions()
+        elif isinstance(options, Mapping):
+            options = LmpcOptions.from_mapping(options)
+        self.options = options
+        lo, hi = product_range(params)
+        self.lower, self.upper = np.array([float(lo)]), np.array([float(hi)])
+        self.centre = np.array([float(params.demand_mol_s)])
+        self._lmpcs: dict[tuple[float, str], Any] = {}
+        self._lmpc: Any = None
+        self.reset_demand(params.demand_mol_s)
+
+    def reset_demand(self, demand_mol_s: float, operating_point: str = "economic") -> None:
+        from baselines.lmpc import Lmpc
+
+        key = (float(demand_mol_s), operating_point)
+        if key not in self._lmpcs:
+            self._lmpcs[key] = Lmpc(self.params, self.options, demand_mol_s=key[0], operating_point=operating_point)
+        self._lmpc = self._lmpcs[key]
+        self.centre = np.clip(np.array([key[0]]), self.lower, self.upper)
+
+    def reset(self, scenario: Scenario) -> None:
+        self.reset_demand(scenario.demand_mol_s, scenario.operating_point)
+
+    def setpoint(self, action: np.ndarray) -> float:
+        if self.kind == "seed":
+            return float(scale_action(action, self.lower, self.upper)[0])
+        return float(centred_action(action, self.lower, self.upper, self.centre, self.scale)[0])
+
+    def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
+        setpoint = self.setpoint(action)
+        solution = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
+        inputs = np.asarray(solution.inputs, dtype=float)
+        failed = bool(solution.failed)
+        if inputs.shape != (4,) or not np.all(np.isfinite(inputs)):
+            # Hold the last inputs rather than crash: the failure is recorded, not hidden.
+            inputs, failed = np.asarray(observation.previous_inputs, dtype=float).copy(), True
+        info = {"product_setpoint_mol_s": setpoint, "lmpc_status": str(solution.status), "lmpc_failed": failed}
+        stats = {"lmpc_solve_time_s": float(solution.solve_time_s)}
+        return MappedAction(inputs, info, stats, solver_status=str(solution.status), solver_failed=failed)
+
+
+AGENTS = ("direct_rl", "rl_lmpc")
+
+
+def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None,
+                    options: EnvOptions | Mapping[str, Any] | None = None) -> ActionMap:
+    """The action map of ``agent`` ('direct_rl' or 'rl_lmpc') for the action options of ``options``."""
+    o = EnvOptions.from_mapping(options)
+    if agent == "direct_rl":
+        return DirectActionMap(params, o.action, o.action_scale)
+    if agent == "rl_lmpc":
+        return LmpcActionMap(params, lmpc_options, o.action, o.action_scale)
+    raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
