@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint
-from benchmark.episode import STEPS_PER_DAY
+from benchmark.units import CONTROL_INTERVAL_S, STEPS_PER_DAY
 from reports.style import controller_palette, ordered_controllers
 
 
@@ -28,7 +28,7 @@ def day_trajectories(trajectories: pd.DataFrame, day: str) -> tuple[pd.DataFrame
 
 def _interval_hours(traj: pd.DataFrame) -> tuple[np.ndarray, float]:
     t = traj["time_s"].to_numpy(dtype=float)
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 900.0
+    dt = float(np.median(np.diff(t))) if t.size > 1 else CONTROL_INTERVAL_S
     return t / 3600.0, dt / 3600.0
 
 
