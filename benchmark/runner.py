@@ -103,7 +103,6 @@ def _ipopt_version() -> str | None:
     return out.stdout.strip().splitlines()[0] if out.stdout.strip() else None
 
 
-
 def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor: Any, desc: str,
               progress: RunProgress | None = None) -> None:
     """Run play or role cells and write each result the moment it arrives."""
@@ -142,18 +141,21 @@ def run_trainings(trainings: Sequence[TrainingCell], store: Store, run_id: str |
             records.append(record)
             finished.add(record.training_hash)
             Path(files[record.training_hash]).unlink(missing_ok=True)
-            meta = record.meta
-            text = (f"trained {len(records)}/{len(trainings)}: {record.agent} seed {record.seed}, "
-                    f"{meta.get('timesteps', 0)} steps in {record.wall_time_s / 60:.1f} min, best validation "
-                    f"score {meta.get('best_capture_pct', float('nan')):.1f} % at step {meta.get('best_timesteps')}"
-                    if record.status == "ok" else
-                    f"training {record.agent} seed {record.seed} failed: {record.error}")
-            progress.note(text)
+            progress.note(_training_line(record, len(records), len(trainings)))
             phase.set_done(steps_done(), f"{record.agent} seed {record.seed} {record.status}")
 
         drain(trainings, execute_training, write, executor, on_wait=lambda: phase.set_done(steps_done()),
                poll_s=5.0)
     return records
+
+
+def _training_line(record: TrainingRecord, done: int, total: int) -> str:
+    if record.status != "ok":
+        return f"training {record.agent} seed {record.seed} failed: {record.error}"
+    meta = record.meta
+    return (f"trained {done}/{total}: {record.agent} seed {record.seed}, {meta.get('timesteps', 0)} steps in "
+            f"{record.wall_time_s / 60:.1f} min, best validation score "
+            f"{meta.get('best_capture_pct', float('nan')):.1f} % at step {meta.get('best_timesteps')}")
 
 
 def check_controllers(cells: Sequence[Cell]) -> None:
