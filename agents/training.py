@@ -63,6 +63,7 @@ from agents.sb3 import (
     learning_starts,
     model_bytes,
 )
+from benchmark.episode import STOP_REQUESTED
 from benchmark.experiment import TrainingSpec
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario, get_set, resolve_scenarios
@@ -173,6 +174,10 @@ class _EvalCallback(BaseCallback):
             self._next_eval = (steps // self.eval_every + 1) * self.eval_every
 
     def _on_step(self) -> bool:
+        # The solvers swallow a Ctrl-C and report a failed step, which the environment would take as a plant
+        # failure and train on: the run's stop request ends training here instead.
+        if STOP_REQUESTED.is_set():
+            raise KeyboardInterrupt
         self.bar.update(1)
         if self.progress_file and self.model.num_timesteps % PROGRESS_EVERY == 0:
             write_progress(self.progress_file, self.model.num_timesteps)
@@ -322,7 +327,7 @@ def train(
         final_policy=model_bytes(model),
         best_timesteps=callback.best_timesteps,
         best_score=float(callback.best_score),
-        final_score=selection_score(callback.rows[-1]),
+        final_score=selection_score(callback.rows[-1]) if callback.rows else math.nan,
         interrupted=interrupted,
         wall_time_s=wall,
         eval_time_s=callback.eval_time_s,

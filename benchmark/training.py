@@ -27,6 +27,7 @@ import pandas as pd
 
 from benchmark.cells import single_threaded_blas
 from benchmark.controller import TrainedPolicy, load_factory, target_source_hash
+from benchmark.episode import STOP_REQUESTED
 from benchmark.experiment import TrainingSpec
 from benchmark.identity import code_version
 from benchmark.plant import PlantParameters
@@ -144,7 +145,7 @@ def execute_training(cell: TrainingCell) -> TrainingRecord:
     except Exception as err:
         return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "failed", f"{type(err).__name__}: {err}",
                               cell.spec.algo, b"", {}, pd.DataFrame(), time.perf_counter() - started)
-    if outcome.interrupted:
+    if outcome.interrupted or STOP_REQUESTED.is_set():  # a policy cut short is never stored as trained
         raise KeyboardInterrupt
     return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "ok", None, outcome.algo, outcome.policy,
                           dict(outcome.meta), outcome.curve, time.perf_counter() - started)

@@ -623,6 +623,18 @@ def test_ctrl_c_keeps_the_best_checkpoint(day, references, monkeypatch):
     assert result.best_policy[:2] == b"PK"
 
 
+def test_a_stop_request_ends_training_even_when_a_solver_swallowed_the_ctrl_c(day, references):
+    from benchmark.episode import STOP_REQUESTED
+
+    STOP_REQUESTED.set()  # what the run's signal handler records before the solver eats the KeyboardInterrupt
+    try:
+        result = train(**_short(steps=1_000, learning_starts=50), seed=0, train_scenarios=[day],
+                       eval_scenarios=[day], references=references)
+    finally:
+        STOP_REQUESTED.clear()
+    assert result.interrupted and result.timesteps <= 1
+
+
 def test_unknown_algorithm_agent_or_options_are_rejected():
     with pytest.raises(ValueError, match="A2C, DDPG, PPO, SAC, TD3"):
         train("direct_rl", algo="DQNX", steps=10)

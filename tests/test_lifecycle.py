@@ -203,3 +203,65 @@ def test_an_experiment_file_registers_a_whole_entry_trained_controllers_included
         from benchmark.experiment import parse_experiment
 
         parse_experiment({"register": {"x": {"seeded": True}}, "controllers": {"steady_state": {}}}, "y.toml")
+
+
+INTERRUPTED = """
+name = "cut"
+scenarios = ["epex_da/2024-03-10"]
+seeds = [0, 1]
+[bound]
+controller = "none"
+[training]
+steps = 1500
+eval_every = 500
+bound = false
+train_days = "epex_da/2023-03-01"
+validation_days = "epex_da/2023-03-02"
+algo_kwargs = { learning_starts = 100 }
+[controllers.steady_state]
+[controllers.direct_rl]
+"""
+
+
+def _trainings_in(db: Path) -> dict[str, float]:
+    import sqlite3
+
+    try:
+        with sqlite3.connect(db, timeout=5) as con:
+            return dict(con.execute("SELECT training_hash, created_at FROM trainings WHERE status = 'ok'"))
+    except sqlite3.OperationalError:
+        return {}
+
+
+@pytest.mark.slow  # two real trainings, interrupted twice
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGKILL"])
+def test_a_run_interrupted_during_training_resumes_and_trains_only_what_was_not_finished(tmp_path, signal_name):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    (tmp_path / "cut.toml").write_text(INTERRUPTED)
+    db = tmp_path / "s.db"
+    cmd = [sys.executable, "-m", "benchmark", "run", "--experiment", str(tmp_path / "cut.toml"), "--store", str(db),
+           "--jobs", "1"]
+    run = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not _trainings_in(db):  # one policy trained, the other one in training (jobs 1: one at a time)
+        assert run.poll() is None and time.monotonic() < deadline, run.communicate()
+        time.sleep(0.2)
+    time.sleep(1.0)
+    run.send_signal(getattr(signal, signal_name))
+    run.communicate(timeout=60)
+    assert run.returncode == (130 if signal_name == "SIGINT" else -signal.SIGKILL)
+    first = _trainings_in(db)
+    assert len(first) == 1  # the interrupted training stored nothing
+    cells_before = Store(db, read_only=True).cells()[["cell_hash", "created_at"]]
+    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert "trained 1/1" in again.stderr  # only the unfinished training ran
+    after = _trainings_in(db)
+    assert len(after) == 2 and all(after[h] == t for h, t in first.items())
+    cells_after = Store(db, read_only=True).cells().set_index("cell_hash")["created_at"]
+    assert all(cells_after[h] == t for h, t in cells_before.itertuples(index=False))
+    assert len(Store(db, read_only=True).cells("cut")) == 3  # steady state + two seeds of direct_rl
