@@ -290,12 +290,15 @@ class Store:
 
     @staticmethod
     def _link(con: sqlite3.Connection, run_id: str, cell_hash: str) -> None:
-        """Add a cell to a run, replacing the run's older result of the same cell (e.g. from older code)."""
+        """Add a cell to a run, replacing the run's older result of the same cell: same controller, options, day,
+        forecast and seed from older code, or with a policy trained anew (so a run never counts a day twice)."""
         con.execute(
             "DELETE FROM run_cells WHERE run_id = ? AND cell_hash != ? AND cell_hash IN ("
             " SELECT old.cell_hash FROM results old JOIN results new ON new.cell_hash = ?"
             " WHERE old.controller = new.controller AND old.scenario_hash = new.scenario_hash"
-            " AND old.seed = new.seed AND old.config = new.config)",
+            " AND old.seed = new.seed"
+            " AND json_extract(old.config, '$.options') IS json_extract(new.config, '$.options')"
+            " AND json_extract(old.config, '$.forecast') IS json_extract(new.config, '$.forecast'))",
             (run_id, cell_hash, cell_hash),
         )
         con.execute(

@@ -85,6 +85,18 @@ def test_trainings_get_their_validation_references_from_cells_of_the_experiments
     assert reference["bound_cost"] == validation.loc["lmpc", "adjusted_cost"]
 
 
+def test_a_run_trained_anew_under_the_same_id_counts_each_day_once(toy, tmp_path):
+    store = Store(tmp_path / "s.db")
+    run_experiment(_experiment("steady_state", toy, steps=300), store, "life", progress=False)
+    again = run_experiment(_experiment("steady_state", toy, steps=600), store, "life", progress=False)
+    assert again.trained == 2
+    table = kpi_table(store, "life")
+    assert len(table) == 6 and not table.duplicated(["controller", "scenario", "seed"]).any()
+    new = set(store.policies("life")["training_hash"])
+    played = {json.loads(c)["policy"] for c in store.cells("life").query("controller == 'toy_rl'")["config"]}
+    assert played == new  # the run's toy cells are the new policies' cells only
+
+
 def test_budget_and_options_are_part_of_a_trainings_identity(toy, tmp_path):
     store = Store(tmp_path / "s.db")
     short, long = (plan_run(_experiment(toy, steps=s), store, "x").trainings[("toy_rl", 0)] for s in (300, 600))
