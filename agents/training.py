@@ -361,21 +361,29 @@ def outcome_meta(result: TrainingResult) -> dict[str, Any]:
 
 
 class Sb3Trainer:
-    """The `benchmark.training.Trainer` of the RL agents (registry entries ``direct_rl`` and ``rl_lmpc``)."""
+    """The `benchmark.training.Trainer` of one RL agent (registry entries ``direct_rl`` and ``rl_lmpc``, and any
+    entry registered ``like`` them, e.g. the same agent under another budget: the cell's name is then the alias,
+    the environment still this agent's)."""
+
+    def __init__(self, agent: str) -> None:
+        if agent not in AGENTS:
+            raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
+        self.agent = agent
 
     def validation_scenarios(self, spec: TrainingSpec) -> list[Scenario]:
         return resolve_scenarios(spec.validation_days) if spec.validation_days else validation_scenarios()
 
     def train(self, cell: TrainingCell) -> TrainingOutcome:
         kwargs = cell.spec.train_kwargs()
-        result = train(cell.agent, kwargs.pop("algo"), cell.spec.steps, cell.seed, params=cell.params,
+        result = train(self.agent, kwargs.pop("algo"), cell.spec.steps, cell.seed, params=cell.params,
                        operating_point=cell.operating_point, references=list(cell.references) or None,
                        progress=False, progress_file=cell.progress_file or None, **kwargs)
         return TrainingOutcome(result.algo, result.best_policy, outcome_meta(result), result.curve,
                                result.interrupted)
 
 
-TRAINER = Sb3Trainer()
+DIRECT_RL_TRAINER = Sb3Trainer("direct_rl")
+RL_LMPC_TRAINER = Sb3Trainer("rl_lmpc")
 
 
 # --------------------------------------------------------------------------------------------- sample efficiency

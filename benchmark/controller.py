@@ -129,9 +129,9 @@ _BUILT_IN: dict[str, ControllerEntry] = {
     "sbm": ControllerEntry("baselines.sbm:SbmController", options="baselines.sbm:SbmOptions"),
     "enmpc": ControllerEntry("baselines.enmpc:EnmpcController", options="baselines.enmpc:EnmpcOptions"),
     "direct_rl": ControllerEntry("agents.policy:direct_rl_controller", options="agents.policy:check_options",
-                                 seeded=True, trainer="agents.training:TRAINER"),
+                                 seeded=True, trainer="agents.training:DIRECT_RL_TRAINER"),
     "rl_lmpc": ControllerEntry("agents.policy:rl_lmpc_controller", options="agents.policy:check_options",
-                               seeded=True, trainer="agents.training:TRAINER"),
+                               seeded=True, trainer="agents.training:RL_LMPC_TRAINER"),
 }
 BUILT_IN_CONTROLLERS = frozenset(_BUILT_IN)
 ENTRY_POINT_GROUP = "asu_dr_bench.controllers"

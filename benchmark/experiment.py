@@ -10,6 +10,7 @@ from typing import Any
 
 from benchmark.controller import (
     ControllerEntry,
+    controller_entry,
     controller_names,
     is_seeded,
     register_controller,
@@ -220,13 +221,19 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
 
 
 def _registry_entry(table: dict[str, Any], source: str, name: str) -> ControllerEntry:
+    """``[register.NAME]``: a whole entry (``target`` and optionally ``options``, ``seeded``, ``trainer``), or
+    ``like = "OTHER"``, a copy of another controller's entry under a new name (e.g. an RL agent with another
+    ``[training.NAME]`` budget), with any of those keys changed."""
     valid = [f.name for f in fields(ControllerEntry)]
-    unknown = sorted(set(table) - set(valid))
-    if unknown or "target" not in table:
-        raise ValueError(f"{source}: [register.{name}] needs target = \"module:attribute\"; valid keys: "
-                         f"{', '.join(valid)}" + (f"; unknown: {unknown}" if unknown else ""))
+    fields_given = {k: v for k, v in table.items() if k != "like"}
+    unknown = sorted(set(fields_given) - set(valid))
+    if unknown or ("target" not in table and "like" not in table):
+        raise ValueError(f"{source}: [register.{name}] needs target = \"module:attribute\" or like = \"NAME\"; "
+                         f"valid keys: like, {', '.join(valid)}" + (f"; unknown: {unknown}" if unknown else ""))
     try:
-        return ControllerEntry(**table)
+        if "like" in table:
+            return replace(controller_entry(table["like"]), **fields_given)
+        return ControllerEntry(**fields_given)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{source}: [register.{name}]: {err}") from err
 

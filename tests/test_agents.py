@@ -635,6 +635,18 @@ def test_a_stop_request_ends_training_even_when_a_solver_swallowed_the_ctrl_c(da
     assert result.interrupted and result.timesteps <= 1
 
 
+def test_an_agent_registered_under_another_name_trains_its_own_environment(params, day, references):
+    from benchmark.experiment import TrainingSpec
+    from benchmark.training import TrainingCell
+
+    spec = TrainingSpec(steps=2, eval_every=1_000, bound=False, train_days=day.name, validation_days=day.name)
+    cell = TrainingCell("rl_lmpc_50k", 0, spec, "economic", params, "agents.training:RL_LMPC_TRAINER",
+                        references=tuple(references))
+    outcome = training.RL_LMPC_TRAINER.train(cell)
+    assert outcome.meta["config"]["agent"] == "rl_lmpc"
+    assert sb3.load_model(outcome.policy, outcome.algo).action_space.shape == (1,)  # the setpoint, not 4 inputs
+
+
 def test_unknown_algorithm_agent_or_options_are_rejected():
     with pytest.raises(ValueError, match="A2C, DDPG, PPO, SAC, TD3"):
         train("direct_rl", algo="DQNX", steps=10)

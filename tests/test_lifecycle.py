@@ -211,7 +211,7 @@ def test_an_experiment_file_registers_a_whole_entry_trained_controllers_included
             run_experiment(load_experiment(tmp_path / "bad.toml"), Store(tmp_path / "s.db"), "bad", progress=False)
     finally:
         unregister_controller("my_rl")
-    with pytest.raises(ValueError, match=r"\[register.x\] needs target"):
+    with pytest.raises(ValueError, match=r"\[register.x\] needs target = .* or like"):
         from benchmark.experiment import parse_experiment
 
         parse_experiment({"register": {"x": {"seeded": True}}, "controllers": {"steady_state": {}}}, "y.toml")
@@ -277,3 +277,23 @@ def test_a_run_interrupted_during_training_resumes_and_trains_only_what_was_not_
     cells_after = Store(db, read_only=True).cells().set_index("cell_hash")["created_at"]
     assert all(cells_after[h] == t for h, t in cells_before.itertuples(index=False))
     assert len(Store(db, read_only=True).cells("cut")) == 3  # steady state + two seeds of direct_rl
+
+
+def test_a_budget_sweep_registers_the_agent_like_itself_under_other_names(toy, tmp_path):
+    from benchmark.controller import controller_entry, unregister_controller
+    from benchmark.experiment import load_experiment
+
+    (tmp_path / "sweep.toml").write_text(
+        'scenarios = ["epex_da/2024-03-10"]\nseeds = [0]\n[bound]\ncontroller = "none"\n'
+        '[training]\nsteps = 200\nbound = false\n[training.toy_600]\nsteps = 600\n'
+        '[register.toy_600]\nlike = "toy_rl"\n[controllers.toy_rl]\n[controllers.toy_600]\n')
+    try:
+        experiment = load_experiment(tmp_path / "sweep.toml")
+        assert controller_entry("toy_600") == controller_entry("toy_rl")
+        summary = run_experiment(experiment, Store(tmp_path / "s.db"), "sweep", progress=False)
+        assert (summary.trained, summary.finished) == (2, 2)
+        curves = Store(tmp_path / "s.db").learning_curves("sweep")
+        assert curves.groupby("controller")["timesteps"].max().to_dict() == {"toy_600": 600, "toy_rl": 200}
+    finally:
+        unregister_controller("toy_600")
+
