@@ -1,4 +1,4 @@
-"""Writing trainings into a store the way the runner does, for tests that need stored curves and policies."""
+"""Helpers of the tests that need stored trainings or a short real RL experiment."""
 
 from __future__ import annotations
 
@@ -19,3 +19,14 @@ def write_training(store: Store, run_id: str, agent: str, seed: int, curve: pd.D
     store.ensure_run(run_id, {}, replace_manifest=False)
     store.write_training(record, run_id)
     return record
+
+
+def short_rl_experiment(name: str, steps: int, eval_every: int, controllers: tuple[str, ...]) -> str:
+    """An experiment file's text: one test day, seeds 0 and 1, no bound, a short TD3 training on one 2023 day
+    validated on another."""
+    tables = "\n".join(f"[controllers.{c}]" for c in controllers)
+    return (f'name = "{name}"\nscenarios = ["epex_da/2024-03-10"]\nseeds = [0, 1]\n[bound]\ncontroller = "none"\n'
+            f"[training]\nsteps = {steps}\neval_every = {eval_every}\nbound = false\n"
+            'train_days = "epex_da/2023-03-01"\nvalidation_days = "epex_da/2023-03-02"\n'
+            f"algo_kwargs = {{ learning_starts = 100 }}\n{tables}\n")
+

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from stored import short_rl_experiment
 
 from benchmark.store import Store
 from benchmark.tables import kpi_table
@@ -22,26 +23,7 @@ from benchmark.tables import kpi_table
 ROOT = Path(__file__).resolve().parent.parent
 DASK = Path(sys.executable).parent / "dask"
 TIMING = {"solve_p50_s", "solve_p95_s", "solve_max_s", "wall_time_s", "created_at", "cell_hash"}
-EXPERIMENT = """
-name = "dask"
-scenarios = ["epex_da/2024-03-10"]
-seeds = [0, 1]
-
-[bound]
-controller = "none"
-
-[training]
-steps = 400
-eval_every = 100
-bound = false
-train_days = "epex_da/2023-03-01"
-validation_days = "epex_da/2023-03-02"
-algo_kwargs = { learning_starts = 100 }
-
-[controllers.steady_state]
-[controllers.lmpc]
-[controllers.direct_rl]
-"""
+EXPERIMENT = short_rl_experiment("dask", 400, 100, ("steady_state", "lmpc", "direct_rl"))
 
 
 def _free_port() -> int:

@@ -11,6 +11,7 @@ from pathlib import Path
 import fixture_controllers
 import pandas as pd
 import pytest
+from stored import short_rl_experiment
 
 from benchmark import cli
 from benchmark.experiment import ControllerSpec, Experiment, TrainingSpec
@@ -217,22 +218,7 @@ def test_an_experiment_file_registers_a_whole_entry_trained_controllers_included
         parse_experiment({"register": {"x": {"seeded": True}}, "controllers": {"steady_state": {}}}, "y.toml")
 
 
-INTERRUPTED = """
-name = "cut"
-scenarios = ["epex_da/2024-03-10"]
-seeds = [0, 1]
-[bound]
-controller = "none"
-[training]
-steps = 1500
-eval_every = 500
-bound = false
-train_days = "epex_da/2023-03-01"
-validation_days = "epex_da/2023-03-02"
-algo_kwargs = { learning_starts = 100 }
-[controllers.steady_state]
-[controllers.direct_rl]
-"""
+INTERRUPTED = short_rl_experiment("cut", 1500, 500, ("steady_state", "direct_rl"))
 
 
 def _trainings_in(db: Path) -> dict[str, float]:
