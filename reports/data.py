@@ -53,16 +53,26 @@ def experiment_role(exp: dict, role: str, default: str | None) -> str | None:
     return spec.get("name", default) if isinstance(spec, dict) else spec
 
 
-def policy_meta_frame(policies: pd.DataFrame) -> pd.DataFrame:
-    """Policy meta as columns (scalar entries only: nested config dicts are kept out of tables)."""
-    rows = []
+def policy_metas(policies: pd.DataFrame | None) -> dict[tuple[str, int], dict]:
+    """(controller, seed) -> the full policy meta (nested config included); unreadable meta gives {}."""
+    out: dict[tuple[str, int], dict] = {}
+    if policies is None or policies.empty:
+        return out
     for _, row in policies.iterrows():
         try:
             meta = json.loads(row["meta"]) if isinstance(row["meta"], str) else dict(row["meta"] or {})
         except (TypeError, ValueError):
             meta = {}
-        scalars = {k: v for k, v in meta.items() if isinstance(v, str | int | float | bool) or v is None}
-        rows.append({"controller": row["controller"], "seed": row["seed"], "algo": row["algo"], **scalars})
+        out[(str(row["controller"]), int(row["seed"]))] = meta
+    return out
+
+
+def policy_meta_frame(policies: pd.DataFrame) -> pd.DataFrame:
+    """Policy meta as columns (scalar entries only: nested config dicts are kept out of tables)."""
+    algos = {(str(r["controller"]), int(r["seed"])): r["algo"] for _, r in policies.iterrows()}
+    rows = [{"controller": controller, "seed": seed, "algo": algos[(controller, seed)],
+             **{k: v for k, v in meta.items() if isinstance(v, str | int | float | bool) or v is None}}
+            for (controller, seed), meta in policy_metas(policies).items()]
     return pd.DataFrame(rows)
 
 

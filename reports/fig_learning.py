@@ -4,7 +4,6 @@ references, and the notes on what is drawn and why."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 
 import matplotlib.pyplot as plt
@@ -15,7 +14,7 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter
 
 from reports.curves import candidate_flags, curve_band, has_values
-from reports.data import REFERENCE_CONTROLLER, policy_meta_frame
+from reports.data import REFERENCE_CONTROLLER, policy_meta_frame, policy_metas
 from reports.style import controller_palette, currency_of, ordered_controllers
 
 # Columns a learning curve may carry with the eNMPC return on the same validation days (written by training).
@@ -88,14 +87,8 @@ def enmpc_cost_on(table: pd.DataFrame, scenarios: Sequence[str]) -> float | None
 
 def validation_days(policies: pd.DataFrame, controller: str) -> list[str]:
     """The validation days training evaluated on (policy meta), if every seed of the agent used the same."""
-    days: set[tuple[str, ...]] = set()
-    for _, row in policies[policies["controller"] == controller].iterrows():
-        try:
-            meta = json.loads(row["meta"]) if isinstance(row["meta"], str) else {}
-        except ValueError:
-            meta = {}
-        if isinstance(meta.get("validation_days"), list):
-            days.add(tuple(str(d) for d in meta["validation_days"]))
+    days = {tuple(str(d) for d in meta["validation_days"]) for (agent, _), meta in policy_metas(policies).items()
+            if agent == controller and isinstance(meta.get("validation_days"), list)}
     return list(days.pop()) if len(days) == 1 else []
 
 

@@ -4,7 +4,6 @@ efficiency of the RL agents, per seed and as IQM across seeds."""
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 
@@ -14,7 +13,7 @@ import pandas as pd
 from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.metrics import BOUND_TOLERANCE, aggregate
 from reports.curves import candidate_flags, has_values, iqm_with_ci
-from reports.data import REFERENCE_CONTROLLER, policy_meta_frame
+from reports.data import REFERENCE_CONTROLLER, policy_meta_frame, policy_metas
 from reports.style import fixed, ordered_controllers
 
 
@@ -192,20 +191,6 @@ def training_costs(policies: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame
     return frame.loc[:, [*front, *[c for c in frame if c not in front]]].sort_values(["controller", "seed"])
 
 
-def _policy_meta(policies: pd.DataFrame | None) -> dict[tuple[str, int], dict]:
-    """(controller, seed) -> the full policy meta (nested config included); unreadable meta gives {}."""
-    out: dict[tuple[str, int], dict] = {}
-    if policies is None or policies.empty:
-        return out
-    for _, row in policies.iterrows():
-        try:
-            meta = json.loads(row["meta"]) if isinstance(row["meta"], str) else dict(row["meta"] or {})
-        except (TypeError, ValueError):
-            meta = {}
-        out[(str(row["controller"]), int(row["seed"]))] = meta
-    return out
-
-
 def _step_budget(meta: Mapping[str, object], curve: pd.DataFrame) -> float:
     """The steps a seed was given: the budget asked (``config.steps``), else the steps taken, else the curve's end.
 
@@ -245,7 +230,7 @@ def sample_efficiency_seeds(policies: pd.DataFrame | None, curves: pd.DataFrame)
         return pd.DataFrame()
     from agents.training import sample_efficiency  # torch and SB3: only when there is something to compute
 
-    meta = _policy_meta(policies)
+    meta = policy_metas(policies)
     rows = []
     for (controller, seed), curve in curves.groupby(["controller", "seed"], sort=True):
         curve = curve.sort_values("timesteps")
