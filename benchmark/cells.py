@@ -15,10 +15,10 @@ from benchmark.controller import (
     target_source_hash,
 )
 from benchmark.episode import empty_trajectory, run_episode, score_episode
-from benchmark.identity import code_version
+from benchmark.identity import code_version, dumps
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario
-from benchmark.store import CellRecord, dumps
+from benchmark.store import CellRecord
 from benchmark.units import STEPS_PER_DAY
 
 

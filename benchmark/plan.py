@@ -7,7 +7,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from benchmark.cells import Cell
@@ -16,6 +16,7 @@ from benchmark.controller import (
     controller_target,
 )
 from benchmark.experiment import ControllerSpec, Experiment
+from benchmark.identity import dumps
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import SCENARIO_SETS, Scenario, load_price_file, resolve_scenarios
 from benchmark.store import Store
@@ -113,9 +114,12 @@ def role_cells(experiment: Experiment, scenario: Scenario, params: PlantParamete
 class ValidationDay:
     """A training's validation day with the cells its reference (and bound, if any) come from."""
 
-    scenario: Scenario
     reference: Cell
     bound: Cell | None
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.reference.scenario
 
 
 @dataclass(frozen=True)
@@ -150,8 +154,7 @@ def validation_days(experiment: Experiment, training: TrainingCell, params: Plan
     days = []
     for scenario in load_trainer(training.trainer).validation_scenarios(training.spec):
         roles = role_cells(experiment, replace(scenario, operating_point=training.operating_point), params, store)
-        days.append(ValidationDay(roles["reference"].scenario, roles["reference"],
-                                  roles.get("bound") if training.spec.bound else None))
+        days.append(ValidationDay(roles["reference"], roles.get("bound") if training.spec.bound else None))
     return days
 
 
@@ -161,14 +164,20 @@ def plan_run(experiment: Experiment, store: Store, run_id: str, params: PlantPar
     play = expand(experiment, params, store, run_id, trainings)
     scenarios = list({c.scenario.content_hash: c.scenario for c in play}.values())
     roles = {s.content_hash: role_cells(experiment, s, params, store) for s in scenarios}
-    validation = {key: validation_days(experiment, t, params, store) for key, t in trainings.items()}
+    # The seeds of one training spec validate alike: one list of validation days for all of them.
+    shared: dict[tuple[str, str, str], list[ValidationDay]] = {}
+    validation = {}
+    for key, t in trainings.items():
+        alike = (t.trainer, dumps(asdict(t.spec)), t.operating_point)
+        if alike not in shared:
+            shared[alike] = validation_days(experiment, t, params, store)
+        validation[key] = shared[alike]
     plan = RunPlan(experiment, params, play, roles, trainings, validation, set(), set())
     hashes = {c.cell_hash for c in play} | {h for roles in roles.values() for h in (c.cell_hash for c in
                                                                                     roles.values())}
     hashes |= set(plan.validation_cells(list(trainings.values())))
     return replace(plan, done_cells=store.ok_cell_hashes(hashes),
                    done_trainings=store.ok_training_hashes(t.training_hash for t in trainings.values()))
-
 
 
 def describe_plan(plan: RunPlan, store: Store, jobs: int) -> str:

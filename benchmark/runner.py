@@ -30,11 +30,11 @@ from benchmark.controller import (
 )
 from benchmark.executors import drain, make_executor, signals_stop_the_run
 from benchmark.experiment import Experiment
-from benchmark.identity import code_version
+from benchmark.identity import code_version, dumps
 from benchmark.plan import RunPlan, ValidationDay, plan_run
 from benchmark.plant import PlantParameters
 from benchmark.progress import RunProgress
-from benchmark.store import CellRecord, Store, dumps
+from benchmark.store import CellRecord, Store
 from benchmark.training import (
     TrainingCell,
     TrainingRecord,
@@ -164,7 +164,7 @@ def check_controllers(cells: Sequence[Cell]) -> None:
     controller (no policy yet) has its options checked by its entry's options check; the others are built."""
     seen: set[str] = set()
     for cell in cells:
-        key = dumps([cell.controller, cell.target, cell.options, cell.seed if cell.policy_hash else 0])
+        key = dumps([cell.controller, cell.target, cell.options])
         if key in seen:
             continue
         seen.add(key)
@@ -251,8 +251,14 @@ def run_experiment(
                 done = store.ok_cell_hashes(validation)
                 run_cells([c for h, c in validation.items() if h not in done], store, None, executor, "validation",
                           display)
-                todo = [replace(t, references=_references_of(plan.validation[(t.agent, t.seed)], store))
-                        for t in todo]
+                # Trainings that share their validation days share one read of those days' references.
+                references: dict[tuple[str, ...], tuple[ValidationReference, ...]] = {}
+                for i, t in enumerate(todo):
+                    days = plan.validation[(t.agent, t.seed)]
+                    key = tuple(d.reference.cell_hash for d in days)
+                    if key not in references:
+                        references[key] = _references_of(days, store)
+                    todo[i] = replace(t, references=references[key])
                 records = run_trainings(todo, store, run_id, executor, display)
             finished = store.ok_training_hashes(t.training_hash for t in plan.trainings.values())
             store.link_trainings(run_id, [(t.agent, t.seed, t.training_hash) for t in plan.trainings.values()
@@ -278,7 +284,7 @@ def play_cells(plan: RunPlan, store: Store, run_id: str, executor: Any, progress
     # After the roles: a play cell that is also a role cell (eNMPC is the bound) is not computed twice.
     store.link_cells(run_id, already)
     todo, waiting = [], 0
-    errors = _training_errors(plan, store)
+    errors = store.failed_trainings(t.training_hash for t in plan.trainings.values())
     policies: dict[str, TrainedPolicy | None] = {}
     for cell in plan.play:
         if cell.cell_hash in already:
@@ -298,10 +304,5 @@ def play_cells(plan: RunPlan, store: Store, run_id: str, executor: Any, progress
     run_cells(todo, store, run_id, executor, "play", progress)
     return waiting
 
-
-def _training_errors(plan: RunPlan, store: Store) -> dict[str, str]:
-    """Training hash -> error of the run's trainings stored as failed."""
-    frame = store.training_status([t.training_hash for t in plan.trainings.values()])
-    return dict(zip(frame["training_hash"], frame["error"], strict=True))
 
 

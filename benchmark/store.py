@@ -24,6 +24,7 @@ import pandas as pd
 
 from benchmark.controller import TrainedPolicy
 from benchmark.episode import TRAJECTORY_COLUMNS
+from benchmark.identity import dumps
 
 if TYPE_CHECKING:
     from benchmark.training import TrainingRecord
@@ -114,18 +115,6 @@ class CellRecord:
     wall_time_s: float
     kpis: Mapping[str, float]
     trajectory: pd.DataFrame
-
-
-def _json_default(obj: object) -> object:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def dumps(obj: object) -> str:
-    return json.dumps(obj, sort_keys=True, default=_json_default)
 
 
 class StoreError(ValueError):
@@ -238,17 +227,10 @@ class Store:
     # --- cells ---
     def ok_cell_hashes(self, hashes: Iterable[str]) -> set[str]:
         """Which of these cells are already finished successfully (in any run)."""
-        wanted = list(hashes)
-        found: set[str] = set()
         with closing(self._connect()) as con:
-            for i in range(0, len(wanted), 500):
-                chunk = wanted[i : i + 500]
-                marks = ",".join("?" * len(chunk))
-                rows = con.execute(
-                    f"SELECT cell_hash FROM results WHERE status = 'ok' AND cell_hash IN ({marks})", chunk
-                )
-                found.update(r[0] for r in rows)
-        return found
+            rows = con.execute(f"SELECT cell_hash FROM results WHERE status = 'ok' AND cell_hash IN {_ANY}",
+                               (_json_list(hashes),))
+            return {r[0] for r in rows}
 
     def write_cell(self, record: CellRecord, run_id: str | None) -> None:
         """Write one finished cell (and link it to the run) in a single transaction.
@@ -337,9 +319,8 @@ class Store:
             query += " JOIN run_cells c ON c.cell_hash = r.cell_hash WHERE c.run_id = ?"
             args.append(run_id)
         if hashes is not None:  # selected in SQL: reading every stored result to keep a few is wasted I/O
-            wanted = sorted(set(hashes))
-            query += (" AND" if run_id is not None else " WHERE") + " r.cell_hash IN (SELECT value FROM json_each(?))"
-            args.append(json.dumps(wanted))
+            query += (" AND" if run_id is not None else " WHERE") + f" r.cell_hash IN {_ANY}"
+            args.append(_json_list(hashes))
         with closing(self._connect()) as con:
             frame = pd.read_sql_query(query + " ORDER BY r.controller, r.scenario, r.seed", con, params=args)
         kpis = pd.DataFrame([json.loads(k) for k in frame["kpis"]], index=frame.index)
@@ -393,22 +374,17 @@ class Store:
 
     def ok_training_hashes(self, hashes: Iterable[str]) -> set[str]:
         """Which of these trainings are finished (in any run)."""
-        wanted = list(hashes)
         with closing(self._connect()) as con:
-            marks = ",".join("?" * len(wanted))
-            rows = con.execute(f"SELECT training_hash FROM trainings WHERE status = 'ok' AND training_hash IN "
-                               f"({marks})", wanted) if wanted else []
+            rows = con.execute(f"SELECT training_hash FROM trainings WHERE status = 'ok' AND training_hash IN {_ANY}",
+                               (_json_list(hashes),))
             return {r[0] for r in rows}
 
-    def training_status(self, hashes: Iterable[str]) -> pd.DataFrame:
-        """training_hash, status, error of those of these trainings that are stored as failed."""
-        wanted = list(hashes)
-        if not wanted:
-            return pd.DataFrame(columns=["training_hash", "status", "error"])
+    def failed_trainings(self, hashes: Iterable[str]) -> dict[str, str]:
+        """Training hash -> error, of those of these trainings that are stored as failed."""
         with closing(self._connect()) as con:
-            marks = ",".join("?" * len(wanted))
-            return pd.read_sql_query(f"SELECT training_hash, status, error FROM trainings WHERE training_hash IN "
-                                     f"({marks}) AND status != 'ok'", con, params=wanted)
+            rows = con.execute(f"SELECT training_hash, error FROM trainings WHERE status != 'ok' AND training_hash IN "
+                               f"{_ANY}", (_json_list(hashes),))
+            return {h: str(e) for h, e in rows}
 
     def trained_policy(self, training_hash: str) -> TrainedPolicy | None:
         """The policy of a finished training, or None."""
@@ -453,6 +429,14 @@ class Store:
         """The run's trained policies: controller, seed, training_hash, algo, meta (JSON), wall time, created_at."""
         frame = self._run_trainings(run_id)
         return frame[frame["status"] == "ok"].drop(columns=["curve", "status", "error"]).reset_index(drop=True)
+
+
+# Membership in a set of hashes passed as one JSON array: any number of them, one bound parameter.
+_ANY = "(SELECT value FROM json_each(?))"
+
+
+def _json_list(hashes: Iterable[str]) -> str:
+    return json.dumps(sorted(set(hashes)))
 
 
 def _sql_value(v: object) -> object:

@@ -29,10 +29,9 @@ from benchmark.cells import single_threaded_blas
 from benchmark.controller import TrainedPolicy, load_factory, target_source_hash
 from benchmark.episode import STOP_REQUESTED
 from benchmark.experiment import TrainingSpec
-from benchmark.identity import code_version
+from benchmark.identity import code_version, dumps
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario
-from benchmark.store import dumps
 
 
 @dataclass(frozen=True)
