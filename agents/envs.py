@@ -118,7 +118,7 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
         except PlantError as err:
             self._done = True
             info.update(plant_failed=True, error=str(err))
-            reward = self.reward.failure(STEPS_PER_DAY - k, tank_before)
+            reward = self.reward.failure(STEPS_PER_DAY - k, tank_before, self.day)
             return self.encoder(obs, self._previous_action), reward, True, False, info
         powers = {n: result.mean_power_w(n) for n in ("comp", "liq", "tur", "net")}
         dt = self.stepper.dt_s

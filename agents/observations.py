@@ -11,7 +11,11 @@ Observation (`EnvOptions.observation`), every value scaled so its usual range is
   repeat its last), then the sump holdup by its bounds (an integrator the direct agent moves through F_drain),
   the tank's deviation from its terminal target as arcsinh(h / 34 560 mol) (±1 at ≈2.4 %: the precision the
   terminal target asks for, where the bound-scaled tank moves 0.03), and the previous action. Time of day already
-  says how long to the day's end, where the terminal condition applies. Clipped to ±5 (`SUITE_OBS_LIMIT`).
+  says how long to the day's end, where the terminal condition applies. With ``price_context`` (default) two more
+  squashed prices: this quarter hour's and the mean of the forecast to the day's end. They are the two sides of
+  the load-shifting trade the reward pays each step (power now against stored product valued at the day's mean
+  price, `agents.rewards`), which the hourly means give only blurred (an hour's mean) and cut off (12 hours).
+  Clipped to ±5 (`SUITE_OBS_LIMIT`).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from benchmark.constraints import TERMINAL_TANK_MOL, path_constraint
 from benchmark.controller import Observation
 from benchmark.options import options_from_mapping
 from benchmark.scenarios import OBSERVATION_HOURS
+from benchmark.units import CONTROL_INTERVAL_S, STEPS_PER_DAY
 
 SEED_OBS_LIMIT = 100.0
 SUITE_OBS_LIMIT = 5.0
@@ -47,6 +52,7 @@ class EnvOptions:
     price_hours: int = OBSERVATION_HOURS
     action: str = "centred"
     action_scale: float = 1.0
+    price_context: bool = True  # the suite observation's price now and mean price to the day's end
 
     def __post_init__(self) -> None:
         if self.observation not in OBSERVATION_KINDS:
@@ -61,6 +67,8 @@ class EnvOptions:
             raise ValueError("action_scale applies to centred actions only")
         if self.observation == "seed" and self.price_hours != OBSERVATION_HOURS:
             raise ValueError(f"the seed observation has {OBSERVATION_HOURS} price hours")
+        if not isinstance(self.price_context, bool):
+            raise ValueError(f"price_context must be true or false, got {self.price_context!r}")
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | EnvOptions | None) -> EnvOptions:
@@ -112,14 +120,25 @@ def encode_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_
     return np.clip(vector, -SEED_OBS_LIMIT, SEED_OBS_LIMIT).astype(np.float32)
 
 
+def price_context(forecast: np.ndarray, time_s: float) -> np.ndarray:
+    """This quarter hour's price and the mean price from now to the day's end (the forecast's first
+    96 − step values; the day's last interval sees its own price twice)."""
+    f = np.asarray(forecast, dtype=float)
+    left = max(1, STEPS_PER_DAY - round(time_s / CONTROL_INTERVAL_S))
+    return np.array([f[0], f[:left].mean()])
+
+
 def suite_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_s: float,
-                      previous_action: np.ndarray, price_hours: int = OBSERVATION_HOURS) -> np.ndarray:
+                      previous_action: np.ndarray, price_hours: int = OBSERVATION_HOURS,
+                      with_price_context: bool = True) -> np.ndarray:
     """The suite's observation, unclipped (see the module docstring)."""
     plant = [(outputs[name] - centre) / half for name, centre, half in _OUTPUT_SCALING]
     sump = (outputs["sump_holdup_mol"] - _SUMP_SCALING[0]) / _SUMP_SCALING[1]
     tank_dev = np.arcsinh((outputs["n_tank_mol"] - TERMINAL_TANK_MOL) / TANK_DEVIATION_SCALE_MOL)
+    context = squash_prices(price_context(forecast, time_s)) if with_price_context else np.empty(0)
     return np.concatenate([plant, squash_prices(hourly_prices(forecast, price_hours)),
-                           [time_s / 3600.0 / 12.0 - 1.0, sump, tank_dev], np.asarray(previous_action, float)])
+                           [time_s / 3600.0 / 12.0 - 1.0, sump, tank_dev], context,
+                           np.asarray(previous_action, float)])
 
 
 class ObservationEncoder:
@@ -135,12 +154,14 @@ class ObservationEncoder:
             self.limit = SEED_OBS_LIMIT
         else:
             actions = tuple(f"previous_action_{i}" for i in range(n_actions))
-            self.names = (*plant, *prices, "time_of_day_h", "sump_holdup_mol", "tank_deviation", *actions)
+            context = ("price_now", "price_to_day_end") if options.price_context else ()
+            self.names = (*plant, *prices, "time_of_day_h", "sump_holdup_mol", "tank_deviation", *context,
+                          *actions)
             self.limit = SUITE_OBS_LIMIT
 
     def __call__(self, observation: Observation, previous_action: np.ndarray) -> np.ndarray:
         if self.options.observation == "seed":
             return encode_observation(observation.outputs, observation.forecast, observation.time_s)
         vector = suite_observation(observation.outputs, observation.forecast, observation.time_s,
-                                   previous_action, self.options.price_hours)
+                                   previous_action, self.options.price_hours, self.options.price_context)
         return np.clip(vector, -self.limit, self.limit).astype(np.float32)

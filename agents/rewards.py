@@ -5,7 +5,7 @@
     r = price · (P_ref − P_net) · Δt                                   saving against the economic steady state
         − Σ_c min(cap, λ_c · g_c(y) / range_c)                          path penalties, capped per step
         + [last interval]  h · e · p̄ / 3.6e9 − w_T · (h / h_tol)²       terminal: the scorer's valuation + a tolerance
-        + γ · Φ(s') − Φ(s),  Φ(s) = −w_T · (h(s) / h_tol)²,  Φ = 0 at the end    potential-based shaping
+        + γ · Φ(s') − Φ(s),  Φ(s) = h(s) · e · p̄ / 3.6e9 − w_T · (h(s) / h_tol)²,  Φ = 0 at the end    shaping
 
 with P_ref the net power of the economic steady state at the day's demand, h = N_tank − TERMINAL_TANK_MOL, e the
 marginal energy of stored product at that steady state (`TargetCalculator.marginal_energy_j_per_mol`) and p̄ the
@@ -13,9 +13,14 @@ day's mean price. Without the penalties and the tolerance term the return is the
 exactly what the benchmark scores (`benchmark.metrics.adjusted_cost`); the constant shift by P_ref leaves the
 optimal policy unchanged and removes the price variance a steady policy would otherwise see (a per-step spread 5×
 the controllable part on the seed's validation days). The shaping (Ng, Harada & Russell 1999) telescopes: with the
-algorithm's γ the discounted shaped return differs from the unshaped one by −Φ(s_0) alone, so the optimal policy
-is unchanged, while the agent sees the tank's terminal target every step instead of 20 h later. A plant failure
-ends the episode with −``failure_penalty`` (and the shaping to the end state), bounded whatever the time left.
+shaping's γ (``gamma``) the γ-discounted shaped return differs from the unshaped one by −Φ(s_0) alone, so the
+optimal policy is unchanged, while the agent sees the tank's terminal valuation every step instead of 24 h later. Φ
+holds both terminal terms (``shaping = "inventory"``, the default): a step that puts product into the tank is then
+paid what the scorer will credit it at the day's end, so the load-shifting trade — power at this quarter hour's
+price against product valued at the day's mean price — is in each step's reward instead of in a bootstrapped
+day-long return; ``"tolerance"`` shapes the tolerance term alone (the inventory's value then arrives at the last
+step), ``"none"`` turns the shaping off. A plant failure ends the episode with −``failure_penalty`` (and the shaping
+to the end state), bounded whatever the time left.
 
 Defaults and why (economic steady state: 268.9 kW; a day at 100 EUR/MWh costs ≈ 645 EUR and its load-shifting
 opportunity is 0–60 EUR):
@@ -26,7 +31,14 @@ opportunity is 0–60 EUR):
 - ``terminal_tolerance_mol`` 34 560 (2 % of the target) and ``terminal_weight`` 20: a 2 % miss costs 20 EUR on
   top of its valuation (≈ 34 EUR at 100 EUR/MWh), a 5 % miss 125 EUR, more than a day's opportunity.
 - ``failure_penalty`` 1 000 currency: above any day's possible saving, so failing never pays.
-- ``gamma`` 0.99: set by training to the algorithm's discount (the shaping must use the same).
+- ``gamma`` 1, not the algorithm's 0.99: the benchmark scores the undiscounted day, and with γ = 1 the shaped
+  day's return is the unshaped one minus Φ(s_0) exactly, so each step carries the trade at its full value. Shaped
+  with the algorithm's γ instead, the policy-invariance holds for the *discounted* day, whose terminal valuation
+  is worth γ^96 (0.38 at 0.99, 0.007 at 0.95) seen from the morning, and a per-step −(1 − γ)Φ(s') that pays for
+  holding the tank below target: measured with RL-LMPC at γ 0.95 (seed 0, 10 000 steps, validation days), the
+  return rose from 0.5 to 33 per day while capture fell from −10 % to −260 %. The agent still discounts (its own
+  γ): what is left in the future after this shaping (the tolerance term's curvature, path constraints, the LMPC's
+  lag) is small.
 
 **Seed reward** (``kind = "seed"``, `SeedReward`): the seed paper's, unchanged:
 
@@ -56,6 +68,7 @@ from benchmark.units import CONTROL_INTERVAL_S, J_PER_MWH
 
 TANK_CONSTRAINT = path_constraint("tank")
 REWARD_KINDS = ("economic", "seed")
+SHAPINGS = ("inventory", "tolerance", "none")
 _CONSTRAINT_NAMES = tuple(c.name for c in PATH_CONSTRAINTS)
 
 
@@ -127,7 +140,7 @@ class SeedReward:
         total = self.reward_scale * (economic - sum(path.values()) - terminal)
         return RewardTerms(economic, path, terminal, 0.0, -economic, float(total))
 
-    def failure(self, intervals_left: int, tank_before_mol: float) -> float:
+    def failure(self, intervals_left: int, tank_before_mol: float, day: DayContext) -> float:
         return failure_reward(intervals_left, self)
 
 
@@ -143,8 +156,8 @@ class EconomicReward:
     terminal_weight: float = 20.0  # currency at a miss of terminal_tolerance_mol
     terminal_tolerance_mol: float = 0.02 * TERMINAL_TANK_MOL
     failure_penalty: float = 1_000.0  # currency, once
-    gamma: float = 0.99  # the algorithm's discount, for the shaping
-    shaping: bool = True
+    gamma: float = 1.0  # the shaping's discount: 1 shapes the undiscounted day the benchmark scores
+    shaping: str = "inventory"  # SHAPINGS: which terminal terms the potential holds
 
     def __post_init__(self) -> None:
         _check_weights({"reward_scale": self.reward_scale, "path_weight": self.path_weight,
@@ -154,6 +167,8 @@ class EconomicReward:
             raise ValueError(f"terminal_tolerance_mol must be > 0, got {self.terminal_tolerance_mol!r}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
+        if self.shaping not in SHAPINGS:
+            raise ValueError(f"unknown shaping {self.shaping!r}; valid: {', '.join(SHAPINGS)}")
         object.__setattr__(self, "path_weights", MappingProxyType(dict(self.path_weights)))
 
     def weight(self, constraint: PathConstraint) -> float:
@@ -164,9 +179,12 @@ class EconomicReward:
         h = (tank_mol - TERMINAL_TANK_MOL) / self.terminal_tolerance_mol
         return self.terminal_weight * h * h
 
-    def potential(self, tank_mol: float) -> float:
-        """Φ = −tolerance_penalty: the shaping's potential (0 with shaping off)."""
-        return -self.tolerance_penalty(tank_mol) if self.shaping else 0.0
+    def potential(self, tank_mol: float, day: DayContext) -> float:
+        """Φ: the shaping's potential, the terminal terms the last interval would pay (0 with shaping "none")."""
+        if self.shaping == "none":
+            return 0.0
+        value = inventory_value(tank_mol, day) if self.shaping == "inventory" else 0.0
+        return value - self.tolerance_penalty(tank_mol)
 
     def step(self, price: float, powers_w: Mapping[str, float], tank_before_mol: float,
              outputs: Mapping[str, float], time_end_h: float, last: bool, day: DayContext) -> RewardTerms:
@@ -175,20 +193,16 @@ class EconomicReward:
         economic = step_cost(price, day.reference_power_w, CONTROL_INTERVAL_S) - cost
         path = {name: min(self.path_cap, value) for name, value in path_penalties(outputs, self).items()}
         tank = float(outputs["n_tank_mol"])
-        terminal = 0.0
-        if last:
-            dev = tank - TERMINAL_TANK_MOL
-            value = dev * day.terminal_value_j_per_mol * day.mean_price / J_PER_MWH if dev else 0.0
-            terminal = self.tolerance_penalty(tank) - value
-        after = 0.0 if last else self.gamma * self.potential(tank)
-        shaping = after - self.potential(tank_before_mol)
+        terminal = self.tolerance_penalty(tank) - inventory_value(tank, day) if last else 0.0
+        after = 0.0 if last else self.gamma * self.potential(tank, day)
+        shaping = after - self.potential(tank_before_mol, day)
         total = self.reward_scale * (economic - sum(path.values()) - terminal + shaping)
         return RewardTerms(economic, path, terminal, shaping, cost, float(total))
 
-    def failure(self, intervals_left: int, tank_before_mol: float) -> float:
+    def failure(self, intervals_left: int, tank_before_mol: float, day: DayContext) -> float:
         if intervals_left < 1:
             raise ValueError(f"intervals_left must be >= 1, got {intervals_left}")
-        return self.reward_scale * (-self.failure_penalty - self.potential(tank_before_mol))
+        return self.reward_scale * (-self.failure_penalty - self.potential(tank_before_mol, day))
 
 
 Reward = SeedReward | EconomicReward
@@ -212,6 +226,13 @@ def reward_record(reward: Reward) -> dict[str, Any]:
     record = {f.name: getattr(reward, f.name) for f in fields(reward)}
     record["path_weights"] = dict(reward.path_weights)
     return record
+
+
+def inventory_value(tank_mol: float, day: DayContext) -> float:
+    """h · e · p̄ in currency: what the scorer credits a day for ending with h = N_tank − target
+    (`benchmark.metrics.adjusted_cost`)."""
+    dev = tank_mol - TERMINAL_TANK_MOL
+    return dev * day.terminal_value_j_per_mol * day.mean_price / J_PER_MWH if dev else 0.0
 
 
 def economic_reward(price_per_mwh: float, p_comp_w: float, p_liq_w: float, p_tur_w: float, dt_s: float) -> float:

@@ -18,7 +18,8 @@ protocol: DDPG as it comes, plus σ = 0.1 action noise, which SB3 does not add b
 
 Why: SB3's DDPG starts learning after 100 steps (one day of random actions), so its critic first fits a single
 day; 1 000 steps is ten days. γ = 0.99 gives a horizon of ≈ 100 steps, one day of 96 intervals, so the terminal
-condition is in sight from the start of the day (the shaping of `agents.rewards` uses this γ). TD3's twin critics
+condition is in sight from the start of the day (the reward's shaping itself is undiscounted: `agents.rewards`
+says why). TD3's twin critics
 and delayed actor updates (policy_delay 2, target noise 0.2: SB3's defaults) curb the Q over-estimation that made
 single-critic DDPG chase the immediate saving of under-producing. 200 000 transitions hold every step of a
 100 000-step budget's first two thirds.

@@ -47,9 +47,7 @@ from agents.envs import day_context, make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
 from agents.rewards import (
-    EconomicReward,
     Reward,
-    SeedReward,
     reward_from_options,
     reward_record,
     trajectory_rewards,
@@ -184,14 +182,6 @@ class _EvalCallback(BaseCallback):
         return True
 
 
-def _reward_with_gamma(reward: Mapping[str, Any] | Reward | None, gamma: float) -> Reward:
-    """The economic reward's shaping must discount with the algorithm's γ."""
-    values = reward_record(reward) if isinstance(reward, SeedReward | EconomicReward) else dict(reward or {})
-    if values.get("kind", "economic") == "economic":
-        values["gamma"] = gamma
-    return reward_from_options(values)
-
-
 def train(
     agent: str = "direct_rl",
     algo: str = DEFAULT_ALGO,
@@ -238,8 +228,7 @@ def train(
         raise ValueError(f"unknown sampling {sampling!r}; valid: {', '.join(SAMPLING)}")
     params = params or PlantParameters()
     kwargs = hyperparameters(algo, preset, dict(algo_kwargs or {}))
-    model_gamma = float(kwargs.get("gamma", 0.99))
-    reward_fn = _reward_with_gamma(reward, model_gamma)
+    reward_fn = reward_from_options(reward)
     options = EnvOptions.from_mapping(env_options)
     if train_scenarios is None:
         train_scenarios = resolve_scenarios(train_days) if train_days else training_scenarios()
@@ -262,7 +251,7 @@ def train(
         if left <= 0:
             return played
         tank = float(trajectory["n_tank_mol"].iloc[-1]) if len(trajectory) else scenario.initial_tank_mol
-        return played + reward_fn.failure(left, tank)
+        return played + reward_fn.failure(left, tank, day)
 
     def evaluate(controller: PolicyController) -> validation.ValidationScore:
         return validation.score_days(controller, params, eval_scenarios, references, episode_return)

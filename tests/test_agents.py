@@ -102,14 +102,16 @@ def test_rl_lmpc_env_passes_gymnasium_and_sb3_checks(params, day):
 
 
 def test_observation_sizes_follow_the_options(params, day):
-    # plant 4 + prices + time (+ sump, tank deviation, previous actions for the suite's)
-    assert make_env("direct_rl", params, [day]).observation_space.shape == (4 + 12 + 3 + 4,)
-    assert make_env("direct_rl", params, [day], options={"price_hours": 24}).observation_space.shape == (35,)
+    # plant 4 + prices + time (+ sump, tank deviation, price now and to the day's end, previous actions for
+    # the suite's)
+    assert make_env("direct_rl", params, [day]).observation_space.shape == (4 + 12 + 3 + 2 + 4,)
+    assert make_env("direct_rl", params, [day], options={"price_hours": 24}).observation_space.shape == (37,)
+    assert make_env("direct_rl", params, [day], options={"price_context": False}).observation_space.shape == (23,)
     assert make_env("direct_rl", params, [day], options={"observation": "seed"}).observation_space.shape == (17,)
     env = make_env("direct_rl", params, [day])
     assert env.observation_space.high.max() == SUITE_OBS_LIMIT == 5.0
     assert make_env("direct_rl", params, [day], options={"observation": "seed"}).observation_space.high.max() == 100
-    assert len(ObservationEncoder(EnvOptions(price_hours=6), 1).names) == 4 + 6 + 3 + 1
+    assert len(ObservationEncoder(EnvOptions(price_hours=6), 1).names) == 4 + 6 + 3 + 2 + 1
 
 
 def test_env_options_reject_bad_values():
@@ -122,11 +124,14 @@ def test_env_options_reject_bad_values():
             EnvOptions(price_hours=hours)
     with pytest.raises(ValueError, match="seed observation has 12 price hours"):
         EnvOptions(observation="seed", price_hours=24)
+    with pytest.raises(ValueError, match="price_context must be true or false"):
+        EnvOptions(price_context="yes")
     with pytest.raises(ValueError, match=r"unknown observation/action option\(s\) \['hours'\]"):
         EnvOptions.from_mapping({"hours": 24})
     assert EnvOptions.from_mapping(None) == EnvOptions() == EnvOptions.from_mapping({})
     assert EnvOptions.from_mapping({"action": "seed"}).record() == {"observation": "suite", "price_hours": 12,
-                                                                     "action": "seed", "action_scale": 1.0}
+                                                                     "action": "seed", "action_scale": 1.0,
+                                                                     "price_context": True}
     with pytest.raises(ValueError, match="action_scale"):
         EnvOptions(action_scale=0.0)
     with pytest.raises(ValueError, match="centred actions only"):
@@ -159,13 +164,20 @@ def test_suite_observation_scaling_by_hand():
                "sump_holdup_mol": 15_000.0}
     forecast = np.full(48, 200.0)
     obs = suite_observation(outputs, forecast, 10 * 900.0, np.array([0.5, -0.25]), price_hours=12)
-    assert obs.shape == (4 + 12 + 3 + 2,)
+    assert obs.shape == (4 + 12 + 3 + 2 + 2,)
     assert obs[:4] == pytest.approx([1.0, -1.0, 0.0, -0.5])
     assert obs[4:16] == pytest.approx(np.full(12, math.asinh(1.0)))  # (200 − 100) / 100 = 1
     assert obs[16] == pytest.approx(2.5 / 12.0 - 1.0)
     assert obs[17] == pytest.approx(1.0)  # sump on its upper bound (5 000 .. 15 000 mol)
     assert obs[18] == pytest.approx(math.asinh((2_160_000.0 - 1_728_000.0) / TOLERANCE))  # asinh(12.5)
-    assert obs[19:] == pytest.approx([0.5, -0.25])
+    assert obs[19:21] == pytest.approx([math.asinh(1.0)] * 2)  # price now and to the day's end: 200 /MWh
+    assert obs[21:] == pytest.approx([0.5, -0.25])
+    # Two intervals before the day's end the mean to the day's end is over this and the next price only:
+    # (300 + 100) / 2 = 200 /MWh, whatever the look-ahead beyond the day holds (−500 /MWh here).
+    ending = np.concatenate([[300.0, 100.0], np.full(48, -500.0)])
+    obs = suite_observation(outputs, ending, 94 * 900.0, np.array([0.0]), price_hours=12)
+    assert obs[19:21] == pytest.approx([math.asinh(2.0), math.asinh(1.0)])
+    assert suite_observation(outputs, forecast, 0.0, np.array([0.0]), with_price_context=False).shape == (20,)
 
 
 def test_hourly_prices_average_quarters_and_repeat_the_last_forecast_value(day):
@@ -201,6 +213,8 @@ def test_suite_price_components_stay_within_5_on_every_bundled_day():
                 for i in range(0, len(days), 97):
                     assert vectorised[i] == pytest.approx(squash_prices(hourly_prices(forecasts[i], hours)))
                 worst = max(worst, float(np.abs(vectorised).max()))
+            # the price-context values: a quarter hour's price and the mean to the day's end
+            worst = max(worst, float(np.abs(squash_prices(forecasts[:, : 96 - step])).max()))
     assert n_days > 2_000
     assert worst <= 5.0
     assert worst > 2.0  # the crisis and scarcity days are in there: a real test of the range
@@ -214,7 +228,7 @@ def test_encoder_output_always_lies_within_the_suite_limit(params, day):
         observation = Observation(3, 2700.0, outputs, state, inputs, np.full(141, price))
         for options, n in ((EnvOptions(), 4), (EnvOptions(price_hours=24), 1)):
             x = ObservationEncoder(options, n)(observation, np.full(n, previous))
-            assert x.dtype == np.float32 and x.shape == (4 + options.price_hours + 3 + n,)
+            assert x.dtype == np.float32 and x.shape == (4 + options.price_hours + 3 + 2 + n,)
             assert np.all(np.abs(x) <= SUITE_OBS_LIMIT)
             assert np.sum(np.abs(x) == SUITE_OBS_LIMIT) >= 4  # the extremes are clipped, not wrapped
     # ... and on a random policy's episode every observation is inside the observation space.
@@ -234,12 +248,14 @@ def test_env_observes_the_day_it_plays(params, day):
     obs, info = env.reset(options={"scenario": day})
     assert info == {"scenario": day.name}
     # Starting at the economic steady state with the target tank: no tank deviation, no previous action.
-    assert obs[18] == pytest.approx(0.0, abs=1e-6) and np.all(obs[19:] == 0.0)
+    assert obs[18] == pytest.approx(0.0, abs=1e-6) and np.all(obs[21:] == 0.0)
     assert obs[16] == -1.0
     assert obs[4:16] == pytest.approx(np.arcsinh((day.observation_prices(0) - 100.0) / 100.0), abs=1e-6)
+    assert obs[19:21] == pytest.approx(squash_prices([day.prices[0], np.mean(day.prices)]), abs=1e-6)
     action = np.array([0.5, -2.0, 0.25, 1.0], np.float32)
     obs, *_ = env.step(action)
-    assert obs[19:] == pytest.approx([0.5, -1.0, 0.25, 1.0])  # the previous action, clipped as applied
+    assert obs[21:] == pytest.approx([0.5, -1.0, 0.25, 1.0])  # the previous action, clipped as applied
+    assert obs[19:21] == pytest.approx(squash_prices([day.prices[1], np.mean(day.prices[1:])]), abs=1e-6)
     assert obs[4:16] == pytest.approx(np.arcsinh((day.observation_prices(1) - 100.0) / 100.0), abs=1e-6)
 
 
@@ -370,8 +386,10 @@ def test_plant_failure_ends_the_episode_with_the_bounded_penalty(params, day, mo
     monkeypatch.setattr(env.stepper, "step", fail)
     obs, reward, terminated, truncated, info = env.step(np.zeros(4, np.float32))
     assert terminated and not truncated and info["plant_failed"] and "integrator failed" in info["error"]
-    # 0.1 · (−1000 − Φ(s_0)) with Φ(s_0) = −20 · (72 000 / 34 560)²: bounded, whatever the 96 steps left
-    assert reward == pytest.approx(0.1 * (-1000.0 + 20.0 * (72_000.0 / TOLERANCE) ** 2), rel=1e-9)
+    # 0.1 · (−1000 − Φ(s_0)) with Φ(s_0) = value(72 000 mol) − 20 · (72 000 / 34 560)²: bounded, whatever the
+    # 96 steps left
+    value = 72_000.0 * env.day.terminal_value_j_per_mol * env.day.mean_price / 3.6e9
+    assert reward == pytest.approx(0.1 * (-1000.0 - value + 20.0 * (72_000.0 / TOLERANCE) ** 2), rel=1e-9)
     assert env.observation_space.contains(obs)
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.zeros(4, np.float32))
@@ -551,10 +569,10 @@ def test_short_direct_training_gives_a_curve_and_a_checkpoint(direct_run, day):
     assert direct_run.validation_days == (day.name,)
     assert direct_run.final_score == curve["eval_savings_pct"].iloc[-1]
     config = direct_run.config
-    # The documented defaults, with γ from the algorithm (0.99 in the TD3 table).
+    # The documented defaults (the shaping undiscounted whatever the algorithm's γ).
     assert config["reward"] == {"kind": "economic", "reward_scale": 0.1, "path_weight": 100.0, "path_weights": {},
                                 "path_cap": 50.0, "terminal_weight": 20.0, "terminal_tolerance_mol": 34_560.0,
-                                "failure_penalty": 1_000.0, "gamma": 0.99, "shaping": True}
+                                "failure_penalty": 1_000.0, "gamma": 1.0, "shaping": "inventory"}
     assert config["env_options"] == EnvOptions().record() and config["lmpc_options"] is None
     assert config["hyperparameters"]["learning_starts"] == 100 and config["action_noise_sigma"] == 0.1
 
@@ -595,11 +613,12 @@ def test_same_seed_gives_the_same_curve(direct_run, day, train_days, references)
     assert direct_run.curve["eval_cost"].nunique() > 1
 
 
-def test_the_economic_reward_discounts_with_the_algorithms_gamma(day, references):
+def test_the_reward_shapes_with_its_own_gamma_not_the_algorithms(day, references):
     result = train(**_short(steps=1, eval_every=1_000, algo_kwargs={"gamma": 0.95}), seed=0,
                    train_scenarios=[day], eval_scenarios=[day], references=references,
                    reward={"path_cap": 20.0})
-    assert result.config["reward"]["gamma"] == 0.95 and result.config["reward"]["path_cap"] == 20.0
+    assert result.config["reward"]["gamma"] == 1.0 and result.config["reward"]["path_cap"] == 20.0
+    assert result.config["hyperparameters"]["gamma"] == 0.95
     assert list(result.curve["timesteps"]) == [0, 1]
     # A budget within learning_starts has no candidate: the policy at the end is kept, not a step-0 snapshot.
     assert result.best_timesteps == result.timesteps == 1
@@ -714,7 +733,7 @@ def test_policies_round_trip_through_the_store(params, direct_run, day, tmp_path
     path.write_bytes(direct_run.best_policy)
     with pytest.raises(ValueError, match="other agent"):  # a 4-action policy cannot drive the LMPC
         make_controller(ControllerConfig("rl_lmpc", params, {"policy_path": str(path)}))
-    with pytest.raises(ValueError, match="observes 23 values"):  # nor be played with other observation options
+    with pytest.raises(ValueError, match="observes 25 values"):  # nor be played with other observation options
         make_controller(ControllerConfig("direct_rl", params, {"policy_path": str(path), "env": {"price_hours": 6}}))
 
 
@@ -763,7 +782,7 @@ def test_rl_lmpc_policy_replays_with_its_stored_options(params, day, references,
                    env_options={"price_hours": 24}, lmpc_options={"horizon": 8}, reward={"terminal_weight": 30.0})
     store, controller = _store_and_load(result, params, tmp_path, "rl_lmpc")
     assert controller.encoder.options == EnvOptions(price_hours=24)
-    assert len(controller.encoder.names) == 4 + 24 + 3 + 1
+    assert len(controller.encoder.names) == 4 + 24 + 3 + 2 + 1
     assert controller.action_map.options == LmpcOptions(horizon=8)
     meta = store.trained_policy("test-rl_lmpc-1").meta
     assert reward_from_options(meta["config"]["reward"]) == EconomicReward(terminal_weight=30.0)

@@ -78,7 +78,7 @@ def test_economic_reward_caps_each_path_penalty_per_step():
 
 
 def test_economic_terminal_credits_the_valuation_minus_the_tolerance_term():
-    reward = EconomicReward(shaping=False)
+    reward = EconomicReward(shaping="none")
     dev = 17_280.0  # 1 % above the target: half the tolerance
     outputs = {**INSIDE, "n_tank_mol": TERMINAL_TANK_MOL + dev}
     terms = reward.step(80.0, POWERS, TERMINAL_TANK_MOL, outputs, 24.0, True, DAY)
@@ -99,32 +99,59 @@ def test_economic_terminal_credits_the_valuation_minus_the_tolerance_term():
 
 
 def test_economic_shaping_terms_by_hand():
-    reward = EconomicReward()  # shaping on, γ = 0.99, w_T = 20 at a 34 560 mol miss
+    reward = EconomicReward(shaping="tolerance", gamma=0.99)  # w_T = 20 at a 34 560 mol miss
     before, after = TERMINAL_TANK_MOL + TOLERANCE, TERMINAL_TANK_MOL + TOLERANCE / 2  # Φ = −20 and −5
-    assert reward.potential(before) == pytest.approx(-20.0) and reward.potential(after) == pytest.approx(-5.0)
+    assert reward.potential(before, DAY) == pytest.approx(-20.0)
+    assert reward.potential(after, DAY) == pytest.approx(-5.0)
     mid = reward.step(80.0, POWERS, before, {**INSIDE, "n_tank_mol": after}, 12.0, False, DAY)
     assert mid.shaping == pytest.approx(0.99 * -5.0 + 20.0, rel=1e-12)  # γΦ(s') − Φ(s) = 15.05
     assert mid.total == pytest.approx(0.1 * (-0.1 + 15.05), rel=1e-12)
     # At the day's end Φ(s_T) = 0: the shaping is −Φ(s) alone.
     last = reward.step(80.0, POWERS, before, {**INSIDE, "n_tank_mol": after}, 24.0, True, DAY)
     assert last.shaping == pytest.approx(20.0, rel=1e-12)
-    off = EconomicReward(shaping=False)
-    assert off.potential(before) == 0.0
+    off = EconomicReward(shaping="none")
+    assert off.potential(before, DAY) == 0.0
     assert off.step(80.0, POWERS, before, {**INSIDE, "n_tank_mol": after}, 12.0, False, DAY).shaping == 0.0
+
+
+def test_inventory_shaping_pays_each_step_what_the_scorer_credits_its_product():
+    reward = EconomicReward(gamma=0.99)  # by default Φ holds the inventory's value and the tolerance term
+    assert reward.shaping == EconomicReward().shaping == "inventory" and EconomicReward().gamma == 1.0
+    before, after = TERMINAL_TANK_MOL + TOLERANCE, TERMINAL_TANK_MOL + TOLERANCE / 2
+    # value(h) = h · 36 kJ/mol · 50 /MWh / 3.6e9 J/MWh: 17.28 at the tolerance, 8.64 at half of it.
+    assert reward.potential(before, DAY) == pytest.approx(17.28 - 20.0)
+    assert reward.potential(after, DAY) == pytest.approx(8.64 - 5.0)
+    mid = reward.step(80.0, POWERS, before, {**INSIDE, "n_tank_mol": after}, 12.0, False, DAY)
+    assert mid.shaping == pytest.approx(0.99 * 3.64 + 2.72, rel=1e-12)
+    # Below the target, drawing 900 mol from the tank costs its value at once (γ = 1 isolates the trade).
+    flat = EconomicReward(gamma=1.0, terminal_weight=0.0)
+    draw = flat.step(80.0, POWERS, TERMINAL_TANK_MOL, {**INSIDE, "n_tank_mol": TERMINAL_TANK_MOL - 900.0}, 12.0,
+                     False, DAY)
+    assert draw.shaping == pytest.approx(-900.0 * 36_000.0 * 50.0 / 3.6e9, rel=1e-12)  # −0.45
+    # The last interval: the terminal credit and −Φ(s) cancel the shaping paid so far, Φ(s_T) = 0.
+    last = reward.step(80.0, POWERS, before, {**INSIDE, "n_tank_mol": after}, 24.0, True, DAY)
+    assert last.shaping == pytest.approx(20.0 - 17.28, rel=1e-12)
+    assert last.terminal == pytest.approx(5.0 - 8.64, rel=1e-12)
+    with pytest.raises(ValueError, match="unknown shaping"):
+        EconomicReward(shaping="tank")
 
 
 def test_economic_failure_penalty_is_bounded_whatever_the_time_left():
     reward = EconomicReward()
-    tank = TERMINAL_TANK_MOL + TOLERANCE  # Φ = −20
-    # −failure_penalty, plus the shaping to the end state (−Φ(s) = +20), scaled: 0.1 · (−1000 + 20) = −98.
-    assert reward.failure(1, tank) == pytest.approx(-98.0, rel=1e-12)
-    assert reward.failure(96, tank) == reward.failure(1, tank)
-    assert reward.failure(50, TERMINAL_TANK_MOL) == pytest.approx(-100.0, rel=1e-12)
-    assert EconomicReward(shaping=False).failure(96, tank) == pytest.approx(-100.0, rel=1e-12)
-    # Never worse than −reward_scale · failure_penalty, however far off the tank is.
-    assert reward.failure(96, 0.0) >= -100.0
+    tank = TERMINAL_TANK_MOL + TOLERANCE  # Φ = 17.28 − 20 = −2.72
+    # −failure_penalty, plus the shaping to the end state (−Φ(s) = +2.72), scaled: 0.1 · (−1000 + 2.72).
+    assert reward.failure(1, tank, DAY) == pytest.approx(-99.728, rel=1e-12)
+    assert reward.failure(96, tank, DAY) == reward.failure(1, tank, DAY)
+    assert reward.failure(50, TERMINAL_TANK_MOL, DAY) == pytest.approx(-100.0, rel=1e-12)
+    assert EconomicReward(shaping="tolerance").failure(96, tank, DAY) == pytest.approx(-98.0, rel=1e-12)
+    assert EconomicReward(shaping="none").failure(96, tank, DAY) == pytest.approx(-100.0, rel=1e-12)
+    # Bounded whatever the tank: Φ ≤ max_h (value(h) − tolerance(h)) = 3.73 here, so a failure costs at most
+    # 0.1 · (1000 + 3.73); a tank far below its target makes Φ negative, the failure milder than −100.
+    assert reward.failure(96, 0.0, DAY) >= -100.0
+    worst = min(reward.failure(96, TERMINAL_TANK_MOL + h, DAY) for h in np.linspace(-2e6, 2e6, 4001))
+    assert -100.38 < worst < -100.0
     with pytest.raises(ValueError, match="intervals_left"):
-        reward.failure(0, tank)
+        reward.failure(0, tank, DAY)
 
 
 def test_economic_return_is_the_saving_on_adjusted_cost(params, day):
@@ -141,7 +168,7 @@ def test_economic_return_is_the_saving_on_adjusted_cost(params, day):
 
     reference = run_episode(make_controller(ControllerConfig("steady_state", params)), day, params).trajectory
     trajectory = run_episode(Constant(), day, params).trajectory
-    reward = EconomicReward(shaping=False, terminal_weight=0.0, path_weight=0.0)
+    reward = EconomicReward(shaping="none", terminal_weight=0.0, path_weight=0.0)
     rewards = trajectory_rewards(trajectory, reward, day_context(params, day), day.initial_tank_mol)
     saving = score_episode(reference, day, params)["adjusted_cost"] - score_episode(trajectory, day, params)[
         "adjusted_cost"]
@@ -171,27 +198,30 @@ def _discounted(rewards: np.ndarray, gamma: float) -> float:
     return float(np.sum(rewards * gamma ** np.arange(len(rewards))))
 
 
-@pytest.mark.parametrize("gamma", [0.99, 0.9])
-def test_shaping_telescopes_to_minus_the_initial_potential(params, day, gamma):
+@pytest.mark.parametrize(("gamma", "shaping"), [(1.0, "inventory"), (0.9, "inventory"),
+                                                   (0.99, "tolerance")])
+def test_shaping_telescopes_to_minus_the_initial_potential(params, day, gamma, shaping):
     """Σ γ^t r_shaped − Σ γ^t r_unshaped = γ^T Φ(s_T) − Φ(s_0) = −Φ(s_0) (Φ(s_T) = 0 at the day's end)."""
     start = dataclasses.replace(day, initial_tank_mol=TERMINAL_TANK_MOL + 72_000.0)  # Φ(s_0) ≠ 0
-    shaped_env = make_env("direct_rl", params, [start], reward=EconomicReward(gamma=gamma))
-    plain_env = make_env("direct_rl", params, [start], reward=EconomicReward(gamma=gamma, shaping=False))
+    shaped_env = make_env("direct_rl", params, [start], reward=EconomicReward(gamma=gamma, shaping=shaping))
+    plain_env = make_env("direct_rl", params, [start], reward=EconomicReward(gamma=gamma, shaping="none"))
     shaped, actions = _random_episode(shaped_env, start, seed=7)
     plain_env.reset(options={"scenario": start})
     plain = np.array([plain_env.step(a)[1] for a in actions])
     assert len(shaped) == len(plain) == 96
-    # −Φ(s_0) = 20 · (72 000 / 34 560)², scaled by reward_scale 0.1: 8.680555...
-    expected = 0.1 * 20.0 * (72_000.0 / TOLERANCE) ** 2
+    # −Φ(s_0) = 20 · (72 000 / 34 560)² (8.680555... scaled by reward_scale 0.1) − the inventory's value.
+    context = day_context(params, start)
+    value = 72_000.0 * context.terminal_value_j_per_mol * context.mean_price / 3.6e9 if shaping == "inventory" else 0
+    expected = 0.1 * (20.0 * (72_000.0 / TOLERANCE) ** 2 - value)
     difference = _discounted(shaped, gamma) - _discounted(plain, gamma)
     assert difference == pytest.approx(expected, rel=1e-9, abs=1e-9)
     # The rewards are not trivially equal step by step: the shaping moves reward between steps.
     assert np.max(np.abs(shaped - plain)) > 1e-3
     # The same from the recorded trajectory, with the rewards `trajectory_rewards` gives.
     trajectory = _replay(params, start, actions)
-    context = day_context(params, start)
-    from_trajectory = (trajectory_rewards(trajectory, EconomicReward(gamma=gamma), context, start.initial_tank_mol),
-                       trajectory_rewards(trajectory, EconomicReward(gamma=gamma, shaping=False), context,
+    from_trajectory = (trajectory_rewards(trajectory, EconomicReward(gamma=gamma, shaping=shaping), context,
+                                          start.initial_tank_mol),
+                       trajectory_rewards(trajectory, EconomicReward(gamma=gamma, shaping="none"), context,
                                           start.initial_tank_mol))
     assert from_trajectory[0] == pytest.approx(shaped, rel=1e-9, abs=1e-12)
     assert _discounted(from_trajectory[0], gamma) - _discounted(from_trajectory[1], gamma) == pytest.approx(
@@ -270,7 +300,7 @@ def test_seed_step_combines_and_scales_the_terms():
 
 def test_seed_failure_penalty_counts_every_interval_left():
     assert failure_reward(10, SeedReward()) == pytest.approx(-0.1 * 2000.0 * 10)
-    assert SeedReward().failure(95, TERMINAL_TANK_MOL) == pytest.approx(-0.1 * 2000.0 * 95)
+    assert SeedReward().failure(95, TERMINAL_TANK_MOL, DAY) == pytest.approx(-0.1 * 2000.0 * 95)
     with pytest.raises(ValueError, match="intervals_left"):
         failure_reward(0, SeedReward())
 
@@ -316,7 +346,7 @@ def test_rewards_reject_bad_values(kind, values, message):
 
 def test_reward_records_round_trip_and_weights_stay_frozen():
     weights = {"dt_irc": 300.0}
-    for reward in (EconomicReward(path_weights=weights, gamma=0.95, shaping=False),
+    for reward in (EconomicReward(path_weights=weights, gamma=0.95, shaping="none"),
                    SeedReward(path_weights=weights, terminal_start_h=18.0)):
         record = reward_record(reward)
         assert record["kind"] == reward.kind and record["path_weights"] == {"dt_irc": 300.0}
