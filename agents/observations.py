@@ -5,7 +5,7 @@ Observation (`EnvOptions.observation`), every value scaled so its usual range is
 - "seed" (17 values, the seed paper's): impurity, ΔT_IRC and tank holdup by their bounds in
   `benchmark.constraints` (lower → −1, upper → +1), tank flow by ±10 mol/s, the next 12 hourly mean prices as
   (p − 100)/100 (p in currency/MWh), time of day t as t/12 − 1; clipped to ±100.
-- "suite" (default; 19 + number of actions): the same plant values and time, the prices squashed as
+- "suite" (default; 21 + number of actions): the same plant values and time, the prices squashed as
   arcsinh((p − 100)/100) (a −700 to 4 900 /MWh crisis day stays within ±5, while 0–200 /MWh spans ±0.88),
   ``price_hours`` hourly means (12 by default, up to 24: a look-ahead to the day's end; hours beyond the forecast
   repeat its last), then the sump holdup by its bounds (an integrator the direct agent moves through F_drain),

@@ -10,7 +10,8 @@ import math
 
 import pandas as pd
 
-from benchmark.scenarios import day_type_of, get_market
+from benchmark.scenarios import day_type_of
+from reports.style import market_currency
 
 NO_DAY_TYPE = "no day type"  # a scenario without a bundled day type (a user price file, a non-test day)
 
@@ -25,13 +26,6 @@ def market_of(scenario: str) -> str:
 
 def date_of(scenario: str) -> str:
     return scenario.rsplit("/", 1)[-1]
-
-
-def market_currency(market: str) -> str:
-    try:
-        return get_market(market).currency
-    except ValueError:
-        return "currency"
 
 
 def ok_cells(table: pd.DataFrame) -> pd.DataFrame:

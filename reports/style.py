@@ -33,17 +33,20 @@ def controller_palette(names: Iterable[str]) -> dict[str, tuple[float, float, fl
     return {name: fixed[name] if name in fixed else next(spare) for name in ordered}
 
 
-def currency_of(scenarios: Iterable[str]) -> str:
-    """The price currency of the run's scenarios (from their market), or a neutral word when they differ."""
+def market_currency(market: str) -> str:
+    """A market's price currency, or a neutral word for a market the suite does not know (a user's CSV)."""
     from benchmark.scenarios import get_market
 
-    currencies = set()
-    for name in set(scenarios):
-        try:
-            currencies.add(get_market(name.split("/", 1)[0]).currency)
-        except ValueError:
-            currencies.add("?")
-    return currencies.pop() if len(currencies) == 1 and "?" not in currencies else "currency"
+    try:
+        return get_market(market).currency
+    except ValueError:
+        return "currency"
+
+
+def currency_of(scenarios: Iterable[str]) -> str:
+    """The price currency of the run's scenarios (from their market), or a neutral word when they differ."""
+    currencies = {market_currency(name.split("/", 1)[0]) for name in scenarios}
+    return currencies.pop() if len(currencies) == 1 else "currency"
 
 
 def styled(frame: pd.DataFrame, caption: str, precision: int = 3, highlight: str | None = None):
