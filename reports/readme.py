@@ -28,7 +28,9 @@ HEADLINE_COLUMNS = (
         "share of the bound's saving over the reference that the controller realised (reference 0 %, bound "
         "100 %), on days with opportunity only: interquartile mean across days of the per-day seed means, with "
         "a stratified bootstrap 95 % CI over days and seeds, or (n < 10) instead of a CI when fewer than 10 "
-        "days have a capture; – when no day has one (no bound, or no opportunity).",
+        "days have a capture; – when no day has one (no bound, or no opportunity). Costs are adjusted for the "
+        "tank's end-of-day inventory while the bound ends on target, so a controller that ends far above the "
+        "target can exceed 100 %: read capture with the tank column.",
     ),
     (
         "pooled savings vs economic steady state (%)",
