@@ -30,7 +30,6 @@ from agents.observations import (
     ObservationEncoder,
     encode_observation,
     hourly_prices,
-    price_rank,
     squash_prices,
     suite_observation,
 )
@@ -103,16 +102,16 @@ def test_rl_lmpc_env_passes_gymnasium_and_sb3_checks(params, day):
 
 
 def test_observation_sizes_follow_the_options(params, day):
-    # plant 4 + prices + time (+ sump, tank deviation, price now, mean and rank to the day's end, previous
-    # actions for the suite's)
-    assert make_env("direct_rl", params, [day]).observation_space.shape == (4 + 12 + 3 + 3 + 4,)
-    assert make_env("direct_rl", params, [day], options={"price_hours": 24}).observation_space.shape == (38,)
+    # plant 4 + prices + time (+ sump, tank deviation, price now and to the day's end, previous actions for
+    # the suite's)
+    assert make_env("direct_rl", params, [day]).observation_space.shape == (4 + 12 + 3 + 2 + 4,)
+    assert make_env("direct_rl", params, [day], options={"price_hours": 24}).observation_space.shape == (37,)
     assert make_env("direct_rl", params, [day], options={"price_context": False}).observation_space.shape == (23,)
     assert make_env("direct_rl", params, [day], options={"observation": "seed"}).observation_space.shape == (17,)
     env = make_env("direct_rl", params, [day])
     assert env.observation_space.high.max() == SUITE_OBS_LIMIT == 5.0
     assert make_env("direct_rl", params, [day], options={"observation": "seed"}).observation_space.high.max() == 100
-    assert len(ObservationEncoder(EnvOptions(price_hours=6), 1).names) == 4 + 6 + 3 + 3 + 1
+    assert len(ObservationEncoder(EnvOptions(price_hours=6), 1).names) == 4 + 6 + 3 + 2 + 1
 
 
 def test_env_options_reject_bad_values():
@@ -165,26 +164,19 @@ def test_suite_observation_scaling_by_hand():
                "sump_holdup_mol": 15_000.0}
     forecast = np.full(48, 200.0)
     obs = suite_observation(outputs, forecast, 10 * 900.0, np.array([0.5, -0.25]), price_hours=12)
-    assert obs.shape == (4 + 12 + 3 + 3 + 2,)
+    assert obs.shape == (4 + 12 + 3 + 2 + 2,)
     assert obs[:4] == pytest.approx([1.0, -1.0, 0.0, -0.5])
     assert obs[4:16] == pytest.approx(np.full(12, math.asinh(1.0)))  # (200 − 100) / 100 = 1
     assert obs[16] == pytest.approx(2.5 / 12.0 - 1.0)
     assert obs[17] == pytest.approx(1.0)  # sump on its upper bound (5 000 .. 15 000 mol)
     assert obs[18] == pytest.approx(math.asinh((2_160_000.0 - 1_728_000.0) / TOLERANCE))  # asinh(12.5)
     assert obs[19:21] == pytest.approx([math.asinh(1.0)] * 2)  # price now and to the day's end: 200 /MWh
-    assert obs[21] == 0.0  # a flat day: no rank
-    assert obs[22:] == pytest.approx([0.5, -0.25])
-    # Two intervals before the day's end the mean and rank to the day's end are over this and the next price
-    # only: (300 + 100) / 2 = 200 /MWh, the dearest of the two, whatever the look-ahead beyond the day holds.
+    assert obs[21:] == pytest.approx([0.5, -0.25])
+    # Two intervals before the day's end the mean to the day's end is over this and the next price only:
+    # (300 + 100) / 2 = 200 /MWh, whatever the look-ahead beyond the day holds (−500 /MWh here).
     ending = np.concatenate([[300.0, 100.0], np.full(48, -500.0)])
     obs = suite_observation(outputs, ending, 94 * 900.0, np.array([0.0]), price_hours=12)
-    assert obs[19:22] == pytest.approx([math.asinh(2.0), math.asinh(1.0), 1.0])
-    # The rank: (others cheaper − others dearer) / others, here at the day's start over 96 prices.
-    rising = np.arange(144.0)
-    assert price_rank(rising, 0.0) == -1.0 and price_rank(rising[::-1], 0.0) == 1.0
-    assert price_rank(np.concatenate([[10.0], np.arange(20.0)]), 95 * 900.0) == 0.0  # the last interval
-    middle = np.concatenate([[50.0], np.arange(95.0)])  # 50 of the 95 others cheaper, 44 dearer, one equal
-    assert price_rank(middle, 0.0) == pytest.approx((50 - 44) / 95)
+    assert obs[19:21] == pytest.approx([math.asinh(2.0), math.asinh(1.0)])
     assert suite_observation(outputs, forecast, 0.0, np.array([0.0]), with_price_context=False).shape == (20,)
 
 
@@ -236,7 +228,7 @@ def test_encoder_output_always_lies_within_the_suite_limit(params, day):
         observation = Observation(3, 2700.0, outputs, state, inputs, np.full(141, price))
         for options, n in ((EnvOptions(), 4), (EnvOptions(price_hours=24), 1)):
             x = ObservationEncoder(options, n)(observation, np.full(n, previous))
-            assert x.dtype == np.float32 and x.shape == (4 + options.price_hours + 3 + 3 + n,)
+            assert x.dtype == np.float32 and x.shape == (4 + options.price_hours + 3 + 2 + n,)
             assert np.all(np.abs(x) <= SUITE_OBS_LIMIT)
             assert np.sum(np.abs(x) == SUITE_OBS_LIMIT) >= 4  # the extremes are clipped, not wrapped
     # ... and on a random policy's episode every observation is inside the observation space.
@@ -256,15 +248,13 @@ def test_env_observes_the_day_it_plays(params, day):
     obs, info = env.reset(options={"scenario": day})
     assert info == {"scenario": day.name}
     # Starting at the economic steady state with the target tank: no tank deviation, no previous action.
-    assert obs[18] == pytest.approx(0.0, abs=1e-6) and np.all(obs[22:] == 0.0)
+    assert obs[18] == pytest.approx(0.0, abs=1e-6) and np.all(obs[21:] == 0.0)
     assert obs[16] == -1.0
     assert obs[4:16] == pytest.approx(np.arcsinh((day.observation_prices(0) - 100.0) / 100.0), abs=1e-6)
     assert obs[19:21] == pytest.approx(squash_prices([day.prices[0], np.mean(day.prices)]), abs=1e-6)
-    rank = (np.sum(day.prices < day.prices[0]) - np.sum(day.prices > day.prices[0])) / 95
-    assert obs[21] == pytest.approx(rank, abs=1e-6) and -1.0 <= rank <= 1.0
     action = np.array([0.5, -2.0, 0.25, 1.0], np.float32)
     obs, *_ = env.step(action)
-    assert obs[22:] == pytest.approx([0.5, -1.0, 0.25, 1.0])  # the previous action, clipped as applied
+    assert obs[21:] == pytest.approx([0.5, -1.0, 0.25, 1.0])  # the previous action, clipped as applied
     assert obs[19:21] == pytest.approx(squash_prices([day.prices[1], np.mean(day.prices[1:])]), abs=1e-6)
     assert obs[4:16] == pytest.approx(np.arcsinh((day.observation_prices(1) - 100.0) / 100.0), abs=1e-6)
 
@@ -743,7 +733,7 @@ def test_policies_round_trip_through_the_store(params, direct_run, day, tmp_path
     path.write_bytes(direct_run.best_policy)
     with pytest.raises(ValueError, match="other agent"):  # a 4-action policy cannot drive the LMPC
         make_controller(ControllerConfig("rl_lmpc", params, {"policy_path": str(path)}))
-    with pytest.raises(ValueError, match="observes 26 values"):  # nor be played with other observation options
+    with pytest.raises(ValueError, match="observes 25 values"):  # nor be played with other observation options
         make_controller(ControllerConfig("direct_rl", params, {"policy_path": str(path), "env": {"price_hours": 6}}))
 
 
@@ -792,7 +782,7 @@ def test_rl_lmpc_policy_replays_with_its_stored_options(params, day, references,
                    env_options={"price_hours": 24}, lmpc_options={"horizon": 8}, reward={"terminal_weight": 30.0})
     store, controller = _store_and_load(result, params, tmp_path, "rl_lmpc")
     assert controller.encoder.options == EnvOptions(price_hours=24)
-    assert len(controller.encoder.names) == 4 + 24 + 3 + 3 + 1
+    assert len(controller.encoder.names) == 4 + 24 + 3 + 2 + 1
     assert controller.action_map.options == LmpcOptions(horizon=8)
     meta = store.trained_policy("test-rl_lmpc-1").meta
     assert reward_from_options(meta["config"]["reward"]) == EconomicReward(terminal_weight=30.0)
