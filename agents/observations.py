@@ -123,25 +123,19 @@ def encode_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_
     return np.clip(vector, -SEED_OBS_LIMIT, SEED_OBS_LIMIT).astype(np.float32)
 
 
-def _to_day_end(forecast: np.ndarray, time_s: float) -> np.ndarray:
-    """The forecast's prices from this interval to the day's end (at least this interval's)."""
-    return np.asarray(forecast, dtype=float)[: max(1, STEPS_PER_DAY - round(time_s / CONTROL_INTERVAL_S))]
-
-
 def price_context(forecast: np.ndarray, time_s: float) -> np.ndarray:
-    """This quarter hour's price and the mean price from now to the day's end (the day's last interval sees its
-    own price twice)."""
-    rest = _to_day_end(forecast, time_s)
-    return np.array([rest[0], rest.mean()])
+    """This quarter hour's price and the mean price from now to the day's end (the forecast's first
+    96 − step values; the day's last interval sees its own price twice)."""
+    f = np.asarray(forecast, dtype=float)
+    left = max(1, STEPS_PER_DAY - round(time_s / CONTROL_INTERVAL_S))
+    return np.array([f[0], f[:left].mean()])
 
 
 def price_rank(forecast: np.ndarray, time_s: float) -> float:
-    """Where this quarter hour's price ranks among the prices to the day's end, (others cheaper − others dearer)
-    / others: +1 the dearest, −1 the cheapest, 0 the median or a flat day (and at the day's last interval)."""
-    rest = _to_day_end(forecast, time_s)
-    if len(rest) < 2:
-        return 0.0
-    return float((np.sum(rest < rest[0]) - np.sum(rest > rest[0])) / (len(rest) - 1))
+    """Where this quarter hour's price ranks among the prices to the day's end: −1 the cheapest, +1 the dearest."""
+    f = np.asarray(forecast, dtype=float)
+    left = max(1, STEPS_PER_DAY - round(time_s / CONTROL_INTERVAL_S))
+    return float(2.0 * np.mean(f[:left] < f[0]) - 1.0) if left > 1 else 0.0
 
 
 def suite_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_s: float,
