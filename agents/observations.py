@@ -5,19 +5,16 @@ Observation (`EnvOptions.observation`), every value scaled so its usual range is
 - "seed" (17 values, the seed paper's): impurity, ΔT_IRC and tank holdup by their bounds in
   `benchmark.constraints` (lower → −1, upper → +1), tank flow by ±10 mol/s, the next 12 hourly mean prices as
   (p − 100)/100 (p in currency/MWh), time of day t as t/12 − 1; clipped to ±100.
-- "suite" (default; 22 + number of actions): the same plant values and time, the prices squashed as
+- "suite" (default; 21 + number of actions): the same plant values and time, the prices squashed as
   arcsinh((p − 100)/100) (a −700 to 4 900 /MWh crisis day stays within ±5, while 0–200 /MWh spans ±0.88),
   ``price_hours`` hourly means (12 by default, up to 24: a look-ahead to the day's end; hours beyond the forecast
   repeat its last), then the sump holdup by its bounds (an integrator the direct agent moves through F_drain),
   the tank's deviation from its terminal target as arcsinh(h / 34 560 mol) (±1 at ≈2.4 %: the precision the
   terminal target asks for, where the bound-scaled tank moves 0.03), and the previous action. Time of day already
-  says how long to the day's end, where the terminal condition applies. With ``price_context`` (default) three more
-  values: this quarter hour's price and the mean of the forecast to the day's end, both squashed, and the rank
-  of this quarter hour's price among the prices to the day's end (−1 the cheapest, +1 the dearest). The first
-  two are the sides of the load-shifting trade the reward pays each step (power now against stored product
-  valued at the day's mean price, `agents.rewards`), which the hourly means give only blurred (an hour's mean)
-  and cut off (12 hours); the rank says whether this is one of the day's cheapest or dearest hours to shift
-  into, which is what a schedule that returns the tank to its target chooses by.
+  says how long to the day's end, where the terminal condition applies. With ``price_context`` (default) two more
+  squashed prices: this quarter hour's and the mean of the forecast to the day's end. They are the two sides of
+  the load-shifting trade the reward pays each step (power now against stored product valued at the day's mean
+  price, `agents.rewards`), which the hourly means give only blurred (an hour's mean) and cut off (12 hours).
   Clipped to ±5 (`SUITE_OBS_LIMIT`).
 """
 
@@ -55,7 +52,7 @@ class EnvOptions:
     price_hours: int = OBSERVATION_HOURS
     action: str = "centred"
     action_scale: float = 1.0
-    price_context: bool = True  # the suite observation's price now, mean price and price rank to the day's end
+    price_context: bool = True  # the suite observation's price now and mean price to the day's end
 
     def __post_init__(self) -> None:
         if self.observation not in OBSERVATION_KINDS:
@@ -131,13 +128,6 @@ def price_context(forecast: np.ndarray, time_s: float) -> np.ndarray:
     return np.array([f[0], f[:left].mean()])
 
 
-def price_rank(forecast: np.ndarray, time_s: float) -> float:
-    """Where this quarter hour's price ranks among the prices to the day's end: −1 the cheapest, +1 the dearest."""
-    f = np.asarray(forecast, dtype=float)
-    left = max(1, STEPS_PER_DAY - round(time_s / CONTROL_INTERVAL_S))
-    return float(2.0 * np.mean(f[:left] < f[0]) - 1.0) if left > 1 else 0.0
-
-
 def suite_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_s: float,
                       previous_action: np.ndarray, price_hours: int = OBSERVATION_HOURS,
                       with_price_context: bool = True) -> np.ndarray:
@@ -145,8 +135,7 @@ def suite_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_s
     plant = [(outputs[name] - centre) / half for name, centre, half in _OUTPUT_SCALING]
     sump = (outputs["sump_holdup_mol"] - _SUMP_SCALING[0]) / _SUMP_SCALING[1]
     tank_dev = np.arcsinh((outputs["n_tank_mol"] - TERMINAL_TANK_MOL) / TANK_DEVIATION_SCALE_MOL)
-    context = (np.append(squash_prices(price_context(forecast, time_s)), price_rank(forecast, time_s))
-               if with_price_context else np.empty(0))
+    context = squash_prices(price_context(forecast, time_s)) if with_price_context else np.empty(0)
     return np.concatenate([plant, squash_prices(hourly_prices(forecast, price_hours)),
                            [time_s / 3600.0 / 12.0 - 1.0, sump, tank_dev], context,
                            np.asarray(previous_action, float)])
@@ -165,7 +154,7 @@ class ObservationEncoder:
             self.limit = SEED_OBS_LIMIT
         else:
             actions = tuple(f"previous_action_{i}" for i in range(n_actions))
-            context = ("price_now", "price_to_day_end", "price_rank") if options.price_context else ()
+            context = ("price_now", "price_to_day_end") if options.price_context else ()
             self.names = (*plant, *prices, "time_of_day_h", "sump_holdup_mol", "tank_deviation", *context,
                           *actions)
             self.limit = SUITE_OBS_LIMIT
