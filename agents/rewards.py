@@ -63,8 +63,9 @@ import pandas as pd
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint, path_constraint
 from benchmark.episode import step_cost
+from benchmark.metrics import inventory_credit
 from benchmark.options import options_from_mapping
-from benchmark.units import CONTROL_INTERVAL_S, J_PER_MWH
+from benchmark.units import CONTROL_INTERVAL_S
 
 TANK_CONSTRAINT = path_constraint("tank")
 REWARD_KINDS = ("economic", "seed")
@@ -229,10 +230,9 @@ def reward_record(reward: Reward) -> dict[str, Any]:
 
 
 def inventory_value(tank_mol: float, day: DayContext) -> float:
-    """h · e · p̄ in currency: what the scorer credits a day for ending with h = N_tank − target
-    (`benchmark.metrics.adjusted_cost`)."""
-    dev = tank_mol - TERMINAL_TANK_MOL
-    return dev * day.terminal_value_j_per_mol * day.mean_price / J_PER_MWH if dev else 0.0
+    """h · e · p̄ in currency: what the scorer credits a day for ending at this tank level
+    (`benchmark.metrics.inventory_credit`)."""
+    return inventory_credit(tank_mol - TERMINAL_TANK_MOL, day.terminal_value_j_per_mol, day.mean_price)
 
 
 def economic_reward(price_per_mwh: float, p_comp_w: float, p_liq_w: float, p_tur_w: float, dt_s: float) -> float:

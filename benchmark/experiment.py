@@ -184,6 +184,19 @@ def _table(data: dict[str, Any], key: str, source: str) -> dict[str, Any]:
     return value
 
 
+def _inherit_training(training: object, register: dict[str, Any]) -> object:
+    """``[training]`` with each ``like`` alias's sub-table laid over the sub-table of the controller it copies, so
+    ``[training.direct_rl_50k]`` need only say what differs from ``[training.direct_rl]`` (key by key)."""
+    if not isinstance(training, dict):
+        return training  # TrainingSpec.from_mapping says what is wrong with it
+    merged = dict(training)
+    for name, entry in register.items():  # in file order: an alias of an alias sees its base's table merged
+        base = entry.get("like") if isinstance(entry, dict) else None
+        if isinstance(merged.get(base), dict) and isinstance(merged.get(name, {}), dict):
+            merged[name] = {**merged[base], **merged.get(name, {})}
+    return merged
+
+
 def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
     known = {"name", "scenarios", "seeds", "forecast", "controllers", "training", "register", "operating_point",
              "reference", "bound"}
@@ -206,7 +219,7 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         if seeds is not None:
             check_seeds(seeds)
         specs.append(ControllerSpec(name, options, tuple(seeds) if seeds is not None else None))
-    training = TrainingSpec.from_mapping(data.get("training", {}), source)
+    training = TrainingSpec.from_mapping(_inherit_training(data.get("training", {}), register), source)
     roles = {role: _role_spec(data[role], source, role) for role in ("reference", "bound") if role in data}
     return Experiment(
         name=data.get("name", Path(source).stem),
@@ -223,7 +236,7 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
 def _registry_entry(table: dict[str, Any], source: str, name: str) -> ControllerEntry:
     """``[register.NAME]``: a whole entry (``target`` and optionally ``options``, ``seeded``, ``trainer``), or
     ``like = "OTHER"``, a copy of another controller's entry under a new name (e.g. an RL agent with another
-    ``[training.NAME]`` budget), with any of those keys changed."""
+    ``[training.NAME]`` budget, which starts from ``[training.OTHER]``), with any of those keys changed."""
     valid = [f.name for f in fields(ControllerEntry)]
     fields_given = {k: v for k, v in table.items() if k != "like"}
     unknown = sorted(set(fields_given) - set(valid))

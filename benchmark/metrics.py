@@ -28,8 +28,8 @@ __all__ = [
     "CELL_KPI_COLUMNS", "DEFAULT_AGGREGATE_KPIS", "DERIVED_KPI_COLUMNS", "EXTRA_KPI_COLUMNS", "KPI_COLUMNS",
     "MIN_DAYS_FOR_CI", "OPPORTUNITY_MIN_ABS", "OPPORTUNITY_MIN_FRACTION", "REFERENCE_COLUMNS",
     "adjusted_cost", "aggregate", "bootstrap_ci", "cell_kpis", "cost", "day_means", "derive_relative_kpis",
-    "energy_mwh", "iqm", "iqm_interval", "power_price_correlation", "solve_time_kpis", "terminal_deviation",
-    "violation_kpis",
+    "energy_mwh", "inventory_credit", "iqm", "iqm_interval", "power_price_correlation", "solve_time_kpis",
+    "terminal_deviation", "violation_kpis",
 ]
 
 # KPI names in export order. KPI_COLUMNS is the README's data contract (order fixed); extras follow.
@@ -125,9 +125,15 @@ def adjusted_cost(cost_value: float, terminal_dev_mol: float, terminal_value_j_p
     leaving tomorrow to pay for the refill: a shortfall raises the cost by what remaking it would cost at an
     average hour of the day, a surplus lowers it by the same rate. Ending on target leaves the cost unchanged.
     """
-    if terminal_dev_mol == 0.0:  # exactly the cost: no 0 · inf = NaN from a degenerate price or value
-        return cost_value
-    return cost_value - terminal_dev_mol * terminal_value_j_per_mol * mean_price / J_PER_MWH
+    return cost_value - inventory_credit(terminal_dev_mol, terminal_value_j_per_mol, mean_price)
+
+
+def inventory_credit(terminal_dev_mol: float, terminal_value_j_per_mol: float, mean_price: float) -> float:
+    """What `adjusted_cost` takes off the cost for ending ``terminal_dev_mol`` above the target [currency]
+    (negative for a shortfall)."""
+    if terminal_dev_mol == 0.0:  # ending on target: no 0 · inf = NaN from a degenerate price or value
+        return 0.0
+    return terminal_dev_mol * terminal_value_j_per_mol * mean_price / J_PER_MWH
 
 
 def _flags(column: pd.Series, missing: bool) -> np.ndarray:

@@ -283,3 +283,19 @@ def test_a_budget_sweep_registers_the_agent_like_itself_under_other_names(toy, t
     finally:
         unregister_controller("toy_600")
 
+
+
+def test_an_alias_training_table_starts_from_the_table_of_the_agent_it_is_like(toy, tmp_path):
+    from benchmark.controller import unregister_controller
+    from benchmark.experiment import load_experiment
+
+    (tmp_path / "sweep.toml").write_text(
+        '[training]\nsteps = 200\n[training.toy_rl]\neval_every = 50\nreward = { path_cap = 5.0 }\n'
+        '[training.toy_600]\nsteps = 600\n[register.toy_600]\nlike = "toy_rl"\n[controllers.toy_600]\n')
+    try:
+        training = load_experiment(tmp_path / "sweep.toml").training
+        assert (training.for_agent("toy_rl").steps, training.for_agent("toy_rl").eval_every) == (200, 50)
+        alias = training.for_agent("toy_600")
+        assert (alias.steps, alias.eval_every, alias.reward) == (600, 50, {"path_cap": 5.0})
+    finally:
+        unregister_controller("toy_600")
