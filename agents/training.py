@@ -20,7 +20,9 @@ evaluations reaches a capture level (50 %, 80 %); a seed that never gets there i
 flagged censored, never dropped.
 
 One torch thread by default: small networks do not gain from more on 2 cores, and one thread makes the same seed
-give the same curve.
+give the same curve. NumPy's BLAS gets one thread while training too: the LMPC's and the plant's small matrix
+products gain nothing from a second, whose spinning worker took a second core (measured: 34 instead of 44 ms per
+RL-LMPC environment step, 7.5 instead of 11.7 s of CPU per 300 steps, on 2 loaded cores).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from agents import validation
@@ -261,6 +264,7 @@ def train(
 
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(torch_threads)
+    blas = threadpool_limits(limits=1, user_api="blas")
     try:
         set_random_seed(seed)
         env = make_env(agent, params, train_scenarios, reward_fn, lmpc_options, options, weights)
@@ -285,6 +289,7 @@ def train(
         wall = time.perf_counter() - started
     finally:
         torch.set_num_threads(previous_threads)
+        blas.restore_original_limits()
 
     config = {
         "agent": agent,
