@@ -127,6 +127,7 @@ _BUILT_IN: dict[str, ControllerEntry] = {
     "steady_state": ControllerEntry("baselines.steady_state:SteadyStateController"),
     "lmpc": ControllerEntry("baselines.lmpc:LmpcController"),
     "sbm": ControllerEntry("baselines.sbm:SbmController", options="baselines.sbm:SbmOptions"),
+    "rule_lmpc": ControllerEntry("baselines.rule:RuleController", options="baselines.rule:RuleOptions"),
     "enmpc": ControllerEntry("baselines.enmpc:EnmpcController", options="baselines.enmpc:EnmpcOptions"),
     "direct_rl": ControllerEntry("agents.policy:direct_rl_controller", options="agents.policy:check_options",
                                  seeded=True, trainer="agents.training:DIRECT_RL_TRAINER"),

@@ -13,7 +13,7 @@ import pandas as pd
 import seaborn as sns
 
 # Plot order: the baselines from simplest to the perfect-information bound, then the RL agents, then the rest.
-CONTROLLER_ORDER = ("steady_state", "lmpc", "sbm", "enmpc", "direct_rl", "rl_lmpc")
+CONTROLLER_ORDER = ("steady_state", "lmpc", "rule_lmpc", "sbm", "enmpc", "direct_rl", "rl_lmpc")
 
 sns.set_theme(style="whitegrid", context="notebook")
 
