@@ -18,9 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from baselines.lmpc import Lmpc, LmpcOptions, product_range
+from baselines.lmpc import Lmpc, LmpcOptions, options_with_lmpc, product_range
 from benchmark.controller import Action, ControllerConfig, Observation
-from benchmark.options import options_from_mapping
 from benchmark.plant import PlantParameters, target_calculator
 from benchmark.scenarios import Scenario
 from benchmark.units import STEPS_PER_DAY
@@ -46,10 +45,7 @@ class RuleOptions:
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | None) -> RuleOptions:
-        values = dict(options or {})
-        lmpc = values.get("lmpc", {})
-        values["lmpc"] = lmpc if isinstance(lmpc, LmpcOptions) else LmpcOptions.from_mapping(lmpc)
-        return options_from_mapping(cls, values, "rule_lmpc")
+        return options_with_lmpc(cls, options, "rule_lmpc")
 
 
 def rank_schedule(prices: np.ndarray, demand: float, swing: float, pairs: int, up_power_w: float,

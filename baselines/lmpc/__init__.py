@@ -30,7 +30,7 @@ from baselines.lmpc.model import (
     to_model_outputs,
 )
 from baselines.lmpc.mpc import Lmpc, LmpcSolution
-from baselines.lmpc.options import BACKENDS, LINEARISATIONS, LmpcOptions, option_names
+from baselines.lmpc.options import BACKENDS, LINEARISATIONS, LmpcOptions, option_names, options_with_lmpc
 from baselines.lmpc.qp import QpData, QpResult
 from baselines.lmpc.setpoint_range import RANGE_IMPURITY_FRACTION, check_setpoint, product_range
 
@@ -54,6 +54,7 @@ __all__ = [
     "check_setpoint",
     "from_model_outputs",
     "option_names",
+    "options_with_lmpc",
     "output_limits",
     "prediction_matrices",
     "product_range",

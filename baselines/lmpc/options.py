@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -112,6 +112,18 @@ class LmpcOptions:
         if "w_move" in values:  # a TOML array arrives as a list; the frozen options hold a (hashable) tuple
             values["w_move"] = tuple(float(v) for v in values["w_move"])
         return options_from_mapping(cls, values, "LMPC")
+
+
+T = TypeVar("T")
+
+
+def options_with_lmpc(cls: type[T], options: Mapping[str, Any] | None, label: str) -> T:
+    """Options of a scheduler whose setpoints an LMPC executes: the ``lmpc`` sub-mapping becomes LmpcOptions
+    (checked as such) first, then the whole table is checked as ``cls``."""
+    values = dict(options or {})
+    lmpc = values.get("lmpc", {})
+    values["lmpc"] = lmpc if isinstance(lmpc, LmpcOptions) else LmpcOptions.from_mapping(lmpc)
+    return options_from_mapping(cls, values, label)
 
 
 def option_names() -> tuple[str, ...]:

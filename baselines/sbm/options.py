@@ -6,8 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from baselines.lmpc import LmpcOptions
-from benchmark.options import options_from_mapping
+from baselines.lmpc import LmpcOptions, options_with_lmpc
 from benchmark.units import STEPS_PER_DAY
 
 
@@ -64,7 +63,4 @@ class SbmOptions:
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | None) -> SbmOptions:
         """Build from an options dict; the ``lmpc`` sub-mapping becomes LmpcOptions (checked as such) first."""
-        values = dict(options or {})
-        lmpc = values.get("lmpc", {})
-        values["lmpc"] = lmpc if isinstance(lmpc, LmpcOptions) else LmpcOptions.from_mapping(lmpc)
-        return options_from_mapping(cls, values, "SBM")
+        return options_with_lmpc(cls, options, "SBM")
