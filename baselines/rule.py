@@ -28,13 +28,19 @@ from benchmark.units import STEPS_PER_DAY
 @dataclass(frozen=True)
 class RuleOptions:
     """pairs: at most this many cheap/dear quarter-hour pairs are traded a day (default 48: every pair that pays;
-    on the ten validation days of the training period 16, 24, 32, 40 and 48 pairs captured 43, 58, 69, 73 and
-    74 % of the eNMPC saving, the tank ending within 0.25 % of target). swing: mol/s above and
+    on the ten validation days of the training period, without the settle tail, 16, 24, 32, 40 and 48 pairs
+    captured 43, 58, 69, 73 and 74 % of the eNMPC saving). swing: mol/s above and
     below the demand in a pair (default 0: the largest swing both ways, the smaller of the distances from the
-    demand to the ends of the LMPC's product range). lmpc: options of the tracking LMPC (LmpcOptions fields)."""
+    demand to the ends of the LMPC's product range). settle_steps: in the day's last quarter hours the rule never
+    makes less than the demand (default 8, as SBM's terminal_sump_steps): the column sump is an integrator the
+    LMPC moves with the setpoint, its economic target falls below the day-start holdup at low production, and
+    2 h at or above demand bring it back (on the validation days: 59 % capture, the sump within 31 mol of its
+    start; with 0, 74 %, but four days of ten end with 2 580 mol less in the sump, which eNMPC and SBM return).
+    lmpc: options of the tracking LMPC (LmpcOptions fields)."""
 
     pairs: int = STEPS_PER_DAY // 2
     swing: float = 0.0
+    settle_steps: int = 8
     lmpc: LmpcOptions = field(default_factory=LmpcOptions)
 
     def __post_init__(self) -> None:
@@ -42,6 +48,9 @@ class RuleOptions:
             raise ValueError(f"rule pairs must be an integer in [0, {STEPS_PER_DAY // 2}], got {self.pairs!r}")
         if not (np.isfinite(self.swing) and self.swing >= 0):
             raise ValueError(f"rule swing must be >= 0 mol/s (0: the largest), got {self.swing!r}")
+        if not (isinstance(self.settle_steps, int) and 0 <= self.settle_steps <= STEPS_PER_DAY):
+            raise ValueError(f"rule settle_steps must be an integer in [0, {STEPS_PER_DAY}], "
+                             f"got {self.settle_steps!r}")
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | None) -> RuleOptions:
@@ -49,17 +58,20 @@ class RuleOptions:
 
 
 def rank_schedule(prices: np.ndarray, demand: float, swing: float, pairs: int, up_power_w: float,
-                  down_power_w: float) -> np.ndarray:
+                  down_power_w: float, settle_steps: int = 0) -> np.ndarray:
     """Setpoints for ``prices``: the demand, plus ``swing`` in the i-th cheapest and minus it in the i-th dearest
-    quarter hour (i < ``pairs``) wherever ``dear · down_power_w > cheap · up_power_w`` (the saving of making less
-    at the dear price beats the cost of making more at the cheap one; right for negative prices too)."""
+    quarter hour (i < ``pairs``; the last ``settle_steps`` are never made dear) wherever
+    ``dear · down_power_w > cheap · up_power_w`` (the saving of making less at the dear price beats the cost of
+    making more at the cheap one; right for negative prices too)."""
     p = np.asarray(prices, dtype=float)
     if p.ndim != 1 or not np.all(np.isfinite(p)):
         raise ValueError("the rule needs a 1-D array of finite prices")
     setpoints = np.full(p.size, float(demand))
-    order = np.argsort(p, kind="stable")
-    for i in range(min(pairs, p.size // 2)):
-        cheap, dear = order[i], order[-1 - i]
+    cheap_order = np.argsort(p, kind="stable")
+    dear_order = np.argsort(-p[: max(0, p.size - settle_steps)], kind="stable")
+    for cheap, dear in zip(cheap_order[:pairs], dear_order[:pairs], strict=False):
+        if cheap == dear or setpoints[cheap] != demand or setpoints[dear] != demand:
+            break  # the two rankings met in the middle of the day's prices
         if p[dear] * down_power_w <= p[cheap] * up_power_w:
             break  # the pairs further in are closer still: none of them pays
         setpoints[cheap], setpoints[dear] = demand + swing, demand - swing
@@ -108,7 +120,7 @@ class RuleController:
         if self.schedule is None:
             # Planned on the day's prices as forecast when the day begins (a day-ahead schedule).
             self.schedule = rank_schedule(observation.forecast[:STEPS_PER_DAY], self._key[0], self._swing,
-                                          self.options.pairs, *self._powers)
+                                          self.options.pairs, *self._powers, self.options.settle_steps)
         setpoint = float(self.schedule[min(observation.step, STEPS_PER_DAY - 1)])
         sol = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
         return Action(inputs=sol.inputs, solver_status=sol.status, solver_failed=sol.failed,

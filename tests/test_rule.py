@@ -33,6 +33,13 @@ def test_rank_schedule_pairs_the_cheapest_with_the_dearest_where_it_pays():
         assert schedule.sum() == pytest.approx(96 * 18.0)
 
 
+def test_rank_schedule_never_makes_less_in_the_settle_tail():
+    prices = np.array([10.0, 50.0, 20.0, 300.0])  # the dearest quarter hour is the day's last
+    schedule = rank_schedule(prices, 18.0, 2.0, pairs=2, up_power_w=1.0, down_power_w=1.0, settle_steps=1)
+    assert schedule.tolist() == [20.0, 16.0, 18.0, 18.0]  # 10 pairs with 50 instead; 20 has no partner left
+    assert schedule.sum() == pytest.approx(4 * 18.0)
+
+
 def test_rank_schedule_on_negative_and_flat_prices():
     # Paid to consume at −50: making more there beats making less at 20 even at three times the power.
     assert rank_schedule(np.array([-50.0, 20.0]), 18.0, 2.0, 1, 3.0, 1.0).tolist() == [20.0, 16.0]
@@ -55,6 +62,7 @@ def test_marginal_powers_make_more_dearer_than_less_saves():
     ({"pairs": 49}, "pairs must be an integer in"),
     ({"pairs": 2.5}, "pairs"),
     ({"swing": -1.0}, "swing must be >= 0"),
+    ({"settle_steps": 97}, "settle_steps must be an integer in"),
     ({"horizon": 8}, r"unknown rule_lmpc option\(s\) \['horizon'\]"),
     ({"lmpc": {"horizn": 8}}, "horizn"),
 ])
@@ -77,5 +85,6 @@ def test_rule_saves_against_the_steady_state_on_a_volatile_day_and_ends_on_targe
     assert abs(rule["terminal_dev_pct"]) <= 2.0
     assert abs(result.trajectory["n_tank_mol"].iloc[-1] - TERMINAL_TANK_MOL) < 0.02 * TERMINAL_TANK_MOL
     assert sum(value for key, value in rule.items() if key.endswith("_time_s") and key.startswith("viol_")) == 0.0
+    assert abs(rule["terminal_sump_dev_mol"]) < 250.0  # the settle tail brought the sump back
     schedule = controllers["rule_lmpc"].schedule
     assert schedule.max() > day.demand_mol_s > schedule.min()  # it did trade
