@@ -13,13 +13,13 @@ is what the price ranks alone are worth.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from baselines.lmpc import Lmpc, LmpcOptions, options_with_lmpc, product_range
-from benchmark.controller import Action, ControllerConfig, Observation
+from baselines.lmpc import LmpcController, LmpcOptions, options_with_lmpc, product_range
+from benchmark.controller import ControllerConfig
 from benchmark.plant import PlantParameters, target_calculator
 from benchmark.scenarios import Scenario
 from benchmark.units import STEPS_PER_DAY
@@ -85,43 +85,33 @@ def marginal_powers(params: PlantParameters, demand: float, swing: float) -> tup
     return power[demand + swing] - power[demand], power[demand] - power[demand - swing]
 
 
-class RuleController:
-    """The price-rank rule scheduled once a day on the day's forecast, the LMPC executing it (module docstring)."""
+def largest_swing(params: PlantParameters, demand: float) -> float:
+    """The largest swing both ways: the smaller of the distances from the demand to the product range's ends."""
+    lower, upper = product_range(params)
+    largest = min(demand - lower, upper - demand)
+    if largest <= 0:
+        raise ValueError(f"the demand {demand:g} mol/s leaves no product range to swing in "
+                         f"[{lower:g}, {upper:g}] mol/s")
+    return largest
+
+
+class RuleController(LmpcController):
+    """The price-rank rule scheduled once a day on the day's forecast (module docstring), played as the LMPC
+    controller's setpoint schedule: the LMPC, its keying by demand and operating point and the decision are the
+    ``lmpc`` controller's own."""
 
     name = "rule_lmpc"
 
     def __init__(self, config: ControllerConfig) -> None:
-        self.params = config.params
-        self.options = RuleOptions.from_mapping(config.options)
-        self._lmpc: Lmpc | None = None
-        self._key: tuple[float, str] | None = None
-        self._swing = float("nan")
-        self._powers = (float("nan"), float("nan"))
-        self.schedule: np.ndarray | None = None
+        self.rule_options = RuleOptions.from_mapping(config.options)
+        super().__init__(replace(config, options=asdict(self.rule_options.lmpc)))
 
     def reset(self, scenario: Scenario) -> None:
-        demand = float(scenario.demand_mol_s)
-        key = (demand, scenario.operating_point)
-        if self._key != key:
-            lower, upper = product_range(self.params)
-            largest = min(demand - lower, upper - demand)
-            if largest <= 0:
-                raise ValueError(f"the demand {demand:g} mol/s leaves no product range to swing in "
-                                 f"[{lower:g}, {upper:g}] mol/s")
-            self._swing = min(self.options.swing, largest) if self.options.swing > 0 else largest
-            self._powers = marginal_powers(self.params, demand, self._swing)
-            self._lmpc = Lmpc(self.params, self.options.lmpc, demand, scenario.operating_point)
-            self._key = key
-        self.schedule = None
-
-    def act(self, observation: Observation) -> Action:
-        if self._lmpc is None or self._key is None:
-            raise RuntimeError("RuleController.act called before reset")
-        if self.schedule is None:
-            # Planned on the day's prices as forecast when the day begins (a day-ahead schedule).
-            self.schedule = rank_schedule(observation.forecast[:STEPS_PER_DAY], self._key[0], self._swing,
-                                          self.options.pairs, *self._powers, self.options.settle_steps)
-        setpoint = float(self.schedule[min(observation.step, STEPS_PER_DAY - 1)])
-        sol = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
-        return Action(inputs=sol.inputs, solver_status=sol.status, solver_failed=sol.failed,
-                      stats={"setpoint_mol_s": setpoint, "qp_time_s": sol.qp_time_s})
+        super().reset(scenario)
+        o, demand = self.rule_options, float(scenario.demand_mol_s)
+        largest = largest_swing(self.params, demand)
+        swing = min(o.swing, largest) if o.swing > 0 else largest
+        # Planned on the day's prices as forecast when the day begins (a day-ahead schedule): the forecast the
+        # first observation holds.
+        self.schedule = rank_schedule(scenario.forecast(0, STEPS_PER_DAY), demand, swing, o.pairs,
+                                      *marginal_powers(self.params, demand, swing), o.settle_steps)

@@ -284,7 +284,6 @@ def test_a_budget_sweep_registers_the_agent_like_itself_under_other_names(toy, t
         unregister_controller("toy_600")
 
 
-
 def test_an_alias_training_table_starts_from_the_table_of_the_agent_it_is_like(toy, tmp_path):
     from benchmark.controller import unregister_controller
     from benchmark.experiment import load_experiment
