@@ -36,9 +36,10 @@ opportunity is 0–60 EUR):
   with the algorithm's γ instead, the policy-invariance holds for the *discounted* day, whose terminal valuation
   is worth γ^96 (0.38 at 0.99, 0.007 at 0.95) seen from the morning, and a per-step −(1 − γ)Φ(s') that pays for
   holding the tank below target: measured with RL-LMPC at γ 0.95 (seed 0, 10 000 steps, validation days), the
-  return rose from 0.5 to 33 per day while capture fell from −10 % to −260 %. The agent still discounts (its own
-  γ): what is left in the future after this shaping (the tolerance term's curvature, path constraints, the LMPC's
-  lag) is small.
+  return rose from 0.5 to 33 per day while capture fell from −10 % to −260 %. The agents do not discount either
+  (`agents.sb3`, γ = 1): an agent discounting a return shaped undiscounted sees the potential's intraday swings
+  uncancelled, and those of a tank filled in the morning and emptied in the evening outweigh the load shift's
+  gain many times over.
 
 **Seed reward** (``kind = "seed"``, `SeedReward`): the seed paper's, unchanged:
 

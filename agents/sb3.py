@@ -9,7 +9,7 @@ protocol: DDPG as it comes, plus σ = 0.1 action noise, which SB3 does not add b
 |---|---|---|---|
 | learning_starts | 1 000 | 1 000 | 1 000 |
 | batch_size | 256 | 256 | 256 |
-| gamma | 0.99 | 0.99 | 0.99 |
+| gamma | 1 | 1 | 1 |
 | learning_rate | 1e-3 | 1e-3 | 3e-4 |
 | net_arch | [256, 256] | [256, 256] | [256, 256] |
 | buffer_size | 200 000 | 200 000 | 200 000 |
@@ -17,9 +17,18 @@ protocol: DDPG as it comes, plus σ = 0.1 action noise, which SB3 does not add b
 | optimiser | Adam, fused | Adam, fused | Adam, fused |
 
 Why: SB3's DDPG starts learning after 100 steps (one day of random actions), so its critic first fits a single
-day; 1 000 steps is ten days. γ = 0.99 gives a horizon of ≈ 100 steps, one day of 96 intervals, so the terminal
-condition is in sight from the start of the day (the reward's shaping itself is undiscounted: `agents.rewards`
-says why). TD3's twin critics
+day; 1 000 steps is ten days. γ = 1, the undiscounted day (RL Zoo tables use 0.99), because a day is a true
+episode of 96 steps that the benchmark scores undiscounted, and because the economic reward's shaping is exact
+only at the discount it is shaped with (`agents.rewards`, γ = 1): its potential holds the tank's tolerance term, and
+a schedule that fills the tank in the cheap morning and empties it in the dear evening moves that potential by
+150–1 470 EUR a day, step changes summed (the `rule_lmpc` rule's planned schedules on the seven of the ten
+validation days it trades; a day's opportunity is 0–60 EUR).
+Discounted at 0.99 the morning's penalty counts in full and the evening's refund at γ^Δt: on the rule's own
+trajectories the rule is 19.0 reward units ahead of the steady state over the ten days undiscounted but 18.9
+behind in the 0.99-discounted shaped return, so the agent's objective ranked load shifting below doing nothing.
+Measured with RL-LMPC (five seeds, 10 000 steps, best validation capture): 27.8, 24.1, 40.0, 13.6, −6.2 % at
+γ = 1 against 23.9, 23.6, 26.1, 15.2, −30.0 % at 0.99; direct RL (two seeds) −17.8, −14.1 against −12.8,
+−22.7 %. TD3's twin critics
 and delayed actor updates (policy_delay 2, target noise 0.2: SB3's defaults) curb the Q over-estimation that made
 single-critic DDPG chase the immediate saving of under-producing. 200 000 transitions hold every step of a
 100 000-step budget's first two thirds.
@@ -45,7 +54,7 @@ PRESETS = ("tuned", "sb3")
 
 # Fused Adam: the same update in one kernel per parameter group (measured: 6.8 instead of 7.4 ms per TD3 update of
 # [256, 256] networks on one core; 2.2 instead of 3.1 ms for [64, 64]).
-_OFF_POLICY = {"learning_starts": 1_000, "batch_size": 256, "gamma": 0.99, "buffer_size": 200_000,
+_OFF_POLICY = {"learning_starts": 1_000, "batch_size": 256, "gamma": 1.0, "buffer_size": 200_000,
                "policy_kwargs": {"net_arch": [256, 256], "optimizer_kwargs": {"fused": True}}}
 TUNED: dict[str, dict[str, Any]] = {
     "TD3": {**_OFF_POLICY, "learning_rate": 1e-3},

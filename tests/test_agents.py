@@ -537,7 +537,7 @@ def test_selection_score_ranks_by_capture_or_else_pooled_savings():
 def test_hyperparameter_table_and_presets():
     assert sb3.DEFAULT_ALGO == "TD3"
     td3 = sb3.hyperparameters("TD3")
-    assert td3 == {"learning_starts": 1_000, "batch_size": 256, "gamma": 0.99, "buffer_size": 200_000,
+    assert td3 == {"learning_starts": 1_000, "batch_size": 256, "gamma": 1.0, "buffer_size": 200_000,
                    "policy_kwargs": {"net_arch": [256, 256], "optimizer_kwargs": {"fused": True}},
                    "learning_rate": 1e-3}
     assert sb3.hyperparameters("sac")["learning_rate"] == 3e-4
@@ -551,6 +551,12 @@ def test_hyperparameter_table_and_presets():
         sb3.hyperparameters("TD3", "zoo")
     with pytest.raises(ValueError, match="A2C, DDPG, PPO, SAC, TD3"):
         sb3.hyperparameters("DQN")
+
+
+def test_tuned_agents_discount_as_the_economic_reward_is_shaped():
+    # The shaping leaves the optimal policy alone only for the return discounted with the shaping's own γ.
+    for algo in ("TD3", "DDPG", "SAC"):
+        assert sb3.hyperparameters(algo)["gamma"] == EconomicReward().gamma == 1.0
 
 
 # --------------------------------------------------------------------------------------------- training
