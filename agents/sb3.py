@@ -17,7 +17,7 @@ protocol: DDPG as it comes, plus σ = 0.1 action noise, which SB3 does not add b
 | optimiser | Adam, fused | Adam, fused | Adam, fused |
 
 Why: SB3's DDPG starts learning after 100 steps (one day of random actions), so its critic first fits a single
-day; 1 000 steps is ten days. γ = 1, the undiscounted day (RL Zoo tables use 0.99), because a day is a true
+day; 1 000 steps is ten days. γ = 1, the undiscounted day (instead of the usual 0.99), because a day is a true
 episode of 96 steps that the benchmark scores undiscounted, and because the economic reward's shaping is exact
 only at the discount it is shaped with (`agents.rewards`, γ = 1): its potential holds the tank's tolerance term, and
 a schedule that fills the tank in the cheap morning and empties it in the dear evening moves that potential by
