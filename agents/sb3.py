@@ -27,8 +27,8 @@ Discounted at 0.99 the morning's penalty counts in full and the evening's refund
 trajectories the rule is 19.0 reward units ahead of the steady state over the ten days undiscounted but 18.9
 behind in the 0.99-discounted shaped return, so the agent's objective ranked load shifting below doing nothing.
 Measured with RL-LMPC (five seeds, 10 000 steps, best validation capture): 27.8, 24.1, 40.0, 13.6, −6.2 % at
-γ = 1 against 23.9, 23.6, 26.1, 15.2, −30.0 % at 0.99; direct RL (two seeds) −17.8, −14.1 against −12.8,
-−22.7 %. TD3's twin critics
+γ = 1 against 23.9, 23.6, 26.1, 15.2, −30.0 % at 0.99; direct RL −20.6, −14.1, −37.8, −26.0, −60.9 % against
+−12.8, −22.7, −20.6, −27.3, −35.8 %, so the experiment profiles set direct RL back to 0.99. TD3's twin critics
 and delayed actor updates (policy_delay 2, target noise 0.2: SB3's defaults) curb the Q over-estimation that made
 single-critic DDPG chase the immediate saving of under-producing. 200 000 transitions hold every step of a
 100 000-step budget's first two thirds.
