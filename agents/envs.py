@@ -24,7 +24,8 @@ from agents.actions import ActionMap, make_action_map
 from agents.observations import EnvOptions, ObservationEncoder
 from agents.rewards import DayContext, Reward, reward_from_options
 from benchmark.controller import Observation
-from benchmark.episode import initial_state
+from benchmark.episode import initial_state, initial_sump_mol, inventory_rates
+from benchmark.metrics import inventory_price
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     PlantError,
@@ -32,19 +33,19 @@ from benchmark.plant import (
     Stepper,
     economic_steady_state,
     evaluate_outputs,
-    target_calculator,
 )
 from benchmark.scenarios import LOOKAHEAD_STEPS, Scenario, get_set
 from benchmark.units import STEPS_PER_DAY
 
 
 def day_context(params: PlantParameters, scenario: Scenario) -> DayContext:
-    """The economic reward's view of a day: the economic steady state's power and the tank's valuation."""
+    """The economic reward's view of a day: the economic steady state's power and the scorer's valuation of the
+    day's end-of-day inventories."""
     reference = economic_steady_state(params, None, scenario.demand_mol_s, scenario.initial_tank_mol)
-    calculator = target_calculator(params, scenario.demand_mol_s, scenario.initial_tank_mol)
     return DayContext(reference_power_w=reference.p_net_w,
-                      terminal_value_j_per_mol=calculator.marginal_energy_j_per_mol(),
-                      mean_price=float(np.mean(scenario.prices)))
+                      rates=inventory_rates(params, scenario.demand_mol_s, scenario.initial_tank_mol),
+                      inventory_price=inventory_price(scenario.prices, scenario.inventory_price),
+                      initial_sump_mol=initial_sump_mol(params, scenario))
 
 
 class AsuEnv(gym.Env[np.ndarray, np.ndarray]):

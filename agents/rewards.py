@@ -4,13 +4,14 @@
 
     r = price · (P_ref − P_net) · Δt                                   saving against the economic steady state
         − Σ_c min(cap, λ_c · g_c(y) / range_c)                          path penalties, capped per step
-        + [last interval]  h · e · p̄ / 3.6e9 − w_T · (h / h_tol)²       terminal: the scorer's valuation + a tolerance
-        + γ · Φ(s') − Φ(s),  Φ(s) = h(s) · e · p̄ / 3.6e9 − w_T · (h(s) / h_tol)²,  Φ = 0 at the end    shaping
+        + [last interval]  V(h, h_S) − w_T · (h / h_tol)²            terminal: the scorer's valuation + a tolerance
+        + γ · Φ(s') − Φ(s),  Φ(s) = V(h(s), 0) − w_T · (h(s) / h_tol)²,  Φ = 0 at the end    shaping
 
-with P_ref the net power of the economic steady state at the day's demand, h = N_tank − TERMINAL_TANK_MOL, e the
-marginal energy of stored product at that steady state (`TargetCalculator.marginal_energy_j_per_mol`) and p̄ the
-day's mean price. Without the penalties and the tolerance term the return is the day's saving on adjusted cost,
-exactly what the benchmark scores (`benchmark.metrics.adjusted_cost`); the constant shift by P_ref leaves the
+with P_ref the net power of the economic steady state at the day's demand, h = N_tank − TERMINAL_TANK_MOL, h_S the
+sump holdup's deviation from the day's start and V the scorer's valuation of end-of-day inventories
+(`benchmark.metrics.inventory_value`: the plant's surplus and shortfall rates at the day's price statistic).
+Without the penalties and the tolerance term the return is the day's saving on adjusted cost, exactly what the
+benchmark scores; the constant shift by P_ref leaves the
 optimal policy unchanged and removes the price variance a steady policy would otherwise see (a per-step spread 5×
 the controllable part on the seed's validation days). The shaping (Ng, Harada & Russell 1999) telescopes: with the
 shaping's γ (``gamma``) the γ-discounted shaped return differs from the unshaped one by −Φ(s_0) alone, so the
@@ -64,7 +65,8 @@ import pandas as pd
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint, path_constraint
 from benchmark.episode import step_cost
-from benchmark.metrics import inventory_credit
+from benchmark.metrics import InventoryRates
+from benchmark.metrics import inventory_value as scored_inventory_value
 from benchmark.options import options_from_mapping
 from benchmark.units import CONTROL_INTERVAL_S
 
@@ -76,11 +78,13 @@ _CONSTRAINT_NAMES = tuple(c.name for c in PATH_CONSTRAINTS)
 
 @dataclass(frozen=True)
 class DayContext:
-    """What the economic reward needs to know about the day: the reference's power and the tank's valuation."""
+    """What the economic reward needs to know about the day: the reference's power and the inventories' valuation
+    (the scorer's: `benchmark.metrics.inventory_value`)."""
 
     reference_power_w: float  # net power of the economic steady state at the day's demand
-    terminal_value_j_per_mol: float  # marginal energy of stored product at that steady state
-    mean_price: float  # the day's mean price [currency/MWh]
+    rates: InventoryRates  # the plant's rates for end-of-day inventories
+    inventory_price: float  # the day's price statistic they are valued at [currency/MWh]
+    initial_sump_mol: float  # the sump holdup the day starts from
 
 
 @dataclass(frozen=True)
@@ -195,7 +199,8 @@ class EconomicReward:
         economic = step_cost(price, day.reference_power_w, CONTROL_INTERVAL_S) - cost
         path = {name: min(self.path_cap, value) for name, value in path_penalties(outputs, self).items()}
         tank = float(outputs["n_tank_mol"])
-        terminal = self.tolerance_penalty(tank) - inventory_value(tank, day) if last else 0.0
+        value = inventory_value(tank, day, outputs["sump_holdup_mol"]) if last else 0.0
+        terminal = self.tolerance_penalty(tank) - value if last else 0.0
         after = 0.0 if last else self.gamma * self.potential(tank, day)
         shaping = after - self.potential(tank_before_mol, day)
         total = self.reward_scale * (economic - sum(path.values()) - terminal + shaping)
@@ -230,10 +235,11 @@ def reward_record(reward: Reward) -> dict[str, Any]:
     return record
 
 
-def inventory_value(tank_mol: float, day: DayContext) -> float:
-    """h · e · p̄ in currency: what the scorer credits a day for ending at this tank level
-    (`benchmark.metrics.inventory_credit`)."""
-    return inventory_credit(tank_mol - TERMINAL_TANK_MOL, day.terminal_value_j_per_mol, day.mean_price)
+def inventory_value(tank_mol: float, day: DayContext, sump_mol: float | None = None) -> float:
+    """What the scorer credits a day for ending at this tank level (and this sump holdup; None: where it started)
+    [currency] (`benchmark.metrics.inventory_value`)."""
+    sump_dev = 0.0 if sump_mol is None else sump_mol - day.initial_sump_mol
+    return scored_inventory_value(tank_mol - TERMINAL_TANK_MOL, sump_dev, day.rates, day.inventory_price)
 
 
 def economic_reward(price_per_mwh: float, p_comp_w: float, p_liq_w: float, p_tur_w: float, dt_s: float) -> float:

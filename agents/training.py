@@ -206,6 +206,7 @@ def train(
     train_days: str = "",
     validation_days: str = "",
     operating_point: str = "economic",
+    inventory_price: str = "mean",
     references: Sequence[ValidationReference] | None = None,
     torch_threads: int = 1,
     progress: bool | None = None,
@@ -216,6 +217,7 @@ def train(
     Defaults: training days `training_scenarios()` (or the scenario set ``train_days``) drawn by ``sampling``
     ("opportunity": `validation.day_weights`; "uniform"), validation days `validation_scenarios()` (or the set
     ``validation_days``) with references from `validation.day_references`, all started at ``operating_point``
+    and their end-of-day inventories valued at the ``inventory_price`` statistic
     (``bound`` False: no eNMPC bound, checkpoints ranked by pooled savings); ``preset`` and ``algo_kwargs`` give
     the SB3 hyperparameters (`agents.sb3`); ``reward`` and ``env_options`` the reward and observation/action
     options; ``references`` the validation days' references (computed here, in this process, when None);
@@ -238,8 +240,9 @@ def train(
     if eval_scenarios is None:
         eval_scenarios = resolve_scenarios(validation_days) if validation_days else validation_scenarios()
     # Every episode starts at the experiment's operating point, validation and its references too.
-    train_scenarios = [replace(s, operating_point=operating_point) for s in train_scenarios]
-    eval_scenarios = [replace(s, operating_point=operating_point) for s in eval_scenarios]
+    terms = {"operating_point": operating_point, "inventory_price": inventory_price}
+    train_scenarios = [replace(s, **terms) for s in train_scenarios]
+    eval_scenarios = [replace(s, **terms) for s in eval_scenarios]
     if not eval_scenarios:
         raise ValueError("training needs at least one validation scenario")
     if references is None:
@@ -305,6 +308,7 @@ def train(
         "sampling": sampling,
         "bound": bound,
         "operating_point": operating_point,
+        "inventory_price": inventory_price,
         "torch_threads": torch_threads,
         "lmpc_options": _lmpc_options_record(lmpc_options) if agent == "rl_lmpc" else None,
         "n_train_scenarios": len(train_scenarios),
@@ -370,7 +374,8 @@ class Sb3Trainer:
     def train(self, cell: TrainingCell) -> TrainingOutcome:
         kwargs = cell.spec.train_kwargs()
         result = train(self.agent, kwargs.pop("algo"), cell.spec.steps, cell.seed, params=cell.params,
-                       operating_point=cell.operating_point, references=list(cell.references) or None,
+                       operating_point=cell.operating_point, inventory_price=cell.inventory_price,
+                       references=list(cell.references) or None,
                        progress=False, progress_file=cell.progress_file or None, **kwargs)
         return TrainingOutcome(result.algo, result.best_policy, outcome_meta(result), result.curve,
                                result.interrupted)

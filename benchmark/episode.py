@@ -11,10 +11,12 @@ import numpy as np
 import pandas as pd
 
 from benchmark.controller import Action, Controller, Observation
-from benchmark.metrics import cell_kpis
+from benchmark.metrics import InventoryRates, cell_kpis
 from benchmark.plant import (
     CONTROL_INTERVAL_S,
     INPUT_NAMES,
+    SUMP_SHORTFALL_J_PER_MOL,
+    SUMP_SURPLUS_J_PER_MOL,
     PlantParameters,
     PlantState,
     Stepper,
@@ -122,14 +124,28 @@ def run_episode(
     return EpisodeResult(_frame(rows), "ok", None, time.perf_counter() - started)
 
 
-def score_episode(trajectory: pd.DataFrame, scenario: Scenario, params: PlantParameters) -> dict[str, float]:
-    """Per-cell KPIs of a complete day (`benchmark.metrics.cell_kpis`); the tank's terminal deviation is priced at
-    the economic steady state's marginal energy of stored product (the same value whatever the operating point, so
-    adjusted costs compare across runs), the sump's measured from the day's start."""
-    calculator = target_calculator(params, scenario.demand_mol_s, scenario.initial_tank_mol)
+def inventory_rates(params: PlantParameters, demand_mol_s: float, tank_mol: float) -> InventoryRates:
+    """The plant's rates for valuing a day's end-of-day inventories (`benchmark.metrics.inventory_value`): the
+    tank's from the economic steady state at the day's demand, the sump's from `benchmark.plant.economic`."""
+    below, above = target_calculator(params, demand_mol_s, tank_mol).marginal_energies_j_per_mol()
+    return InventoryRates(tank_surplus_j_per_mol=below, tank_shortfall_j_per_mol=above,
+                          sump_surplus_j_per_mol=SUMP_SURPLUS_J_PER_MOL,
+                          sump_shortfall_j_per_mol=SUMP_SHORTFALL_J_PER_MOL)
+
+
+def initial_sump_mol(params: PlantParameters, scenario: Scenario) -> float:
+    """The sump holdup the day starts from: the target of its end-of-day valuation."""
     start, _ = initial_state(params, scenario)
-    return cell_kpis(trajectory, CONTROL_INTERVAL_S, terminal_value_j_per_mol=calculator.marginal_energy_j_per_mol(),
-                     initial_sump_mol=float(start.x[plant_functions(params).layout.sump]))
+    return float(start.x[plant_functions(params).layout.sump])
+
+
+def score_episode(trajectory: pd.DataFrame, scenario: Scenario, params: PlantParameters) -> dict[str, float]:
+    """Per-cell KPIs of a complete day (`benchmark.metrics.cell_kpis`): the end-of-day inventories valued at the
+    economic steady state's rates whatever the operating point (so adjusted costs compare across runs), at the
+    scenario's inventory price statistic, the sump against the day's start."""
+    return cell_kpis(trajectory, CONTROL_INTERVAL_S,
+                     rates=inventory_rates(params, scenario.demand_mol_s, scenario.initial_tank_mol),
+                     initial_sump_mol=initial_sump_mol(params, scenario), price_statistic=scenario.inventory_price)
 
 
 def _row(k, dt_s, price, inputs, result, action: Action, solve_time: float) -> dict:

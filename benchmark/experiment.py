@@ -16,6 +16,7 @@ from benchmark.controller import (
     register_controller,
     trained_controller_names,
 )
+from benchmark.metrics import INVENTORY_PRICES
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
@@ -107,6 +108,8 @@ class Experiment:
     ("economic", the cheapest steady state at demand; "nominal", the seed paper's point). ``reference``: the
     controller every saving is measured against (``[reference]`` in the file). ``bound``: the perfect-information
     controller whose saving defines capture (``[bound]``; None skips it and leaves capture empty).
+    ``inventory_price``: the statistic of a day's prices its end-of-day inventories are valued at
+    (``[scoring]``; `benchmark.metrics.inventory_price`).
     """
 
     name: str
@@ -118,8 +121,12 @@ class Experiment:
     operating_point: str = "economic"
     reference: ControllerSpec = field(default_factory=lambda: ControllerSpec("steady_state"))
     bound: ControllerSpec | None = field(default_factory=lambda: ControllerSpec("enmpc"))
+    inventory_price: str = "mean"
 
     def __post_init__(self) -> None:
+        if self.inventory_price not in INVENTORY_PRICES:
+            raise ValueError(f"unknown [scoring] inventory_price {self.inventory_price!r}; valid: "
+                             f"{', '.join(INVENTORY_PRICES)}")
         if self.forecast not in FORECAST_KINDS:
             raise ValueError(f"unknown forecast kind {self.forecast!r}; valid: {', '.join(FORECAST_KINDS)}")
         if self.operating_point not in OPERATING_POINTS:
@@ -199,7 +206,7 @@ def _inherit_training(training: object, register: dict[str, Any]) -> object:
 
 def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
     known = {"name", "scenarios", "seeds", "forecast", "controllers", "training", "register", "operating_point",
-             "reference", "bound"}
+             "reference", "bound", "scoring"}
     unknown = set(data) - known
     if unknown:
         raise ValueError(f"{source}: unknown keys {sorted(unknown)}; valid: {sorted(known)}")
@@ -221,6 +228,7 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         specs.append(ControllerSpec(name, options, tuple(seeds) if seeds is not None else None))
     training = TrainingSpec.from_mapping(_inherit_training(data.get("training", {}), register), source)
     roles = {role: _role_spec(data[role], source, role) for role in ("reference", "bound") if role in data}
+    scoring = _scoring(data.get("scoring", {}), source)
     return Experiment(
         name=data.get("name", Path(source).stem),
         controllers=tuple(specs),
@@ -230,7 +238,16 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         training=training,
         operating_point=data.get("operating_point", "economic"),
         **roles,
+        **scoring,
     )
+
+
+def _scoring(table: object, source: str) -> dict[str, str]:
+    """``[scoring]``: ``inventory_price = "mean" | "median"`` (the statistic of a day's prices at which its
+    end-of-day inventories are valued)."""
+    if not isinstance(table, dict) or set(table) - {"inventory_price"}:
+        raise ValueError(f"{source}: [scoring] takes inventory_price = \"mean\" or \"median\", got {table!r}")
+    return dict(table)
 
 
 def _registry_entry(table: dict[str, Any], source: str, name: str) -> ControllerEntry:

@@ -9,6 +9,8 @@ Statistics across days and seeds live in ``benchmark.statistics`` (re-exported h
 
 from __future__ import annotations
 
+from dataclasses import dataclass, fields
+
 import numpy as np
 import pandas as pd
 
@@ -25,11 +27,11 @@ from benchmark.statistics import (  # re-exported: agents/ and reports/ import t
 from benchmark.units import J_PER_MWH
 
 __all__ = [
-    "CELL_KPI_COLUMNS", "DEFAULT_AGGREGATE_KPIS", "DERIVED_KPI_COLUMNS", "EXTRA_KPI_COLUMNS", "KPI_COLUMNS",
-    "MIN_DAYS_FOR_CI", "OPPORTUNITY_MIN_ABS", "OPPORTUNITY_MIN_FRACTION", "REFERENCE_COLUMNS",
-    "adjusted_cost", "aggregate", "bootstrap_ci", "cell_kpis", "cost", "day_means", "derive_relative_kpis",
-    "energy_mwh", "inventory_credit", "iqm", "iqm_interval", "power_price_correlation", "solve_time_kpis",
-    "terminal_deviation", "violation_kpis",
+    "CELL_KPI_COLUMNS", "DEFAULT_AGGREGATE_KPIS", "DERIVED_KPI_COLUMNS", "EXTRA_KPI_COLUMNS", "INVENTORY_PRICES",
+    "KPI_COLUMNS", "MIN_DAYS_FOR_CI", "OPPORTUNITY_MIN_ABS", "OPPORTUNITY_MIN_FRACTION", "REFERENCE_COLUMNS",
+    "InventoryRates", "aggregate", "bootstrap_ci", "cell_kpis", "cost", "day_means", "derive_relative_kpis",
+    "energy_mwh", "inventory_price", "inventory_value", "iqm", "iqm_interval", "power_price_correlation",
+    "solve_time_kpis", "terminal_deviation", "violation_kpis",
 ]
 
 # KPI names in export order. KPI_COLUMNS is the README's data contract (order fixed); extras follow.
@@ -59,13 +61,17 @@ EXTRA_KPI_COLUMNS = (
     "n_lookups",
     "mean_price",
     "mean_abs_price",
+    "electricity_saving",
+    "inventory_value",
+    "inventory_price",
 )
 # Relative to the day's references (derive_relative_kpis); everything else is per cell (cell_kpis).
 DERIVED_KPI_COLUMNS = ("savings_pct", "gap_pct", "capture_pct", "savings_vs_nominal_pct", "opportunity",
-                       "no_opportunity")
+                       "no_opportunity", "electricity_saving")
 CELL_KPI_COLUMNS = tuple(c for c in (*KPI_COLUMNS, *EXTRA_KPI_COLUMNS) if c not in DERIVED_KPI_COLUMNS)
 # One row per scenario_hash in the ``references`` frame of derive_relative_kpis; copied onto each cell's row.
-REFERENCE_COLUMNS = ("reference_cost", "nominal_cost", "bound_cost", "reference_energy_mwh")
+REFERENCE_COLUMNS = ("reference_cost", "nominal_cost", "bound_cost", "reference_energy_mwh",
+                     "reference_electricity_cost")
 _REQUIRED_REFERENCE_COLUMNS = ("reference_cost", "reference_energy_mwh")
 
 # A day has no opportunity when the bound saves less than this against the reference: below it, capture would
@@ -113,27 +119,64 @@ def terminal_deviation(trajectory: pd.DataFrame, target_mol: float = TERMINAL_TA
     return dev, 100.0 * dev / target_mol
 
 
-def adjusted_cost(cost_value: float, terminal_dev_mol: float, terminal_value_j_per_mol: float,
-                  mean_price: float) -> float:
-    """Cost with the tank's end-of-day inventory priced [currency].
+INVENTORY_PRICES = ("mean", "median")
 
-        adjusted_cost = cost − terminal_dev_mol · terminal_value_j_per_mol · mean_price / 3.6e9
 
-    terminal_dev_mol = tank at the end − TERMINAL_TANK_MOL (signed) [mol], terminal_value_j_per_mol the energy of
-    making one more mol of stored (liquefied) product at the economic steady state [J/mol], mean_price the day's
-    mean price [currency/MWh]; 3.6e9 J = 1 MWh. Without it a controller could "save" by emptying the tank and
-    leaving tomorrow to pay for the refill: a shortfall raises the cost by what remaking it would cost at an
-    average hour of the day, a surplus lowers it by the same rate. Ending on target leaves the cost unchanged.
+@dataclass(frozen=True)
+class InventoryRates:
+    """The energies [J/mol] at which an end-of-day inventory is valued, from the plant (docs/plant.md §5d).
+
+    A surplus is credited at what drawing it down saves tomorrow, a shortfall charged at what making it up costs:
+    for the tank d P_net / d production below and above demand at the economic steady state (above demand the
+    liquefier runs, so a shortfall costs about twice what a surplus saves); for the column sump the extra or saved
+    energy of a flat-price day that starts off its holdup and returns it.
     """
-    return cost_value - inventory_credit(terminal_dev_mol, terminal_value_j_per_mol, mean_price)
+
+    tank_surplus_j_per_mol: float
+    tank_shortfall_j_per_mol: float
+    sump_surplus_j_per_mol: float
+    sump_shortfall_j_per_mol: float
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{f.name} must be a finite energy >= 0, got {value!r}")
 
 
-def inventory_credit(terminal_dev_mol: float, terminal_value_j_per_mol: float, mean_price: float) -> float:
-    """What `adjusted_cost` takes off the cost for ending ``terminal_dev_mol`` above the target [currency]
-    (negative for a shortfall)."""
-    if terminal_dev_mol == 0.0:  # ending on target: no 0 · inf = NaN from a degenerate price or value
+def inventory_price(prices: np.ndarray, statistic: str = "mean") -> float:
+    """The price [currency/MWh] an end-of-day inventory is valued at: a statistic of the day's prices.
+
+    "mean" (the default): tomorrow's make-up or draw-down is spread over an average hour, and the day's mean is the
+    price of a flat schedule; "median" is the same for a day whose mean a few spikes dominate.
+    """
+    if statistic == "mean":
+        return float(np.mean(prices))
+    if statistic == "median":
+        return float(np.median(prices))
+    raise ValueError(f"unknown inventory price statistic {statistic!r}; valid: {', '.join(INVENTORY_PRICES)}")
+
+
+def _deviation_energy(dev_mol: float, surplus_j_per_mol: float, shortfall_j_per_mol: float) -> float:
+    """Energy [J] a deviation saves tomorrow (negative: what making it up costs)."""
+    return dev_mol * (surplus_j_per_mol if dev_mol > 0.0 else shortfall_j_per_mol)
+
+
+def inventory_value(tank_dev_mol: float, sump_dev_mol: float, rates: InventoryRates, price: float) -> float:
+    """What the day's end-of-day inventory is worth [currency]: positive for a surplus, negative for a shortfall.
+
+        value = price / 3.6e9 · (h_T · (e_T+ if h_T > 0 else e_T−) + h_S · (e_S+ if h_S > 0 else e_S−))
+
+    h_T = tank at the end − TERMINAL_TANK_MOL and h_S = sump holdup at the end − at the start [mol], e± the
+    surplus / shortfall rates of ``rates`` [J/mol], price the day's ``inventory_price`` [currency/MWh]. It is
+    continuous at zero deviation (ending on target is worth nothing) and, at a positive price, convex in each
+    deviation (a mol short costs more than a mol over is worth), so the bound can optimise it exactly.
+    """
+    energy = (_deviation_energy(tank_dev_mol, rates.tank_surplus_j_per_mol, rates.tank_shortfall_j_per_mol)
+              + _deviation_energy(sump_dev_mol, rates.sump_surplus_j_per_mol, rates.sump_shortfall_j_per_mol))
+    if energy == 0.0:  # ending on target: no 0 · inf = NaN from a degenerate price
         return 0.0
-    return terminal_dev_mol * terminal_value_j_per_mol * mean_price / J_PER_MWH
+    return energy * price / J_PER_MWH
 
 
 def _flags(column: pd.Series, missing: bool) -> np.ndarray:
@@ -170,20 +213,20 @@ def power_price_correlation(trajectory: pd.DataFrame) -> float:
     return float(np.corrcoef(p, w)[0, 1])
 
 
-def cell_kpis(trajectory: pd.DataFrame, dt_s: float, *, terminal_value_j_per_mol: float,
-              initial_sump_mol: float) -> dict[str, float]:
+def cell_kpis(trajectory: pd.DataFrame, dt_s: float, *, rates: InventoryRates, initial_sump_mol: float,
+              price_statistic: str = "mean") -> dict[str, float]:
     """All per-cell KPIs (CELL_KPI_COLUMNS) of one complete day.
 
-    ``terminal_value_j_per_mol`` prices the tank's terminal deviation (see ``adjusted_cost``; the economic steady
-    state's marginal energy, ≈ 37 kJ/mol); ``initial_sump_mol`` is the sump holdup the day started from, so
-    ``terminal_sump_dev_mol`` shows a controller that drained (or filled) the column sump to save power. Both are
-    keyword-only: the third positional argument used to be a reference cost, and a silent mix-up would misprice
-    every cell.
+    ``rates`` value the end-of-day inventories (`inventory_value`) at the day's ``price_statistic`` of its prices;
+    ``initial_sump_mol`` is the sump holdup the day started from, the sump's target. Keyword-only: a silent
+    mix-up of the numbers would misprice every cell.
     """
     c = cost(trajectory)
     dev_mol, dev_pct = terminal_deviation(trajectory)
+    sump_dev = float(trajectory["sump_holdup_mol"].iloc[-1]) - initial_sump_mol
     prices = trajectory["price"].to_numpy(dtype=float)
-    mean_price = float(prices.mean())
+    price = inventory_price(prices, price_statistic)
+    value = inventory_value(dev_mol, sump_dev, rates, price)
     return {
         "cost": c,
         "energy_mwh": energy_mwh(trajectory, dt_s),
@@ -193,21 +236,23 @@ def cell_kpis(trajectory: pd.DataFrame, dt_s: float, *, terminal_value_j_per_mol
         **solve_time_kpis(trajectory),
         "power_price_corr": power_price_correlation(trajectory),
         "n_steps": len(trajectory),
-        "adjusted_cost": adjusted_cost(c, dev_mol, terminal_value_j_per_mol, mean_price),
-        "terminal_sump_dev_mol": float(trajectory["sump_holdup_mol"].iloc[-1]) - initial_sump_mol,
-        "mean_price": mean_price,
+        "adjusted_cost": c - value,
+        "terminal_sump_dev_mol": sump_dev,
+        "mean_price": float(prices.mean()),
         "mean_abs_price": float(np.abs(prices).mean()),
+        "inventory_value": value,
+        "inventory_price": price,
     }
 
 
-def derive_relative_kpis(table: pd.DataFrame, references: pd.DataFrame,
-                         bound_controller: str = "enmpc") -> pd.DataFrame:
+def derive_relative_kpis(table: pd.DataFrame, references: pd.DataFrame) -> pd.DataFrame:
     """The KPI table with DERIVED_KPI_COLUMNS, REFERENCE_COLUMNS and ``suspicious`` (re)computed.
 
     ``table``: one row per cell with controller, scenario, scenario_hash, status, adjusted_cost and
     mean_abs_price. ``references``: indexed by scenario_hash, with reference_cost (adjusted cost of the economic
     steady state that day) and reference_energy_mwh, optionally nominal_cost (the seed's nominal steady state)
-    and bound_cost (the eNMPC perfect-information bound); missing ones are NaN. Any derived column already in
+    and bound_cost (the run's perfect-information bound), reference_electricity_cost (the reference's cost before
+    the inventory valuation); missing ones are NaN. Any derived column already in
     ``table`` (stores from before derivation frozen them into cells) is replaced.
 
     - savings_pct = 100 · (reference_cost − adjusted_cost) / (reference_energy_mwh · mean_abs_price): the saving
@@ -218,10 +263,12 @@ def derive_relative_kpis(table: pd.DataFrame, references: pd.DataFrame,
       OPPORTUNITY_MIN_FRACTION · reference_energy_mwh · mean_abs_price) (<NA> when the bound is missing).
     - capture_pct = 100 · (reference_cost − adjusted_cost) / opportunity on days with opportunity (reference 0,
       bound 100), gap_pct = 100 − capture_pct; both NaN on no-opportunity days and without a bound.
-    - suspicious: every cell of a day (scenario) on which some ok cell of another controller than
-      ``bound_controller`` has adjusted_cost < bound_cost − BOUND_TOLERANCE · max(1, |bound_cost|): the bound
-      should not be beatable, so either its NLP stopped at a poor local optimum or the cell exploited a
-      model/plant difference.
+    - electricity_saving = reference_electricity_cost − cost: the part of the saving paid by the day's electricity
+      (the rest, inventory_value, is what the end-of-day inventory was valued at).
+    - suspicious: every cell of a day (scenario) on which some ok cell has adjusted_cost < bound_cost −
+      BOUND_TOLERANCE · max(1, |bound_cost|), whichever controller played it (the bound's own cell equals
+      bound_cost): the bound optimises the score itself, so either its NLP stopped at a poor local optimum or
+      the cell exploited a model/plant difference.
 
     Cells that are not ok get NaN derived values (a partial day's cost is not comparable).
     """
@@ -258,9 +305,11 @@ def derive_relative_kpis(table: pd.DataFrame, references: pd.DataFrame,
     out["opportunity"] = np.where(ok, opportunity, nan)
     out["no_opportunity"] = pd.array(np.where(known, ~has_opportunity, False), dtype="boolean")
     out.loc[~known, "no_opportunity"] = pd.NA
+    out["electricity_saving"] = np.where(ok, out["reference_electricity_cost"].to_numpy() - out["cost"].to_numpy(
+        dtype=float), nan)
 
     with np.errstate(invalid="ignore"):
         tolerance = BOUND_TOLERANCE * np.maximum(1.0, np.abs(bound))
-        beats_bound = ok & (out["controller"] != bound_controller).to_numpy() & (adj < bound - tolerance)
+        beats_bound = ok & (adj < bound - tolerance)
     out["suspicious"] = out["scenario"].isin(out.loc[beats_bound, "scenario"].unique())
     return out

@@ -45,7 +45,8 @@ def scenarios_for(experiment: Experiment, seed: int) -> list[Scenario]:
         for s in found:
             if experiment.forecast != "perfect" or s.forecast_kind != "perfect":
                 s = s.with_forecast(experiment.forecast, seed)
-            scenarios.append(replace(s, operating_point=experiment.operating_point))
+            scenarios.append(replace(s, operating_point=experiment.operating_point,
+                                     inventory_price=experiment.inventory_price))
     unique = {s.content_hash: s for s in scenarios}
     by_name: dict[str, str] = {}
     for s in unique.values():
@@ -84,7 +85,7 @@ def plan_trainings(experiment: Experiment, params: PlantParameters, store: Store
             continue
         for seed in experiment.seeds_for(spec):
             cell = TrainingCell(spec.name, seed, experiment.training.for_agent(spec.name), experiment.operating_point,
-                                params, entry.trainer)
+                                params, entry.trainer, inventory_price=experiment.inventory_price)
             trainings[(spec.name, seed)] = replace(cell, progress_file=str(progress_dir / cell.training_hash))
     return trainings
 
@@ -153,7 +154,8 @@ def validation_days(experiment: Experiment, training: TrainingCell, params: Plan
     plays the same day."""
     days = []
     for scenario in load_trainer(training.trainer).validation_scenarios(training.spec):
-        roles = role_cells(experiment, replace(scenario, operating_point=training.operating_point), params, store)
+        day = replace(scenario, operating_point=training.operating_point, inventory_price=training.inventory_price)
+        roles = role_cells(experiment, day, params, store)
         days.append(ValidationDay(roles["reference"], roles.get("bound") if training.spec.bound else None))
     return days
 

@@ -12,12 +12,13 @@ from benchmark.store import Store
 KEY_COLUMNS = ("controller", "scenario", "seed", "status")
 # Which role cell's KPI fills which reference column of derive_relative_kpis.
 _ROLE_COLUMNS = {("reference", "adjusted_cost"): "reference_cost", ("reference", "energy_mwh"): "reference_energy_mwh",
-                 ("nominal", "adjusted_cost"): "nominal_cost", ("bound", "adjusted_cost"): "bound_cost"}
+                 ("nominal", "adjusted_cost"): "nominal_cost", ("bound", "adjusted_cost"): "bound_cost",
+                 ("reference", "cost"): "reference_electricity_cost"}
 
 
 def references_table(store: Store, run_id: str) -> pd.DataFrame:
-    """Per scenario_hash of the run: the reference's adjusted cost and energy, the nominal's and the bound's cost
-    (NaN where a role cell is missing or failed)."""
+    """Per scenario_hash of the run: the reference's adjusted cost, energy and electricity cost, the nominal's and
+    the bound's adjusted cost (NaN where a role cell is missing or failed)."""
     links = store.references(run_id)
     frame = pd.DataFrame(index=pd.Index(links["play_scenario_hash"].unique(), name="scenario_hash"),
                          columns=list(REFERENCE_COLUMNS), dtype=float)

@@ -75,6 +75,7 @@ class TrainingCell:
     trainer: str
     references: tuple[ValidationReference, ...] = ()
     progress_file: str = ""
+    inventory_price: str = "mean"  # the scoring's price statistic for end-of-day inventories
 
     @cached_property
     def training_hash(self) -> str:
@@ -83,6 +84,7 @@ class TrainingCell:
             "seed": self.seed,
             "spec": asdict(self.spec),
             "operating_point": self.operating_point,
+            "inventory_price": self.inventory_price,
             "params": repr(self.params),
             "code": code_version(),
             "trainer": self.trainer,

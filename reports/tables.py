@@ -13,7 +13,7 @@ import pandas as pd
 from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.metrics import BOUND_TOLERANCE, aggregate
 from reports.curves import candidate_flags, has_values, iqm_with_ci
-from reports.data import REFERENCE_CONTROLLER, policy_meta_frame, policy_metas
+from reports.data import policy_meta_frame, policy_metas
 from reports.style import fixed, ordered_controllers
 
 
@@ -80,15 +80,15 @@ def savings_pivot(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def suspicious_days(table: pd.DataFrame) -> pd.DataFrame:
-    """Days on which a controller beat the bound (eNMPC with perfect information): who, by how much.
+    """Days on which a cell beat the run's bound (perfect information, optimising the score): who, by how much.
 
     A cell beats the bound when its adjusted cost is below the day's bound cost by more than the tolerance of
-    `benchmark.metrics.derive_relative_kpis` (which flags the day ``suspicious``); the bound's own cells do not.
+    `benchmark.metrics.derive_relative_kpis` (which flags the day ``suspicious``); the bound's own cell equals it.
     """
     ok = table[(table["status"] == "ok") & table["suspicious"].astype(bool)]
     bound = ok["bound_cost"].astype(float)
     tolerance = BOUND_TOLERANCE * np.maximum(1.0, bound.abs())
-    beaters = ok[(ok["controller"] != REFERENCE_CONTROLLER) & (ok["adjusted_cost"] < bound - tolerance)]
+    beaters = ok[ok["adjusted_cost"] < bound - tolerance]
     rows = [
         {
             "day": b["scenario"],

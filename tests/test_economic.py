@@ -88,12 +88,16 @@ def test_target_calculator_interpolates_between_exact_points():
     assert abs(calc.outputs(20.05)["p_net_w"] - exact.p_net_w) < 1e-3 * exact.p_net_w
 
 
-def test_marginal_energy_of_stored_product_includes_the_liquefier():
-    """Above demand each extra mol/s is liquefied (w_liq = 20 kJ/mol) on top of the column's own marginal."""
-    marginal = target_calculator(PARAMS).marginal_energy_j_per_mol()
-    below = (economic_steady_state(PARAMS).p_net_w - target_calculator(PARAMS).point(DEMAND - 0.5).p_net_w) / 0.5
-    assert PARAMS.w_liq_j_mol < marginal < PARAMS.w_liq_j_mol + 2.0 * below
-    assert marginal == pytest.approx(PARAMS.w_liq_j_mol + below, rel=0.25)
+def test_marginal_energies_of_the_tank_are_the_plant_slopes_below_and_above_demand():
+    """Above demand each extra mol/s is liquefied (w_liq = 20 kJ/mol) on top of the column's own marginal; below
+    demand not making a mol saves the column's marginal alone."""
+    calc = target_calculator(PARAMS)
+    below, above = calc.marginal_energies_j_per_mol()
+    ref = economic_steady_state(PARAMS)
+    assert below == pytest.approx((ref.p_net_w - calc.point(DEMAND - 0.5).p_net_w) / 0.5, rel=1e-6)
+    assert above == pytest.approx((calc.point(DEMAND + 0.5).p_net_w - ref.p_net_w) / 0.5, rel=1e-6)
+    assert PARAMS.w_liq_j_mol < above < PARAMS.w_liq_j_mol + 2.0 * below
+    assert above == pytest.approx(PARAMS.w_liq_j_mol + below, rel=0.25)
 
 
 def test_production_outside_the_plant_range_is_a_clear_error():

@@ -20,7 +20,8 @@ from baselines.enmpc import (
 from baselines.steady_state import SteadyStateController
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import ControllerConfig, Observation, make_controller
-from benchmark.episode import STEPS_PER_DAY, run_episode, step_cost
+from benchmark.episode import STEPS_PER_DAY, inventory_rates, run_episode, score_episode, step_cost
+from benchmark.metrics import inventory_value
 from benchmark.plant import (
     INPUT_NAMES,
     OUTPUT_NAMES,
@@ -37,6 +38,7 @@ SHORT = 8  # intervals of the fast open-loop tests (2 h)
 # Cheap-then-dear prices [currency/MWh]: the price ratio 10 exceeds the break-even of storing product (≈2.2:
 # compression plus liquefaction ≈36 kJ/mol against ≈16 kJ/mol saved by producing less later).
 SHIFT_PRICES = np.array([20.0] * 4 + [200.0] * 4)
+HARD = EnmpcOptions(terminal="hard")  # the seed's terminal equalities, which most plan checks below are about
 REL_TOL = 1e-3  # path constraints on the simulated plant, relative to the bound
 SUMP = plant_functions(PARAMS).layout.sump  # state index of the sump holdup
 # The sump's end on the simulated plant against its planned (= day-start) value: the collocation's prediction of the
@@ -82,6 +84,13 @@ def _violations(outputs) -> dict[str, float]:
 @pytest.fixture(scope="module")
 def shift_solution():
     state, inputs = _start()
+    return enmpc_problem(PARAMS, HARD, SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs)
+
+
+@pytest.fixture(scope="module")
+def valued_solution():
+    """The default bound's plan on the same hours: the scorer's valuation of the end-of-day inventories."""
+    state, inputs = _start()
     return enmpc_problem(PARAMS, EnmpcOptions(), SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs)
 
 
@@ -100,7 +109,7 @@ def test_invalid_option_values_are_rejected(bad):
         EnmpcOptions.from_mapping(bad)
 
 
-@pytest.mark.parametrize(("option", "valid"), [("terminal_sump", "'start', 'free'"), ("terminal", "'hard', 'soft'")])
+@pytest.mark.parametrize(("option", "valid"), [("terminal_sump", "'start', 'free'"), ("terminal", "'valued', 'hard'")])
 def test_invalid_terminal_modes_name_the_valid_ones(option, valid):
     with pytest.raises(ValueError, match=rf"{option} must be one of \({valid}\), got 'bogus'"):
         EnmpcOptions(**{option: "bogus"})
@@ -135,17 +144,20 @@ def test_radau_collocation_is_exact_on_polynomials_of_its_degree(degree):
         np.testing.assert_allclose(b @ tau[1:] ** k, 1.0 / (k + 1), atol=1e-12)
 
 
-@pytest.mark.parametrize(("terminal", "terminal_sump"), [("hard", "start"), ("soft", "start"), ("soft", "free")])
+@pytest.mark.parametrize(("terminal", "terminal_sump"), [("hard", "start"), ("valued", "start"), ("valued", "free")])
 def test_structured_derivatives_equal_casadi_automatic_ones(terminal, terminal_sump):
     options = EnmpcOptions(terminal=terminal, terminal_sump=terminal_sump)
     structured = EnmpcProblem(PARAMS, options, 2)
     automatic = EnmpcProblem(PARAMS, dataclasses.replace(options, derivatives="mx"), 2)
-    assert structured.n_global == {"hard": 0, "soft": 2 if terminal_sump == "start" else 1}[terminal]
+    assert structured.n_global == {"hard": 0, "valued": 2 if terminal_sump == "start" else 1}[terminal]
     state, inputs = _start()
     rng = np.random.default_rng(1)
     w = structured.initial_guess(state.x, state.z, inputs) * (1 + 0.01 * rng.standard_normal(structured.n_w))
     u_prev = (inputs - structured.u_lo) / (structured.u_hi - structured.u_lo)
-    p = np.concatenate([state.x / structured.x_scale, [30.0, -10.0], 0.9 * u_prev, [18.24, 1.7e6, 9.5e3, 20.0]])
+    # Valuation coefficients with a convex tank (positive price) and a concave sump (negative price) part.
+    valuation = [9.0e-4, 3.0e-4, 0.0, -2.0e-5, 0.0, -1.0e-5]
+    p = np.concatenate([state.x / structured.x_scale, [30.0, -10.0], 0.9 * u_prev, [18.24, 1.7e6, 9.5e3, 20.0],
+                        valuation])
     lam_g = rng.standard_normal(structured._nlp["g"].numel())
     for name, args in (("nlp_jac_g", [w, p]), ("nlp_grad_f", [w, p]), ("nlp_hess_l", [w, p, 0.7, lam_g])):
         ours = structured._solver("cold").get_function(name)(*args)
@@ -181,7 +193,7 @@ def test_short_horizon_converges_and_matches_the_plant(shift_solution):
 
 def test_finer_collocation_brings_the_prediction_closer_to_the_plant(shift_solution):
     state, inputs = _start()
-    fine = enmpc_problem(PARAMS, EnmpcOptions(elements_per_interval=2), SHORT).solve(
+    fine = enmpc_problem(PARAMS, EnmpcOptions(terminal="hard", elements_per_interval=2), SHORT).solve(
         state.x, state.z, SHIFT_PRICES, inputs)
     assert fine.success
 
@@ -215,7 +227,7 @@ def test_cheap_then_dear_prices_shift_production_through_the_tank(shift_solution
 def test_coarse_and_steady_starts_reach_the_same_optimum(shift_solution):
     assert shift_solution.initial_guess == "coarse" and shift_solution.coarse_iterations > 0
     state, inputs = _start()
-    steady = enmpc_problem(PARAMS, EnmpcOptions(initialisation="steady"), SHORT).solve(
+    steady = enmpc_problem(PARAMS, EnmpcOptions(terminal="hard", initialisation="steady"), SHORT).solve(
         state.x, state.z, SHIFT_PRICES, inputs)
     assert steady.success and steady.initial_guess == "steady" and steady.coarse_iterations == 0
     assert steady.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-6)
@@ -225,19 +237,35 @@ def test_coarse_and_steady_starts_reach_the_same_optimum(shift_solution):
     np.testing.assert_allclose((steady.inputs - shift_solution.inputs) / (hi - lo), 0.0, atol=5e-4)
 
 
-def test_soft_terminal_is_exact_with_its_default_weight_and_matters_without_it(shift_solution):
+def _plan_adjusted_cost(sol, state) -> float:
+    """A plan's electricity plus the scorer's valuation of where it ends (`benchmark.metrics.inventory_value`)."""
+    tank_dev = sol.output("n_tank_mol")[-1] - TERMINAL_TANK_MOL
+    sump_dev = sol.states[-1, SUMP] - state.x[SUMP]
+    rates = inventory_rates(PARAMS, PARAMS.demand_mol_s, TERMINAL_TANK_MOL)
+    return sol.predicted_cost - inventory_value(tank_dev, sump_dev, rates, float(np.mean(sol.prices)))
+
+
+@pytest.mark.parametrize("prices", [SHIFT_PRICES, SHIFT_PRICES - 60.0], ids=["positive", "negative-mean"])
+def test_the_valued_terminal_is_never_worse_on_adjusted_cost_than_the_hard_one(prices):
+    """The bound optimises the score: ending off target only where the valuation pays for it, so its adjusted cost
+    is at most the hard-terminal plan's (which ends on both targets, its adjusted cost its electricity), in the
+    convex (positive mean price) and the concave (negative mean price) valuation alike."""
     state, inputs = _start()
-    soft = enmpc_problem(PARAMS, EnmpcOptions(terminal="soft"), SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs)
-    assert soft.success
-    assert soft.output("n_tank_mol")[-1] == pytest.approx(TERMINAL_TANK_MOL, abs=1.0)
-    assert soft.output("sump_holdup_mol")[-1] == pytest.approx(state.x[SUMP], abs=1.0)  # soft like the tank
-    assert soft.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-5)
-    free = enmpc_problem(PARAMS, EnmpcOptions(terminal="soft", terminal_weight=0.0), SHORT)
-    loose = free.solve(state.x, state.z, SHIFT_PRICES, inputs)
-    assert loose.success
-    # Without a price on the target the optimiser sells the stored product: the tank ends low, the cost drops.
-    assert loose.output("n_tank_mol")[-1] < TERMINAL_TANK_MOL - 1_000.0
-    assert loose.predicted_cost < shift_solution.predicted_cost
+    hard = enmpc_problem(PARAMS, HARD, SHORT).solve(state.x, state.z, prices, inputs)
+    valued = enmpc_problem(PARAMS, EnmpcOptions(), SHORT).solve(state.x, state.z, prices, inputs)
+    assert hard.success and valued.success
+    assert _plan_adjusted_cost(hard, state) == pytest.approx(hard.predicted_cost, abs=1e-6)
+    assert _plan_adjusted_cost(valued, state) <= _plan_adjusted_cost(hard, state) + 1e-6 * abs(hard.predicted_cost)
+
+
+def test_the_valued_terminal_keeps_product_that_is_worth_more_tomorrow_than_it_cost(valued_solution):
+    """At 20 then 200 currency/MWh a mol stored in the cheap hours costs ≈ 35 kJ · 20 and is credited ≈ 16 kJ · 110
+    (the mean): the plan ends above the target, and its plant replay is scored as planned."""
+    assert valued_solution.success
+    assert valued_solution.output("n_tank_mol")[-1] > TERMINAL_TANK_MOL + 1_000.0
+    outputs, energies = _replay(valued_solution.inputs)
+    assert outputs[-1]["n_tank_mol"] == pytest.approx(valued_solution.output("n_tank_mol")[-1], rel=1e-5)
+    assert float(SHIFT_PRICES @ energies / 3.6e9) == pytest.approx(valued_solution.predicted_cost, rel=5e-3)
 
 
 def test_warm_start_from_the_shifted_solution_converges_in_few_iterations(shift_solution):
@@ -246,7 +274,7 @@ def test_warm_start_from_the_shifted_solution_converges_in_few_iterations(shift_
     stepper = Stepper(PARAMS)
     for u in shift_solution.inputs[:4]:
         state = stepper.step(state, u).state
-    tail = enmpc_problem(PARAMS, EnmpcOptions(), SHORT - 4)
+    tail = enmpc_problem(PARAMS, HARD, SHORT - 4)
     warm = tail.solve(state.x, state.z, SHIFT_PRICES[4:], shift_solution.inputs[3],
                       warm_start=shift_solution.warm_start.shifted(4), target_sump_mol=day_start.x[SUMP])
     assert warm.success and warm.iterations <= 10 and warm.initial_guess == "warm"
@@ -264,13 +292,13 @@ def test_planned_terminal_sump_returns_to_its_start_value(shift_solution):
     outputs, _ = _replay(shift_solution.inputs)
     assert outputs[-1]["sump_holdup_mol"] == pytest.approx(state.x[SUMP], abs=SUMP_PLANT_TOL_MOL)
     # Without the condition the plan sells sump liquid it does not pay for: it ends lower and costs less.
-    free = enmpc_problem(PARAMS, EnmpcOptions(terminal_sump="free"), SHORT).solve(
+    free = enmpc_problem(PARAMS, EnmpcOptions(terminal="hard", terminal_sump="free"), SHORT).solve(
         state.x, state.z, SHIFT_PRICES, inputs)
     assert free.success and free.states[-1, SUMP] < state.x[SUMP] - 500.0
     assert free.predicted_cost < shift_solution.predicted_cost
     # An explicit target (a re-solve's day-start value) replaces the start of the solve.
     target = state.x[SUMP] - 300.0
-    moved = enmpc_problem(PARAMS, EnmpcOptions(), SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs,
+    moved = enmpc_problem(PARAMS, HARD, SHORT).solve(state.x, state.z, SHIFT_PRICES, inputs,
                                                                target_sump_mol=target)
     assert moved.success and moved.states[-1, SUMP] == pytest.approx(target, rel=1e-6)
 
@@ -291,7 +319,8 @@ def volatile_day():
 
 def test_closed_loop_equals_open_loop_plan_with_a_perfect_forecast(volatile_day):
     horizon = 8  # a cold solve and one warm re-solve of the shrinking horizon
-    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": horizon, "resolve_every": 4}))
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": horizon, "resolve_every": 4,
+                                                                     "terminal": "hard"}))
     episode = run_episode(controller, volatile_day, PARAMS, steps=horizon)
     assert episode.status == "ok", episode.error
     tr = episode.trajectory
@@ -438,13 +467,14 @@ def test_full_day_closed_loop_on_real_prices(day_runs, set_name):
     assert not tr.solver_failed.any()
     worst = _violations(tr)
     assert all(v <= REL_TOL for v in worst.values()), worst
-    assert tr.n_tank_mol.iloc[-1] == pytest.approx(TERMINAL_TANK_MOL, rel=5e-3)
     sump_start = _start(scenario)[0].x[SUMP]
     sump_dev = float(tr.sump_holdup_mol.iloc[-1] - sump_start)
-    assert abs(sump_dev) <= SUMP_PLANT_TOL_MOL  # the day's sump balance closes on the plant, too
     cost = float(tr.step_cost.sum())
     steady_cost = float(steady.trajectory.step_cost.sum())
-    assert cost <= steady_cost
+    # Scored as every controller is: no worse than the steady state on adjusted cost.
+    adjusted, steady_adjusted = (score_episode(r.trajectory, scenario, PARAMS)["adjusted_cost"]
+                                 for r in (enmpc, steady))
+    assert adjusted <= steady_adjusted
     # The first (full-day) solve predicts what the plant then costs.
     assert controller.history[0].predicted_cost == pytest.approx(cost, rel=5e-3)
     # Warm re-solves are cheap.
@@ -459,8 +489,9 @@ def test_full_day_closed_loop_on_real_prices(day_runs, set_name):
 @pytest.mark.slow
 def test_a_free_sump_ends_the_day_elsewhere_and_cheaper(day_runs):
     """What the terminal sump condition costs: the same day closed loop with ``terminal_sump="free"``."""
-    scenario, _, enmpc, _ = day_runs(DAYS[0])
-    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"terminal_sump": "free"}))
+    scenario = get_set(DAYS[0])[0]
+    enmpc = run_episode(EnmpcController(ControllerConfig("enmpc", PARAMS, {"terminal": "hard"})), scenario, PARAMS)
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"terminal": "hard", "terminal_sump": "free"}))
     free = run_episode(controller, scenario, PARAMS)
     assert free.status == "ok", free.error
     assert all(h.success for h in controller.history), [h.status for h in controller.history]
@@ -487,7 +518,7 @@ def test_knowing_the_prices_is_worth_something_beyond_a_better_operating_point(d
     scenario, _, enmpc, steady = day_runs(set_name)
     state, inputs = _start(scenario)
     flat_prices = np.full(STEPS_PER_DAY, float(np.mean(scenario.prices)))
-    flat = enmpc_problem(PARAMS, EnmpcOptions(), STEPS_PER_DAY).solve(state.x, state.z, flat_prices, inputs)
+    flat = enmpc_problem(PARAMS, HARD, STEPS_PER_DAY).solve(state.x, state.z, flat_prices, inputs)
     assert flat.success
     flat_cost = float(sum(step_cost(p, e / 900.0, 900.0) for p, e in zip(scenario.prices, flat.energies_j[:, 3],
                                                                           strict=True)))

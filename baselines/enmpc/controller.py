@@ -11,6 +11,7 @@ from baselines.enmpc.problem import EnmpcProblem, enmpc_problem
 from baselines.enmpc.solution import EnmpcSolution
 from benchmark.controller import Action, ControllerConfig, Observation
 from benchmark.episode import initial_state
+from benchmark.metrics import inventory_price
 from benchmark.plant import plant_functions
 from benchmark.scenarios import Scenario
 
@@ -53,6 +54,8 @@ class EnmpcController:
         self._fallback: np.ndarray | None = None
         self._sump_index = plant_functions(self.params).layout.sump
         self._sump_start: float | None = None  # the day-start sump holdup, the terminal sump target
+        self._price_statistic = "mean"
+        self._inventory_price: float | None = None  # the day's, its end-of-day inventories are valued at
 
     def reset(self, scenario: Scenario) -> None:
         self._demand = scenario.demand_mol_s
@@ -64,6 +67,7 @@ class EnmpcController:
         # Recorded from the first observation of the day (step 0 of the episode): the plant's own state, so the
         # target is the day-start holdup whatever initial state the episode chose.
         self._sump_start = None
+        self._price_statistic, self._inventory_price = scenario.inventory_price, None
 
     def problem(self, n_intervals: int) -> EnmpcProblem:
         return enmpc_problem(self.params, self.options, n_intervals)
@@ -74,6 +78,9 @@ class EnmpcController:
         k = observation.step
         if self._sump_start is None:
             self._sump_start = float(np.asarray(observation.state.x, dtype=float)[self._sump_index])
+            # The scorer's price statistic of the day's prices as forecast at its start.
+            day = np.asarray(observation.forecast, dtype=float)[: self.options.day_end - k]
+            self._inventory_price = inventory_price(day, self._price_statistic)
         remaining = self.options.day_end - k
         if remaining <= 0:
             # Past the end of the planning horizon (a short test day): hold the last applied input.
@@ -100,7 +107,8 @@ class EnmpcController:
             try:
                 # Every re-solve targets the day-start sump holdup, so the day as a whole balances the sump.
                 sol = problem.solve(observation.state.x, observation.state.z, prices, observation.previous_inputs,
-                                    warm_start=guess, demand_mol_s=self._demand, target_sump_mol=self._sump_start)
+                                    warm_start=guess, demand_mol_s=self._demand, target_sump_mol=self._sump_start,
+                                    inventory_price=self._inventory_price)
             except RuntimeError as err:  # a CasADi evaluation error: treated like a failed solve
                 sol, status = None, f"Error: {str(err).splitlines()[-1]}"
                 continue

@@ -12,6 +12,7 @@ import numpy as np
 from baselines.enmpc.options import EnmpcOptions
 from baselines.enmpc.solution import ENERGY_NAMES
 from benchmark.constraints import PATH_CONSTRAINTS
+from benchmark.metrics import InventoryRates
 from benchmark.plant import (
     INPUT_NAMES,
     OUTPUT_NAMES,
@@ -24,7 +25,15 @@ from benchmark.units import CONTROL_INTERVAL_S, J_PER_MWH
 
 # Plain states whose path bounds become variable bounds: output name -> layout attribute.
 _STATE_OUTPUTS = {"n_tank_mol": "tank", "sump_holdup_mol": "sump"}
-_SLACK_SCALE_MOL = 1e3  # the soft-terminal slack variables are in 1000 mol
+_SLACK_SCALE_MOL = 1e3  # the valued terminal's slack variables are in 1000 mol
+# A slack's upper bound [1000 mol], far beyond any holdup: a slack whose price is 0 (the concave case) stays finite.
+_SLACK_MAX = 1e4
+# Smoothing of |deviation| where the valuation is concave (a negative price) [1000 mol]: underestimates |d| by at
+# most 10 mol, i.e. ≤ 10 mol · 10 kJ/mol · |price| / 3.6e9, 3e-4 currency at 10 currency/MWh.
+_ABS_SMOOTHING = 1e-2
+TERMINAL_STATES = ("tank", "sump")
+# Per terminal state, the valuation's coefficients (currency per mol): mid, the positive and the negative part of half.
+N_VALUATION = 3 * len(TERMINAL_STATES)
 
 
 def _lagrange(nodes: np.ndarray, r: int) -> np.poly1d:
@@ -46,6 +55,20 @@ def radau_collocation(degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     b = np.array([np.polyint(_lagrange(points, j))(1.0) for j in range(degree)])
     return c, d, b
 
+
+
+def valuation_coefficients(rates: InventoryRates, price: float) -> np.ndarray:
+    """The NLP's valuation parameters: per terminal state (TERMINAL_STATES) mid, max(half, 0), min(half, 0) with
+    the charge of a deviation d = −mid · d + half · |d| [currency], mid = price · (e− + e+) / 2 / 3.6e9 and half =
+    price · (e− − e+) / 2 / 3.6e9 (e+ the surplus, e− the shortfall rate): `benchmark.metrics.inventory_value`."""
+    pairs = {"tank": (rates.tank_surplus_j_per_mol, rates.tank_shortfall_j_per_mol),
+             "sump": (rates.sump_surplus_j_per_mol, rates.sump_shortfall_j_per_mol)}
+    out = []
+    for attr in TERMINAL_STATES:
+        surplus, shortfall = pairs[attr]
+        mid, half = price * (shortfall + surplus) / 2 / J_PER_MWH, price * (shortfall - surplus) / 2 / J_PER_MWH
+        out += [mid, max(half, 0.0), min(half, 0.0)]
+    return np.array(out)
 
 
 @cache
@@ -82,8 +105,8 @@ class CollocationNlp:
         self.u_lo, self.u_hi = params.bounds.as_arrays()
         self.path_rows, self.state_bounds = _path_rows()
         # Terminal conditions in the order of their slacks: the tank always, the sump unless it is free.
-        self.terminal_states = ("tank",) + (("sump",) if options.terminal_sump == "start" else ())
-        self.n_global = len(self.terminal_states) if options.terminal == "soft" else 0
+        self.terminal_states = TERMINAL_STATES if options.terminal_sump == "start" else TERMINAL_STATES[:1]
+        self.n_global = len(self.terminal_states) if options.terminal == "valued" else 0
         self._x_end_offset = self.nu + (self.m - 1) * self.nx  # Radau: the last point is the interval end
         self._build_started = time.perf_counter()
         self._interval = self._interval_function(fn)
@@ -135,11 +158,13 @@ class CollocationNlp:
         o, n, nu, nx, bw = self.options, self.n, self.nu, self.nx, self.w_block
         w = ca.MX.sym("w", self.n_w)
         # Parameters: scaled x0, prices, previous inputs (scaled to [0, 1]), demand, terminal tank and sump targets
-        # [mol], weight. The targets are parameters so one NLP serves every day and every re-solve.
-        p = ca.MX.sym("p", nx + n + nu + 4)
+        # [mol], weight, the valuation's coefficients (`valuation_coefficients`). The targets and the valuation are
+        # parameters so one NLP serves every day and every re-solve.
+        p = ca.MX.sym("p", nx + n + nu + 4 + N_VALUATION)
         x0, prices, u_prev = p[:nx], p[nx : nx + n], p[nx + n : nx + n + nu]
         demand, weight = p[nx + n + nu], p[nx + n + nu + 3]
         targets = {"tank": p[nx + n + nu + 1], "sump": p[nx + n + nu + 2]}
+        valuation = p[nx + n + nu + 4 :]
         blocks = ca.reshape(w[: n * bw], bw, n)
         x_ends = blocks[self._x_end_offset : self._x_end_offset + nx, :]
         starts = ca.horzcat(x0, x_ends[:, : n - 1])  # x_start of interval k is x_end of interval k - 1
@@ -149,15 +174,18 @@ class CollocationNlp:
         moves = ca.horzcat(u_prev, blocks[:nu, :])
         f_rest = weight * o.move_weight * ca.sumsqr(moves[:, 1:] - moves[:, :-1])
         g_rest = []
-        if o.terminal == "soft":
-            # slack_i >= |end_i - target_i| by two inequalities; its weight in the objective makes the penalty L1.
+        if o.terminal == "valued":
+            # The scorer's charge for an end-of-day deviation d [mol] (`benchmark.metrics.inventory_value`) is
+            # −mid · d + half · |d|. At a positive price half >= 0 and |d| is a slack >= ±d (an exact LP
+            # epigraph); at a negative price the charge is concave in d and |d| is smoothed instead.
             for i, attr in enumerate(self.terminal_states):
                 idx = getattr(self.layout, attr)
-                end = x_ends[idx, n - 1] * self.x_scale[idx]
+                dev = (x_ends[idx, n - 1] * self.x_scale[idx] - targets[attr]) / _SLACK_SCALE_MOL
                 slack = w[n * bw + i]
-                f_rest += weight * o.terminal_weight * _SLACK_SCALE_MOL * slack
-                g_rest += [(end - targets[attr]) / _SLACK_SCALE_MOL + slack,
-                           (targets[attr] - end) / _SLACK_SCALE_MOL + slack]
+                mid, pos, neg = (valuation[3 * TERMINAL_STATES.index(attr) + j] for j in range(3))
+                smooth_abs = ca.sqrt(dev * dev + _ABS_SMOOTHING**2) - _ABS_SMOOTHING
+                f_rest += weight * _SLACK_SCALE_MOL * (-mid * dev + pos * slack + neg * smooth_abs)
+                g_rest += [dev + slack, slack - dev]
         g_rest = ca.vertcat(*g_rest)
         nlp = {"x": w, "p": p, "f": f_energy + f_rest, "g": ca.vertcat(ca.vec(residual), g_rest)}
         self._cost_fn = ca.Function("enmpc_cost", [w, p], [f_energy / weight, energy])
@@ -222,7 +250,7 @@ class CollocationNlp:
             cols = self.nu + np.arange(m) * self.nx + idx
             lbx_blk[cols], ubx_blk[cols] = lo / self.x_scale[idx], hi / self.x_scale[idx]
         lbx = np.append(np.tile(lbx_blk, n), np.zeros(self.n_global))
-        ubx = np.append(np.tile(ubx_blk, n), np.full(self.n_global, np.inf))
+        ubx = np.append(np.tile(ubx_blk, n), np.full(self.n_global, _SLACK_MAX))
         n_coll = m * (self.nx + self.nz)
         path_lo = np.tile([lo / s for _, lo, _, s in self.path_rows], m)
         path_hi = np.tile([hi / s for _, _, hi, s in self.path_rows], m)

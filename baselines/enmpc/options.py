@@ -11,7 +11,7 @@ from benchmark.units import STEPS_PER_DAY
 
 DERIVATIVE_MODES = ("structured", "expand", "mx")
 INITIALISATIONS = ("coarse", "steady")
-TERMINAL_MODES = ("hard", "soft")
+TERMINAL_MODES = ("valued", "hard")
 TERMINAL_SUMP_MODES = ("start", "free")
 _INT_OPTIONS = ("resolve_every", "degree", "elements_per_interval", "max_iter")
 
@@ -25,13 +25,15 @@ class EnmpcOptions:
     horizon that stops before the day end never occurs there. Solving an ``EnmpcProblem`` directly, its end is
     taken as the day end.
 
-    - Tank: ``n_tank_mol`` = ``TERMINAL_TANK_MOL`` (the seed's constraint).
-    - Sump (``terminal_sump``): "start" (default) makes ``sump_holdup_mol`` equal its day-start value, the plant's
-      state at step 0, which every re-solve of the shrinking horizon targets (not the holdup it starts from);
-      "free" leaves it unconstrained (within its path bounds), the formulation before the condition existed.
+    - Tank: ``n_tank_mol`` against ``TERMINAL_TANK_MOL`` (the seed's target).
+    - Sump (``terminal_sump``): "start" (default) targets ``sump_holdup_mol``'s day-start value, the plant's state
+      at step 0, which every re-solve of the shrinking horizon targets (not the holdup it starts from); "free"
+      leaves it unvalued and unconstrained (within its path bounds).
 
-    ``terminal`` treats both alike: "hard" (default) fixes the last interval-end state by equal variable bounds,
-    "soft" adds an exact L1 penalty per condition (``terminal_weight`` per mol off target).
+    ``terminal`` treats both alike: "valued" (default) adds the scorer's own valuation of each end-of-day deviation
+    to the objective (`benchmark.metrics.inventory_value`, through slack variables), so the bound minimises exactly
+    the adjusted cost every controller is scored on and no schedule can beat it by leaving inventory; "hard" fixes
+    the last interval-end state on its target by equal variable bounds (the seed paper's formulation).
     """
 
     # Last interval (exclusive, counted from the start of the day) the shrinking horizon plans to; None = end of
@@ -47,18 +49,13 @@ class EnmpcOptions:
     # Ipopt tolerance on the scaled problem; 1e-6 leaves the economics unchanged to ≈1e-7 relative.
     tol: float = 1e-6
     max_iter: int = 500
-    # Terminal conditions (tank, and the sump unless terminal_sump is "free"): "hard" (equalities, the seed's
-    # formulation of the tank's) or "soft" (exact L1 penalties). One switch for both: they are the same kind of
-    # condition, a day balance on an integrator, and a soft one is exact anyway at the default weight.
-    terminal: str = "hard"
-    # Terminal sump holdup: "start" (its day-start value) or "free" (no condition). The sump is an integrator;
-    # left free the plan ends the day ≈2 000-2 500 mol off its start (measured), liquid stored or spent unpaid.
+    # Terminal conditions (tank, and the sump unless terminal_sump is "free"): "valued" (the scorer's valuation in
+    # the objective: the bound optimises the score it normalises) or "hard" (equalities, the seed's formulation).
+    # One switch for both: they are the same kind of condition, a day balance on an integrator.
+    terminal: str = "valued"
+    # Terminal sump holdup: "start" (valued against, or fixed at, its day-start value) or "free" (neither). The
+    # sump is an integrator; left free the plan ends the day ≈2 000-2 500 mol off its start, liquid spent unpaid.
     terminal_sump: str = "start"
-    # Soft-terminal weight [currency per mol off target], tank and sump: ≈100× the largest marginal value of stored
-    # product (≈36 kJ/mol at ≈1000 currency/MWh ≈ 0.01 currency/mol), so the penalty is exact when the target is
-    # reachable. Sump liquid is worth as much (measured on the first default day: 7.8e-4 currency/mol, by central
-    # differences of the day optimum in the sump target), and the soft optimum ends on both targets to 1e-9 mol.
-    terminal_weight: float = 1.0
     # Input-move regularisation [currency per squared move in units of the input range]: breaks ties on days when
     # prices hardly differ and steadies Ipopt (measured on a negative-price day: 79 iterations instead of 123, the
     # day's cost higher by 0.012 currency, 0.01 % of its gross energy cost).
@@ -106,8 +103,8 @@ class EnmpcOptions:
             raise ValueError(f"terminal must be one of {TERMINAL_MODES}, got {self.terminal!r}")
         if self.terminal_sump not in TERMINAL_SUMP_MODES:
             raise ValueError(f"terminal_sump must be one of {TERMINAL_SUMP_MODES}, got {self.terminal_sump!r}")
-        if self.terminal_weight < 0 or self.move_weight < 0:
-            raise ValueError("terminal_weight and move_weight must be non-negative")
+        if self.move_weight < 0:
+            raise ValueError("move_weight must be non-negative")
         if not self.objective_scale > 0:
             raise ValueError(f"objective_scale must be positive, got {self.objective_scale}")
         if self.derivatives not in DERIVATIVE_MODES:

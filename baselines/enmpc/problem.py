@@ -10,12 +10,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from baselines.enmpc.nlp import CollocationNlp
+from baselines.enmpc.nlp import CollocationNlp, valuation_coefficients
 from baselines.enmpc.options import EnmpcOptions
 from baselines.enmpc.process import apply_process_settings
 from baselines.enmpc.solution import ACCEPTED_STATUSES, EnmpcSolution, WarmStart
 from benchmark.constraints import TERMINAL_TANK_MOL
-from benchmark.episode import STOP_REQUESTED
+from benchmark.episode import STOP_REQUESTED, inventory_rates
 from benchmark.plant import PlantParameters, plant_functions
 from benchmark.units import CONTROL_INTERVAL_S
 
@@ -128,12 +128,14 @@ class EnmpcProblem(CollocationNlp):
 
     def solve(self, x0, z0, prices, u_prev=None, warm_start: WarmStart | None = None,
               demand_mol_s: float | None = None, target_tank_mol: float = TERMINAL_TANK_MOL,
-              target_sump_mol: float | None = None) -> EnmpcSolution:
+              target_sump_mol: float | None = None, inventory_price: float | None = None) -> EnmpcSolution:
         """Solve from x0 to the end of the horizon (the day end).
 
         ``target_sump_mol`` is the sump holdup at the start of the day, the terminal sump target (unused when
         ``terminal_sump`` is "free"). None takes it from x0, i.e. treats this solve as starting the day; a re-solve
         later in the day must pass the day-start value, or the sump's day balance restarts at every solve.
+        ``inventory_price`` [currency/MWh] values the end-of-day deviations from the targets with the terminal
+        "valued" (the scorer's price statistic of the whole day); None takes the mean of ``prices``.
         """
         x0 = np.asarray(x0, dtype=float).ravel()
         z0 = np.asarray(z0, dtype=float).ravel()
@@ -147,9 +149,14 @@ class EnmpcProblem(CollocationNlp):
         sump_target = float(x0[self.layout.sump] if target_sump_mol is None else target_sump_mol)
         if not np.isfinite(sump_target):
             raise ValueError(f"target_sump_mol must be finite, got {target_sump_mol}")
+        price = float(np.mean(prices)) if inventory_price is None else float(inventory_price)
+        if not np.isfinite(price):
+            raise ValueError(f"inventory_price must be finite, got {inventory_price}")
+        valuation = valuation_coefficients(inventory_rates(self.params, demand, target_tank_mol), price)
         weight = self.options.objective_scale / max(float(np.mean(np.abs(prices))), 1.0)
         u_prev_s = (u_prev - self.u_lo) / (self.u_hi - self.u_lo)
-        p = np.concatenate([x0 / self.x_scale, prices, u_prev_s, [demand, target_tank_mol, sump_target, weight]])
+        p = np.concatenate([x0 / self.x_scale, prices, u_prev_s, [demand, target_tank_mol, sump_target, weight],
+                            valuation])
         lbx, ubx, lbg, ubg = self._bounds
         if self.options.terminal == "hard":
             # Equal bounds fix the last interval-end state: Ipopt takes a fixed variable out of its iteration, so
@@ -165,7 +172,8 @@ class EnmpcProblem(CollocationNlp):
         if warm_start is None:
             args["x0"] = self.initial_guess(x0, z0, u_prev)
             if self.options.initialisation == "coarse" and self.options.points > 1:
-                coarse = self._coarse().solve(x0, z0, prices, u_prev, None, demand, target_tank_mol, sump_target)
+                coarse = self._coarse().solve(x0, z0, prices, u_prev, None, demand, target_tank_mol, sump_target,
+                                              price)
                 if coarse.success:
                     args["x0"] = self.guess_from_trajectory(coarse.states, coarse.algebraics, coarse.inputs)
                     kind, guess = "primed", "coarse"

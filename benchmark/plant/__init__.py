@@ -1,6 +1,8 @@
 """The one nitrogen ASU plant model shared by every controller."""
 
 from benchmark.plant.economic import (
+    SUMP_SHORTFALL_J_PER_MOL,
+    SUMP_SURPLUS_J_PER_MOL,
     EconomicPoint,
     TargetCalculator,
     economic_steady_state,
@@ -31,6 +33,8 @@ __all__ = [
     "NOMINAL_INPUTS",
     "OUTPUT_NAMES",
     "QUADRATURE_NAMES",
+    "SUMP_SHORTFALL_J_PER_MOL",
+    "SUMP_SURPLUS_J_PER_MOL",
     "DiscreteLinearModel",
     "EconomicPoint",
     "InputBounds",

@@ -29,6 +29,15 @@ from benchmark.plant.simulator import PlantError, PlantState, evaluate_outputs, 
 IMPURITY_MARGIN_PPM = 15.0  # 1 % of the 1500 ppm bound
 DT_IRC_MARGIN_K = 0.05  # 1.7 % of the 3 K band
 SUMP_MARGIN_FRACTION = 0.05  # of the sump band: 500 mol inside 5 000-15 000 mol
+# What an end-of-day deviation of the column sump's holdup is worth tomorrow [J/mol], for the default plant
+# (docs/plant.md §5d, recomputed by tests/test_enmpc.py): the extra energy of a day at a flat price that starts
+# 2 000 mol below the economic holdup and returns to it (a shortfall made up), and the energy saved by a day
+# that starts 480 mol above it (the band's upper bound less the holdup) and returns (a surplus drawn down), both
+# per mol and against a day that starts on it, eNMPC-optimal. The sump refills through the drain, so its
+# inventory is cheap next to the tank's; the holding cost is quadratic in the deviation, and the rate at
+# 2 000 mol, the size controllers leave, is what a linear valuation can state.
+SUMP_SHORTFALL_J_PER_MOL = 2_184.0
+SUMP_SURPLUS_J_PER_MOL = 614.0
 # Feasibility of a steady state's residuals (mol/s and bar-scale algebraics), as for the Newton steady state.
 RESIDUAL_TOLERANCE = 1e-6
 
@@ -193,15 +202,18 @@ class TargetCalculator:
         a, b, w = self._bracket(production_mol_s)
         return {name: (1.0 - w) * a.outputs[name] + w * b.outputs[name] for name in a.outputs}
 
-    def marginal_energy_j_per_mol(self, step_mol_s: float = 0.5) -> float:
-        """Energy of one more mol of stored product at the reference: d P_net / d production above demand.
+    def marginal_energies_j_per_mol(self, step_mol_s: float = 0.5) -> tuple[float, float]:
+        """(below, above): d P_net / d production just below and just above demand at the reference [J/mol].
 
-        Above demand the surplus is liquefied into the tank, so this includes the liquefier: it is what a mol of
-        tank inventory costs to make at the economic steady state, the value ``adjusted_cost`` gives a tank
-        deviation. The step (0.5 mol/s) is far beyond the liquefaction switch's 0.02 mol/s smoothing.
+        Above demand the surplus is liquefied into the tank, so ``above`` includes the liquefier: what a mol of
+        tank inventory costs to make; ``below`` is what not making a mol saves (nothing is liquefied). The step
+        (0.5 mol/s) is far beyond the liquefaction switch's 0.02 mol/s smoothing.
         """
-        up = self.point(self.demand_mol_s + step_mol_s)
-        return (up.p_net_w - self.reference.p_net_w) / (up.production_mol_s - self.reference.production_mol_s)
+        ref = self.reference
+        up, down = self.point(self.demand_mol_s + step_mol_s), self.point(self.demand_mol_s - step_mol_s)
+        above = (up.p_net_w - ref.p_net_w) / (up.production_mol_s - ref.production_mol_s)
+        below = (ref.p_net_w - down.p_net_w) / (ref.production_mol_s - down.production_mol_s)
+        return below, above
 
 
 @cache

@@ -16,6 +16,7 @@ from datetime import date, datetime
 import numpy as np
 import numpy.typing as npt
 
+from benchmark.metrics import INVENTORY_PRICES
 from benchmark.plant.parameters import PlantParameters
 from benchmark.units import CONTROL_INTERVAL_S, STEPS_PER_DAY
 
@@ -75,6 +76,8 @@ class Scenario:
     initial_tank_mol: float = DEFAULT_INITIAL_TANK_MOL
     noise_eur_per_mwh_per_sqrt_h: float = DEFAULT_NOISE_PER_SQRT_H
     operating_point: str = "economic"
+    # The statistic of the day's prices its end-of-day inventories are valued at (`benchmark.metrics`).
+    inventory_price: str = "mean"
 
     def __post_init__(self) -> None:
         if not isinstance(self.market, str) or not self.market:
@@ -87,6 +90,8 @@ class Scenario:
             raise ValueError(f"forecast_kind must be one of {FORECAST_KINDS}, got {self.forecast_kind!r}")
         if self.operating_point not in OPERATING_POINTS:
             raise ValueError(f"operating_point must be one of {OPERATING_POINTS}, got {self.operating_point!r}")
+        if self.inventory_price not in INVENTORY_PRICES:
+            raise ValueError(f"inventory_price must be one of {INVENTORY_PRICES}, got {self.inventory_price!r}")
         if not isinstance(self.forecast_seed, int | np.integer) or isinstance(self.forecast_seed, bool):
             raise ValueError(f"forecast_seed must be an int, got {self.forecast_seed!r}")
         if self.forecast_seed < 0:  # numpy seed sequences reject negative entropy
