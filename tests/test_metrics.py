@@ -18,10 +18,13 @@ from benchmark.metrics import (
     EXTRA_KPI_COLUMNS,
     KPI_COLUMNS,
     MIN_DAYS_FOR_CI,
+    InventoryRates,
     aggregate,
     bootstrap_ci,
     cell_kpis,
     derive_relative_kpis,
+    inventory_price,
+    inventory_value,
     iqm,
     iqm_interval,
     power_price_correlation,
@@ -29,7 +32,9 @@ from benchmark.metrics import (
 )
 
 DT = 900.0
-VALUE = 37_000.0  # J/mol, the order of the economic steady state's marginal energy
+# J/mol, the order of the economic steady state's: a tank surplus saves 16 kJ/mol, a shortfall costs 37 kJ/mol.
+RATES = InventoryRates(tank_surplus_j_per_mol=16_000.0, tank_shortfall_j_per_mol=37_000.0,
+                       sump_surplus_j_per_mol=600.0, sump_shortfall_j_per_mol=2_200.0)
 SUMP0 = 1e4
 
 
@@ -52,7 +57,7 @@ def _trajectory(n: int = 96, **overrides) -> pd.DataFrame:
 
 
 def _kpis(trajectory: pd.DataFrame) -> dict[str, float]:
-    return cell_kpis(trajectory, DT, terminal_value_j_per_mol=VALUE, initial_sump_mol=SUMP0)
+    return cell_kpis(trajectory, DT, rates=RATES, initial_sump_mol=SUMP0)
 
 
 # --- per-cell KPIs ----------------------------------------------------------------------------------------------
@@ -117,17 +122,56 @@ def test_adjusted_cost_is_the_cost_when_the_tank_ends_on_target():
     assert kpis["adjusted_cost"] == kpis["cost"]  # exactly
 
 
-def test_adjusted_cost_charges_a_shortfall_at_the_days_mean_price():
+def test_adjusted_cost_charges_a_shortfall_more_than_it_credits_a_surplus():
     price = np.linspace(20.0, 80.0, 96)  # mean 50 €/MWh
     short, long_ = np.full(96, TERMINAL_TANK_MOL), np.full(96, TERMINAL_TANK_MOL)
     short[-1] -= 10_000.0
     long_[-1] += 10_000.0
-    # 10 000 mol · 37 kJ/mol = 370 MJ = 0.1027… MWh, remade at 50 €/MWh: 5.1389 €.
-    charge = 370e6 / 3.6e9 * 50.0
+    # 10 000 mol · 37 kJ/mol = 370 MJ = 0.1027… MWh remade at 50 €/MWh: 5.1389 €; a surplus saves 16 kJ/mol,
+    # 2.2222 €.
+    charge, credit = 370e6 / 3.6e9 * 50.0, 160e6 / 3.6e9 * 50.0
     cost = float(np.sum(price * 0.3 * 0.25))
-    assert _kpis(_trajectory(price=price, n_tank_mol=short))["adjusted_cost"] == pytest.approx(cost + charge)
-    assert _kpis(_trajectory(price=price, n_tank_mol=long_))["adjusted_cost"] == pytest.approx(cost - charge)
-    assert charge == pytest.approx(5.138889, abs=1e-6)
+    shortfall = _kpis(_trajectory(price=price, n_tank_mol=short))
+    surplus = _kpis(_trajectory(price=price, n_tank_mol=long_))
+    assert shortfall["adjusted_cost"] == pytest.approx(cost + charge)
+    assert surplus["adjusted_cost"] == pytest.approx(cost - credit)
+    assert (charge, credit) == pytest.approx((5.138889, 2.222222), abs=1e-6)
+    assert shortfall["inventory_value"] == pytest.approx(-charge)
+    assert surplus["inventory_value"] == pytest.approx(credit)
+    assert shortfall["inventory_price"] == pytest.approx(50.0)
+
+
+def test_the_valuation_is_continuous_at_zero_and_convex_at_a_positive_price():
+    for dev in (1e-6, 1.0, 1e3):
+        up, down = inventory_value(dev, 0.0, RATES, 50.0), inventory_value(-dev, 0.0, RATES, 50.0)
+        assert up == pytest.approx(dev * 16_000.0 * 50.0 / 3.6e9, rel=1e-12)
+        assert down == pytest.approx(-dev * 37_000.0 * 50.0 / 3.6e9, rel=1e-12)
+        assert -down > up > 0.0  # a mol short costs more than a mol over is worth
+        sump_up, sump_down = inventory_value(0.0, dev, RATES, 50.0), inventory_value(0.0, -dev, RATES, 50.0)
+        assert sump_up == pytest.approx(dev * 600.0 * 50.0 / 3.6e9)
+        assert sump_down == pytest.approx(-dev * 2_200.0 * 50.0 / 3.6e9)
+    assert inventory_value(0.0, 0.0, RATES, float("inf")) == 0.0
+    assert abs(inventory_value(1e-9, -1e-9, RATES, 50.0)) < 1e-12  # nanomoles are worth nanocents
+    devs = np.linspace(-5e4, 5e4, 101)
+    charge = np.array([-inventory_value(d, 0.0, RATES, 50.0) for d in devs])
+    assert np.all(np.diff(charge, 2) >= -1e-12)  # convex
+    # The sump's valuation adds to the tank's; the price statistic is the day's mean or median.
+    assert inventory_value(1e3, -1e3, RATES, 50.0) == pytest.approx(inventory_value(1e3, 0.0, RATES, 50.0)
+                                                                    + inventory_value(0.0, -1e3, RATES, 50.0))
+    spiky = np.array([10.0] * 95 + [1000.0])
+    assert inventory_price(spiky, "mean") == pytest.approx(20.3125) and inventory_price(spiky, "median") == 10.0
+    with pytest.raises(ValueError, match="unknown inventory price statistic 'max'"):
+        inventory_price(spiky, "max")
+    with pytest.raises(ValueError, match="tank_surplus_j_per_mol must be a finite energy"):
+        InventoryRates(-1.0, 1.0, 1.0, 1.0)
+
+
+def test_a_sump_left_low_is_charged_and_one_left_high_credited():
+    sump = np.full(96, SUMP0)
+    sump[-1] = SUMP0 - 1_000.0
+    low = _kpis(_trajectory(sump_holdup_mol=sump, price=np.full(96, 90.0)))
+    assert low["inventory_value"] == pytest.approx(-1_000.0 * 2_200.0 * 90.0 / 3.6e9)
+    assert low["adjusted_cost"] == pytest.approx(low["cost"] - low["inventory_value"])
 
 
 def test_solve_percentiles_ignore_plan_look_ups():
@@ -263,9 +307,12 @@ def test_beating_the_bound_flags_the_whole_day_and_derived_columns_are_recompute
     assert table.groupby("scenario")["suspicious"].all().to_dict() == {"a": False, "b": True}
     assert table.groupby("scenario")["suspicious"].any().to_dict() == {"a": False, "b": True}
     assert _by(table, "savings_pct")[("sbm", "b")] == pytest.approx(10.0)
-    # The bound itself below its own cost (another solve of it) does not flag: only other controllers can.
-    own = derive_relative_kpis(_cells([("enmpc", "c", 0, 790.0)]), _refs(c=(1000.0, np.nan, 800.0)))
+    # The bound's own cell equals its cost and does not flag; any other cell below it does, an eNMPC with other
+    # options as well (the bound optimises the score, so nothing should beat it).
+    own = derive_relative_kpis(_cells([("enmpc", "c", 0, 800.0)]), _refs(c=(1000.0, np.nan, 800.0)))
     assert not own["suspicious"].any()
+    variant = derive_relative_kpis(_cells([("enmpc", "c", 0, 790.0)]), _refs(c=(1000.0, np.nan, 800.0)))
+    assert variant["suspicious"].all()
 
 
 # --- statistics across days and seeds ----------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from agents.rewards import (
     SeedReward,
     economic_reward,
     failure_reward,
+    inventory_value,
     path_penalties,
     reward_from_options,
     reward_record,
@@ -28,12 +29,16 @@ from agents.training import validation_scenarios
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, path_constraint
 from benchmark.controller import Action, ControllerConfig, make_controller
 from benchmark.episode import run_episode, score_episode
+from benchmark.metrics import InventoryRates
 
 TANK_RANGE = 3_456_000.0 - 864_000.0  # the tank constraint's upper − lower [mol]
 TOLERANCE = 34_560.0  # the economic reward's default terminal tolerance: 2 % of 1 728 000 mol
 INSIDE = {"impurity_ppm": 600.0, "dt_irc_k": 3.3, "n_tank_mol": TERMINAL_TANK_MOL, "sump_holdup_mol": 10_000.0}
 # A made-up day: reference 300 kW, 36 kJ per stored mol, mean price 50 /MWh.
-DAY = DayContext(reference_power_w=300e3, terminal_value_j_per_mol=36_000.0, mean_price=50.0)
+# A symmetric valuation (36 kJ/mol both ways) keeps the shaping arithmetic below readable; the asymmetric one is
+# `benchmark.metrics.inventory_value`'s, tested there and in test_the_reward_values_inventory_as_the_scorer_does.
+DAY = DayContext(reference_power_w=300e3, rates=InventoryRates(36_000.0, 36_000.0, 600.0, 2_200.0),
+                 inventory_price=50.0, initial_sump_mol=INSIDE["sump_holdup_mol"])
 POWERS = {"comp": 300e3, "liq": 10e3, "tur": 5e3}  # net 305 kW
 
 
@@ -94,7 +99,7 @@ def test_economic_terminal_credits_the_valuation_minus_the_tolerance_term():
     # Not the last interval: no terminal term whatever the tank.
     assert reward.step(80.0, POWERS, TERMINAL_TANK_MOL, outputs, 23.75, False, DAY).terminal == 0.0
     # Ending on target exactly: nothing (no 0 · inf from a degenerate day either).
-    degenerate = DayContext(300e3, math.inf, 50.0)
+    degenerate = DayContext(300e3, DAY.rates, math.inf, INSIDE["sump_holdup_mol"])
     assert reward.step(80.0, POWERS, TERMINAL_TANK_MOL, INSIDE, 24.0, True, degenerate).terminal == 0.0
 
 
@@ -112,6 +117,25 @@ def test_economic_shaping_terms_by_hand():
     off = EconomicReward(shaping="none")
     assert off.potential(before, DAY) == 0.0
     assert off.step(80.0, POWERS, before, {**INSIDE, "n_tank_mol": after}, 12.0, False, DAY).shaping == 0.0
+
+
+def test_the_reward_values_inventory_as_the_scorer_does(params):
+    """The last interval pays the scorer's asymmetric valuation of the tank and the sump (one function,
+    `benchmark.metrics.inventory_value`): a mol short costs the shortfall rate, a mol over earns the surplus rate."""
+    scenario = validation_scenarios()[0]
+    day = day_context(params, scenario)
+    assert day.rates.tank_shortfall_j_per_mol > 2 * day.rates.tank_surplus_j_per_mol > 0
+    assert day.inventory_price == pytest.approx(float(np.mean(scenario.prices)))
+    reward = EconomicReward(terminal_weight=0.0, shaping="none")
+    for tank_dev, sump_dev in ((10_000.0, 0.0), (-10_000.0, 0.0), (0.0, 400.0), (0.0, -2_000.0)):
+        outputs = {**INSIDE, "n_tank_mol": TERMINAL_TANK_MOL + tank_dev,
+                   "sump_holdup_mol": day.initial_sump_mol + sump_dev}
+        last = reward.step(80.0, POWERS, TERMINAL_TANK_MOL, outputs, 24.0, True, day)
+        rate = {True: (day.rates.tank_surplus_j_per_mol, day.rates.sump_surplus_j_per_mol),
+                False: (day.rates.tank_shortfall_j_per_mol, day.rates.sump_shortfall_j_per_mol)}
+        energy = tank_dev * rate[tank_dev > 0][0] + sump_dev * rate[sump_dev > 0][1]
+        assert -last.terminal == pytest.approx(energy * day.inventory_price / 3.6e9, rel=1e-12)
+        assert -last.terminal == inventory_value(TERMINAL_TANK_MOL + tank_dev, day, day.initial_sump_mol + sump_dev)
 
 
 def test_inventory_shaping_pays_each_step_what_the_scorer_credits_its_product():
@@ -211,7 +235,7 @@ def test_shaping_telescopes_to_minus_the_initial_potential(params, day, gamma, s
     assert len(shaped) == len(plain) == 96
     # −Φ(s_0) = 20 · (72 000 / 34 560)² (8.680555... scaled by reward_scale 0.1) − the inventory's value.
     context = day_context(params, start)
-    value = 72_000.0 * context.terminal_value_j_per_mol * context.mean_price / 3.6e9 if shaping == "inventory" else 0
+    value = inventory_value(TERMINAL_TANK_MOL + 72_000.0, context) if shaping == "inventory" else 0.0
     expected = 0.1 * (20.0 * (72_000.0 / TOLERANCE) ** 2 - value)
     difference = _discounted(shaped, gamma) - _discounted(plain, gamma)
     assert difference == pytest.approx(expected, rel=1e-9, abs=1e-9)
@@ -294,7 +318,7 @@ def test_seed_step_combines_and_scales_the_terms():
     assert terms.total == pytest.approx(0.5 * (economic - dt_pen - term_pen), rel=1e-12)
     # The reference power and the tank before do not enter the seed reward.
     other = reward.step(100.0, {"comp": 300e3, "liq": 0.0, "tur": 5e3}, 0.0, outputs, 22.0, False,
-                        DayContext(0.0, 0.0, 0.0))
+                        DayContext(0.0, InventoryRates(0.0, 0.0, 0.0, 0.0), 0.0, 0.0))
     assert other.total == terms.total
 
 

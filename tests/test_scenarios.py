@@ -262,6 +262,7 @@ def test_content_hash_is_stable_and_covers_every_field() -> None:
         ("initial_tank_mol", b"1728000.0"),
         ("noise_eur_per_mwh_per_sqrt_h", b"5.0"),
         ("operating_point", b"'economic'"),
+        ("inventory_price", b"'mean'"),
     ]
     digest = hashlib.sha256()
     for name, payload in payloads:
@@ -282,6 +283,7 @@ def test_content_hash_is_stable_and_covers_every_field() -> None:
         "initial_tank_mol": 1_000_000.0,
         "noise_eur_per_mwh_per_sqrt_h": 2.5,
         "operating_point": "nominal",
+        "inventory_price": "median",
     }
     assert set(changed) == {f.name for f in dataclasses.fields(Scenario)}
     hashes = {dataclasses.replace(base, **{key: value}).content_hash for key, value in changed.items()}
