@@ -25,7 +25,8 @@ MIN_DAYS_FOR_CI = 10
 DEFAULT_AGGREGATE_KPIS = ("cost", "adjusted_cost", "savings_pct", "gap_pct", "capture_pct")
 # Columns ``aggregate`` needs besides the KPIs: the day key and what ``pooled_savings_pct`` and the opportunity
 # counts are computed from (``derive_relative_kpis`` adds the reference columns).
-_POOLED_COLUMNS = ("reference_cost", "reference_energy_mwh", "mean_abs_price", "adjusted_cost", "no_opportunity")
+_POOLED_COLUMNS = ("reference_cost", "reference_energy_mwh", "mean_abs_price", "adjusted_cost", "no_opportunity",
+                   "electricity_saving")
 # Upper bound on resample × day × seed draws held in memory at once (float64: 16 MB).
 _MAX_DRAWS_PER_CHUNK = 2_000_000
 
@@ -136,22 +137,34 @@ def _opportunity_counts(cells: pd.DataFrame) -> tuple[int, int]:
     return with_opp, without
 
 
-def _pooled_savings_pct(cells: pd.DataFrame) -> float:
-    """100 · Σ_days (reference_cost − seed-mean adjusted_cost) / Σ_days (reference energy · mean |price|).
+def _pooled_savings(cells: pd.DataFrame) -> dict[str, float]:
+    """The pooled saving and who paid for it, in % of the money at stake:
+
+    - pooled_savings_pct = 100 · Σ_days (reference_cost − seed-mean adjusted_cost) / Σ_days (reference energy ·
+      mean |price|);
+    - pooled_electricity_pct = the same of electricity_saving (reference electricity − electricity);
+    - pooled_inventory_pct = the rest: what the end-of-day inventories were valued at (less the reference's own,
+      which ends on target), so the two parts add up to the saving.
 
     The ratio of sums weighs days by their size (energy · price level), so it answers "how much of the money at
-    stake was saved", which the IQM of per-day percentages does not; days missing a term are left out of both.
+    stake was saved", which the IQM of per-day percentages does not; days missing a term of the saving are left
+    out, and the parts are NaN when a day lacks its electricity saving (a store without the reference's cost).
     """
     per_cell = pd.DataFrame({
         "scenario": cells["scenario"],
         "saved": cells["reference_cost"].astype(float) - cells["adjusted_cost"].astype(float),
+        "electricity": cells["electricity_saving"].astype(float),
         "scale": cells["reference_energy_mwh"].astype(float) * cells["mean_abs_price"].astype(float),
     })
-    per_day = per_cell.groupby("scenario")[["saved", "scale"]].mean().dropna()
+    per_day = per_cell.groupby("scenario")[["saved", "electricity", "scale"]].mean().dropna(subset=["saved", "scale"])
     total_scale = float(per_day["scale"].sum())
     if per_day.empty or total_scale <= 0.0:
-        return float("nan")
-    return 100.0 * float(per_day["saved"].sum()) / total_scale
+        return dict.fromkeys(("pooled_savings_pct", "pooled_electricity_pct", "pooled_inventory_pct"), float("nan"))
+    saved = float(per_day["saved"].sum())
+    electricity = float(per_day["electricity"].sum(min_count=len(per_day)))
+    return {"pooled_savings_pct": 100.0 * saved / total_scale,
+            "pooled_electricity_pct": 100.0 * electricity / total_scale,
+            "pooled_inventory_pct": 100.0 * (saved - electricity) / total_scale}
 
 
 def aggregate(
@@ -163,7 +176,8 @@ def aggregate(
 ) -> pd.DataFrame:
     """One row per controller (ok cells only): per KPI the median and IQM across days of the per-day seed means,
     a stratified bootstrap CI (see the module docstring), the number of days with a finite value, and a note when
-    there are too few days for a CI; plus ``pooled_savings_pct``, ``days``, ``days_with_opportunity`` and
+    there are too few days for a CI; plus ``pooled_savings_pct`` (with its ``pooled_electricity_pct`` and
+    ``pooled_inventory_pct`` parts), ``days``, ``days_with_opportunity`` and
     ``no_opportunity_days``.
 
     ``table`` is a KPI table after ``derive_relative_kpis`` (one row per cell, the day key is ``scenario``).
@@ -186,7 +200,7 @@ def aggregate(
             "failed_cells": int((table[table["controller"] == controller]["status"] != "ok").sum()),
             "days_with_opportunity": with_opp,
             "no_opportunity_days": without,
-            "pooled_savings_pct": _pooled_savings_pct(cells),
+            **_pooled_savings(cells),
         }
         for kpi in kpis:
             by_day = {day: g[kpi].to_numpy(dtype=float) for day, g in cells.groupby("scenario")}

@@ -111,6 +111,8 @@ def number_text(value: object, digits: int = 2) -> str:
 CAPTURE_COLUMNS = (
     "capture IQM [95 % CI] (%)",
     "pooled savings vs economic steady state (%)",
+    "of it electricity (%)",
+    "of it inventory (%)",
     "savings vs economic steady state, IQM (%)",
     "savings vs nominal, IQM (%)",
     "days with opportunity / days",
@@ -133,6 +135,8 @@ def capture_table(table: pd.DataFrame, trajectories: pd.DataFrame | None = None)
                 (
                     interval_text(s, "capture_pct", 1),
                     number_text(s["pooled_savings_pct"], 2),
+                    number_text(s["pooled_electricity_pct"], 2),
+                    number_text(s["pooled_inventory_pct"], 2),
                     interval_text(s, "savings_pct", 2),
                     interval_text(s, "savings_vs_nominal_pct", 2),
                     f"{int(s['days_with_opportunity'])} / {int(s['days'])}",

@@ -29,13 +29,23 @@ HEADLINE_COLUMNS = (
         "100 %), on days with opportunity only: interquartile mean across days of the per-day seed means, with "
         "a stratified bootstrap 95 % CI over days and seeds, or (n < 10) instead of a CI when fewer than 10 "
         "days have a capture; – when no day has one (no bound, or no opportunity). Costs are adjusted for the "
-        "tank's end-of-day inventory while the bound ends on target, so a controller that ends far above the "
-        "target can exceed 100 %: read capture with the tank column.",
+        "end-of-day inventories of the tank and the sump, valued as the bound values them in its objective, so "
+        "capture cannot exceed 100 % beyond solver tolerance.",
     ),
     (
         "pooled savings vs economic steady state (%)",
         "Σ over days of (reference cost − cost) / Σ over days of (reference energy × mean |price|): the share "
-        "of the money at stake that was saved; costs are adjusted for the tank's end-of-day inventory.",
+        "of the money at stake that was saved; costs are adjusted for the end-of-day inventories.",
+    ),
+    (
+        "of it electricity (%)",
+        "the part of the pooled saving paid by the day's electricity: Σ (reference electricity − electricity) "
+        "on the same scale.",
+    ),
+    (
+        "of it inventory (%)",
+        "the rest: what the end-of-day tank and sump inventories were valued at (a surplus credited, a "
+        "shortfall charged), on the same scale.",
     ),
     (
         "savings vs nominal (%)",
@@ -77,6 +87,8 @@ def headline_table(store: Store, run_id: str) -> str:
             str(int(s["days"])),
             interval_text(s, "capture_pct", 1),
             number_text(s["pooled_savings_pct"], 2),
+            number_text(s["pooled_electricity_pct"], 2),
+            number_text(s["pooled_inventory_pct"], 2),
             number_text(s["savings_vs_nominal_pct_iqm"], 2),
             f"{int(s['days_with_opportunity'])} / {int(s['days'])}",
             number_text(s["violation_h_per_day"], 2),

@@ -218,8 +218,8 @@ def _cells(rows: list[tuple]) -> pd.DataFrame:
 def _refs(**days: tuple[float, float, float]) -> pd.DataFrame:
     """day=(reference_cost, nominal_cost, bound_cost), all with 20 MWh of reference energy."""
     return pd.DataFrame(
-        [{"scenario_hash": d, "reference_cost": r, "nominal_cost": n, "bound_cost": b, "reference_energy_mwh": 20.0}
-         for d, (r, n, b) in days.items()]
+        [{"scenario_hash": d, "reference_cost": r, "nominal_cost": n, "bound_cost": b, "reference_energy_mwh": 20.0,
+          "reference_electricity_cost": r} for d, (r, n, b) in days.items()]
     ).set_index("scenario_hash")
 
 
@@ -335,6 +335,19 @@ def test_iqm_interval_brackets_the_iqm_and_degenerates_honestly():
     assert point == pytest.approx(2.75) and -50.0 <= lo <= point <= hi <= 100.0
     assert iqm_interval([4000.0])[0] == 4000.0 and np.isnan(iqm_interval([4000.0])[1])
     assert iqm_interval([5.0, 5.0, 5.0]) == (5.0, 5.0, 5.0)
+
+
+def test_who_paid_splits_every_saving_into_electricity_and_inventory():
+    """A cell that spends 10 € more on electricity and leaves product valued at 30 €: saving 20 € = −10 + 30."""
+    cells = _cells([("filler", "d", 0, 980.0), ("steady_state", "d", 0, 1000.0)])
+    cells.loc[0, "cost"] = 1010.0
+    table = derive_relative_kpis(cells, _refs(d=(1000.0, np.nan, 900.0)))
+    filler = table[table["controller"] == "filler"].iloc[0]
+    assert filler["electricity_saving"] == pytest.approx(-10.0)
+    row = aggregate(table, kpis=("capture_pct",)).set_index("controller").loc["filler"]
+    # 1000 € at stake (20 MWh at 50 €/MWh): 2 % saved, −1 % of it electricity, 3 % inventory.
+    assert (row["pooled_savings_pct"], row["pooled_electricity_pct"], row["pooled_inventory_pct"]) == pytest.approx(
+        (2.0, -1.0, 3.0))
 
 
 def test_aggregate_uses_per_day_seed_means():

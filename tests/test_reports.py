@@ -450,8 +450,9 @@ def _fake_table(cells, refs) -> pd.DataFrame:
             row[f"viol_{c.name}_time_s"] = row[f"viol_{c.name}_integral"] = 0.0
         rows.append(row)
     references = pd.DataFrame(
-        [(h, ref, nom, bound, 20.0) for h, (ref, nom, bound) in refs.items()],
-        columns=["scenario_hash", "reference_cost", "nominal_cost", "bound_cost", "reference_energy_mwh"],
+        [(h, ref, nom, bound, 20.0, ref) for h, (ref, nom, bound) in refs.items()],
+        columns=["scenario_hash", "reference_cost", "nominal_cost", "bound_cost", "reference_energy_mwh",
+                 "reference_electricity_cost"],
     ).set_index("scenario_hash")
     return derive_relative_kpis(pd.DataFrame(rows), references)
 
@@ -523,6 +524,8 @@ def test_capture_table_per_controller(fake):
     # Pooled over days: lmpc saves 50 + 0 + 1 + 10 of 4 × 1000 at stake.
     assert capture.controller_summary(fake).loc["lmpc", "pooled_savings_pct"] == pytest.approx(100 * 61 / 4000)
     assert frame.loc["enmpc", "pooled savings vs economic steady state (%)"] == "4.73"  # 142 of 3000
+    # Every saving of the fake is electricity (its cells end on target).
+    assert frame.loc["enmpc", "of it electricity (%)"] == "4.73" and frame.loc["enmpc", "of it inventory (%)"] == "0.00"
     assert frame.loc["lmpc", "savings vs nominal, IQM (%)"] == "10.55 (n < 10)"  # IQM of 15, 10, 10.1, 11
 
 
@@ -572,7 +575,7 @@ def test_headline_table_has_the_new_columns_and_explains_each(store):
     header = [h.strip().replace("\\|", "|") for h in re.split(r"(?<!\\)\|", lines[0])[1:-1]]
     assert header == [
         "controller", "days", "capture IQM [95 % CI] (%)", "pooled savings vs economic steady state (%)",
-        "savings vs nominal (%)", "days with opportunity", "violation time (h/day)",
+        "of it electricity (%)", "of it inventory (%)", "savings vs nominal (%)", "days with opportunity", "violation time (h/day)",
         "max |terminal tank dev| (%)", "|terminal sump dev| (mol)", "solver failures",
         "median decision time over solves (ms)",
     ]
@@ -580,8 +583,8 @@ def test_headline_table_has_the_new_columns_and_explains_each(store):
     assert set(rows) == {"steady_state", "shifter"}  # the failed-only controller has no row
     for row in rows.values():
         assert len(row) == len(header)
-        assert row[1] == "3" and row[2] == "–" and row[5] == "0 / 3"  # no day has an opportunity
-    assert rows["steady_state"][3] == "0.00"
+        assert row[1] == "3" and row[2] == "–" and row[7] == "0 / 3"  # no day has an opportunity
+    assert rows["steady_state"][3] == rows["steady_state"][4] == rows["steady_state"][5] == "0.00"
     # One legend line per column, in the table's order, under the table.
     legend = [ln for ln in lines if ln.startswith("- **")]
     assert len(legend) == len(header) == len(HEADLINE_COLUMNS)
