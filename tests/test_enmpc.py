@@ -25,11 +25,15 @@ from benchmark.metrics import inventory_value
 from benchmark.plant import (
     INPUT_NAMES,
     OUTPUT_NAMES,
+    SUMP_SHORTFALL_J_PER_MOL,
+    SUMP_SURPLUS_J_PER_MOL,
     PlantParameters,
     Stepper,
+    economic_steady_state,
     evaluate_outputs,
     operating_point,
     plant_functions,
+    target_calculator,
 )
 from benchmark.scenarios import get_set
 
@@ -546,3 +550,30 @@ def test_a_requested_stop_ends_the_solve_at_the_next_iteration(monkeypatch):
     sol = problem.solve(state.x, state.z, SHIFT_PRICES, inputs)
     assert not sol.success and sol.status == "User_Requested_Stop"
     assert sol.iterations <= 1
+
+
+def test_sump_inventory_rates_are_the_plants_make_up_and_draw_down_energies():
+    """docs/plant.md §5d: a flat-price day from a sump 2 000 mol below (480 mol above) the economic holdup back to
+    it spends (saves) SUMP_SHORTFALL_J_PER_MOL (SUMP_SURPLUS_J_PER_MOL) per mol against a day from and to it."""
+    point = economic_steady_state(PARAMS)
+    prices = np.full(STEPS_PER_DAY, 100.0)
+    problem = enmpc_problem(PARAMS, HARD, STEPS_PER_DAY)
+    start = point.state.x[SUMP]
+    base = problem.solve(point.state.x, point.state.z, prices, point.inputs, target_sump_mol=start)
+
+    def next_day_energy_per_mol(deviation: float) -> float:
+        today = problem.solve(point.state.x, point.state.z, prices, point.inputs, target_sump_mol=start + deviation)
+        tomorrow = problem.solve(today.states[-1], today.algebraics[-1], prices, today.inputs[-1],
+                                 target_sump_mol=start)
+        assert base.success and today.success and tomorrow.success
+        return (tomorrow.predicted_cost - base.predicted_cost) / 100.0 * 3.6e9 / abs(deviation)
+
+    shortfall, surplus = next_day_energy_per_mol(-2_000.0), -next_day_energy_per_mol(480.0)
+    print(f"\nsump inventory rates: shortfall {shortfall:.0f} J/mol, surplus {surplus:.0f} J/mol")
+    assert shortfall == pytest.approx(SUMP_SHORTFALL_J_PER_MOL, rel=0.03)
+    assert surplus == pytest.approx(SUMP_SURPLUS_J_PER_MOL, rel=0.03)
+    rates = inventory_rates(PARAMS, PARAMS.demand_mol_s, TERMINAL_TANK_MOL)
+    assert (rates.sump_shortfall_j_per_mol, rates.sump_surplus_j_per_mol) == (SUMP_SHORTFALL_J_PER_MOL,
+                                                                               SUMP_SURPLUS_J_PER_MOL)
+    below, above = target_calculator(PARAMS).marginal_energies_j_per_mol()
+    assert (rates.tank_surplus_j_per_mol, rates.tank_shortfall_j_per_mol) == (below, above)

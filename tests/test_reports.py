@@ -525,7 +525,8 @@ def test_capture_table_per_controller(fake):
     assert capture.controller_summary(fake).loc["lmpc", "pooled_savings_pct"] == pytest.approx(100 * 61 / 4000)
     assert frame.loc["enmpc", "pooled savings vs economic steady state (%)"] == "4.73"  # 142 of 3000
     # Every saving of the fake is electricity (its cells end on target).
-    assert frame.loc["enmpc", "of it electricity (%)"] == "4.73" and frame.loc["enmpc", "of it inventory (%)"] == "0.00"
+    assert frame.loc["enmpc", "of it electricity (%)"] == "4.73"
+    assert frame.loc["enmpc", "of it inventory (%)"] == "0.00"
     assert frame.loc["lmpc", "savings vs nominal, IQM (%)"] == "10.55 (n < 10)"  # IQM of 15, 10, 10.1, 11
 
 
