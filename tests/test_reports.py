@@ -576,8 +576,8 @@ def test_headline_table_has_the_new_columns_and_explains_each(store):
     header = [h.strip().replace("\\|", "|") for h in re.split(r"(?<!\\)\|", lines[0])[1:-1]]
     assert header == [
         "controller", "days", "capture IQM [95 % CI] (%)", "pooled savings vs economic steady state (%)",
-        "of it electricity (%)", "of it inventory (%)", "savings vs nominal (%)", "days with opportunity", "violation time (h/day)",
-        "max |terminal tank dev| (%)", "|terminal sump dev| (mol)", "solver failures",
+        "of it electricity (%)", "of it inventory (%)", "savings vs nominal (%)", "days with opportunity",
+        "violation time (h/day)", "max |terminal tank dev| (%)", "|terminal sump dev| (mol)", "solver failures",
         "median decision time over solves (ms)",
     ]
     rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[1:-1]] for r in lines[2:] if r.startswith("| ")}
