@@ -8,7 +8,7 @@ solution shifted; between solves the stored plan is applied.
 
 NLP layout. The decision vector is one block per control interval, ``[u (4), X (m·n_x), Z (m·n_z)]`` with
 m = degree · elements collocation points, followed by the global variables (one slack per terminal condition when
-they are soft: tank, then sump). The constraints are one block per interval, ``[collocation (m·(n_x + n_z)), path
+they are valued: tank, then sump). The constraints are one block per interval, ``[collocation (m·(n_x + n_z)), path
 outputs (m·n_out)]``, followed by the global ones. Shifting a solution by k intervals is therefore slicing off k blocks.
 Variables are scaled by the nominal steady state (inputs to [0, 1] of their range), ODE residuals by the same state
 scale, path outputs by their bound magnitude.
@@ -22,10 +22,12 @@ Jacobian and Lagrangian Hessian are generated once as small SX functions, mapped
 with a constant selection matrix. A full day builds in 0.2 s, where letting CasADi expand the whole NLP to SX and
 differentiate it takes 11–15 s per horizon length, for about the same evaluation speed.
 
-Terminal conditions (see ``EnmpcOptions``): the tank ends at ``TERMINAL_TANK_MOL`` and the column sump at its
-day-start holdup. Both are integrators, so without a terminal condition the day's plan would store or spend their
-contents unpaid (measured with a free sump on the first default day: it ended 2 530 mol above a nominal start of
-10 000 mol, 1 970 mol below an economic start of 14 500 mol).
+Terminal conditions (see ``EnmpcOptions``): by default the objective is the scorer's adjusted cost itself, the
+electricity plus the valuation of the tank's deviation from ``TERMINAL_TANK_MOL`` and the sump's from its day-start
+holdup (`benchmark.metrics.inventory_value`), so the bound optimises the score it normalises; ``terminal = "hard"``
+makes both equalities instead (the seed's formulation). Both are integrators, so without a terminal condition the
+day's plan would store or spend their contents unpaid (measured with a free sump on the first default day: it
+ended 2 530 mol above a nominal start of 10 000 mol, 1 970 mol below an economic start of 14 500 mol).
 
 Cold solves start from an implicit-Euler solve of the same problem (see ``EnmpcOptions.initialisation``).
 
