@@ -526,9 +526,10 @@ def test_knowing_the_prices_is_worth_something_beyond_a_better_operating_point(d
     assert flat.success
     flat_cost = float(sum(step_cost(p, e / 900.0, 900.0) for p, e in zip(scenario.prices, flat.energies_j[:, 3],
                                                                           strict=True)))
-    cost = float(enmpc.trajectory.step_cost.sum())
+    cost = score_episode(enmpc.trajectory, scenario, PARAMS)["adjusted_cost"]
     steady_cost = float(steady.trajectory.step_cost.sum())
-    # The flat plan is feasible for the real prices, so the optimum cannot cost more (up to the regularisation).
+    # The flat plan ends on both targets and is feasible for the real prices, so the optimum of the adjusted cost
+    # cannot cost more (up to the regularisation).
     assert cost <= flat_cost + 1e-4 * abs(steady_cost)
     tank = enmpc.trajectory.n_tank_mol
     print(f"\n{scenario.name} [{set_name}]: steady {steady_cost:.2f} -> flat-price optimum {flat_cost:.2f} "
