@@ -278,7 +278,8 @@ def _run_or_latest(store: Store, run: str | None) -> str:
 _SHOW_CELL_COLUMNS = ["controller", "scenario", "seed", "status", "adjusted_cost", "savings_pct", "capture_pct",
                       "terminal_dev_pct", "solve_p50_s", "solver_failures", "suspicious"]
 _SHOW_SUMMARY_COLUMNS = ["controller", "days", "cells", "failed_cells", "days_with_opportunity", "pooled_savings_pct",
-                         "pooled_electricity_pct", "pooled_inventory_pct", "capture_pct_iqm", "capture_pct_ci_low", "capture_pct_ci_high", "capture_pct_ci_note"]
+                         "pooled_electricity_pct", "pooled_inventory_pct",
+                         "capture_pct_iqm", "capture_pct_ci_low", "capture_pct_ci_high", "capture_pct_ci_note"]
 
 
 def cmd_show(args: argparse.Namespace) -> int:
