@@ -65,8 +65,7 @@ import pandas as pd
 
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL, PathConstraint, path_constraint
 from benchmark.episode import step_cost
-from benchmark.metrics import InventoryRates
-from benchmark.metrics import inventory_value as scored_inventory_value
+from benchmark.metrics import InventoryRates, inventory_value
 from benchmark.options import options_from_mapping
 from benchmark.units import CONTROL_INTERVAL_S
 
@@ -189,7 +188,7 @@ class EconomicReward:
         """Φ: the shaping's potential, the terminal terms the last interval would pay (0 with shaping "none")."""
         if self.shaping == "none":
             return 0.0
-        value = inventory_value(tank_mol, day) if self.shaping == "inventory" else 0.0
+        value = day_inventory_value(tank_mol, day) if self.shaping == "inventory" else 0.0
         return value - self.tolerance_penalty(tank_mol)
 
     def step(self, price: float, powers_w: Mapping[str, float], tank_before_mol: float,
@@ -199,7 +198,7 @@ class EconomicReward:
         economic = step_cost(price, day.reference_power_w, CONTROL_INTERVAL_S) - cost
         path = {name: min(self.path_cap, value) for name, value in path_penalties(outputs, self).items()}
         tank = float(outputs["n_tank_mol"])
-        value = inventory_value(tank, day, outputs["sump_holdup_mol"]) if last else 0.0
+        value = day_inventory_value(tank, day, outputs["sump_holdup_mol"]) if last else 0.0
         terminal = self.tolerance_penalty(tank) - value if last else 0.0
         after = 0.0 if last else self.gamma * self.potential(tank, day)
         shaping = after - self.potential(tank_before_mol, day)
@@ -235,11 +234,11 @@ def reward_record(reward: Reward) -> dict[str, Any]:
     return record
 
 
-def inventory_value(tank_mol: float, day: DayContext, sump_mol: float | None = None) -> float:
+def day_inventory_value(tank_mol: float, day: DayContext, sump_mol: float | None = None) -> float:
     """What the scorer credits a day for ending at this tank level (and this sump holdup; None: where it started)
     [currency] (`benchmark.metrics.inventory_value`)."""
     sump_dev = 0.0 if sump_mol is None else sump_mol - day.initial_sump_mol
-    return scored_inventory_value(tank_mol - TERMINAL_TANK_MOL, sump_dev, day.rates, day.inventory_price)
+    return inventory_value(tank_mol - TERMINAL_TANK_MOL, sump_dev, day.rates, day.inventory_price)
 
 
 def economic_reward(price_per_mwh: float, p_comp_w: float, p_liq_w: float, p_tur_w: float, dt_s: float) -> float:

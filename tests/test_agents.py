@@ -34,7 +34,7 @@ from agents.observations import (
     suite_observation,
 )
 from agents.policy import PolicyController
-from agents.rewards import EconomicReward, SeedReward, inventory_value, reward_from_options, trajectory_rewards
+from agents.rewards import EconomicReward, SeedReward, day_inventory_value, reward_from_options, trajectory_rewards
 from agents.training import (
     sample_efficiency,
     selection_score,
@@ -388,7 +388,7 @@ def test_plant_failure_ends_the_episode_with_the_bounded_penalty(params, day, mo
     assert terminated and not truncated and info["plant_failed"] and "integrator failed" in info["error"]
     # 0.1 · (−1000 − Φ(s_0)) with Φ(s_0) = value(72 000 mol) − 20 · (72 000 / 34 560)²: bounded, whatever the
     # 96 steps left
-    value = inventory_value(TERMINAL_TANK_MOL + 72_000.0, env.day)
+    value = day_inventory_value(TERMINAL_TANK_MOL + 72_000.0, env.day)
     assert reward == pytest.approx(0.1 * (-1000.0 - value + 20.0 * (72_000.0 / TOLERANCE) ** 2), rel=1e-9)
     assert env.observation_space.contains(obs)
     with pytest.raises(RuntimeError, match="reset"):

@@ -16,9 +16,9 @@ from agents.rewards import (
     DayContext,
     EconomicReward,
     SeedReward,
+    day_inventory_value,
     economic_reward,
     failure_reward,
-    inventory_value,
     path_penalties,
     reward_from_options,
     reward_record,
@@ -135,7 +135,7 @@ def test_the_reward_values_inventory_as_the_scorer_does(params):
                 False: (day.rates.tank_shortfall_j_per_mol, day.rates.sump_shortfall_j_per_mol)}
         energy = tank_dev * rate[tank_dev > 0][0] + sump_dev * rate[sump_dev > 0][1]
         assert -last.terminal == pytest.approx(energy * day.inventory_price / 3.6e9, rel=1e-12)
-        assert -last.terminal == inventory_value(TERMINAL_TANK_MOL + tank_dev, day, day.initial_sump_mol + sump_dev)
+        assert -last.terminal == day_inventory_value(TERMINAL_TANK_MOL + tank_dev, day, day.initial_sump_mol + sump_dev)
 
 
 def test_inventory_shaping_pays_each_step_what_the_scorer_credits_its_product():
@@ -235,7 +235,7 @@ def test_shaping_telescopes_to_minus_the_initial_potential(params, day, gamma, s
     assert len(shaped) == len(plain) == 96
     # −Φ(s_0) = 20 · (72 000 / 34 560)² (8.680555... scaled by reward_scale 0.1) − the inventory's value.
     context = day_context(params, start)
-    value = inventory_value(TERMINAL_TANK_MOL + 72_000.0, context) if shaping == "inventory" else 0.0
+    value = day_inventory_value(TERMINAL_TANK_MOL + 72_000.0, context) if shaping == "inventory" else 0.0
     expected = 0.1 * (20.0 * (72_000.0 / TOLERANCE) ** 2 - value)
     difference = _discounted(shaped, gamma) - _discounted(plain, gamma)
     assert difference == pytest.approx(expected, rel=1e-9, abs=1e-9)
