@@ -56,6 +56,13 @@ CREATE TABLE IF NOT EXISTS run_cells (
     added_at REAL NOT NULL,
     PRIMARY KEY (run_id, cell_hash)
 );
+CREATE TABLE IF NOT EXISTS run_superseded (
+    run_id TEXT NOT NULL REFERENCES runs(run_id),
+    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
+    replaced_by TEXT NOT NULL REFERENCES results(cell_hash),
+    replaced_at REAL NOT NULL,
+    PRIMARY KEY (run_id, cell_hash)
+);
 CREATE TABLE IF NOT EXISTS run_references (
     run_id TEXT NOT NULL REFERENCES runs(run_id),
     scenario_hash TEXT NOT NULL,
@@ -272,21 +279,40 @@ class Store:
 
     @staticmethod
     def _link(con: sqlite3.Connection, run_id: str, cell_hash: str) -> None:
-        """Add a cell to a run, replacing the run's older result of the same cell: same controller, options, day,
-        forecast and seed from older code, or with a policy trained anew (so a run never counts a day twice)."""
-        con.execute(
-            "DELETE FROM run_cells WHERE run_id = ? AND cell_hash != ? AND cell_hash IN ("
-            " SELECT old.cell_hash FROM results old JOIN results new ON new.cell_hash = ?"
-            " WHERE old.controller = new.controller AND old.scenario_hash = new.scenario_hash"
-            " AND old.seed = new.seed"
+        """Add a cell to a run, replacing the run's older result of the same cell: same controller, options, day
+        name, forecast and seed, from older code, with a policy trained anew or on a day whose prices changed
+        since (so a run never counts a day twice). What it replaces is kept in ``run_superseded``."""
+        same = (
+            "SELECT old.cell_hash FROM results old JOIN results new ON new.cell_hash = ?"
+            " WHERE old.cell_hash != new.cell_hash AND old.controller = new.controller"
+            " AND old.scenario = new.scenario AND old.seed = new.seed"
             " AND json_extract(old.config, '$.options') IS json_extract(new.config, '$.options')"
-            " AND json_extract(old.config, '$.forecast') IS json_extract(new.config, '$.forecast'))",
-            (run_id, cell_hash, cell_hash),
+            " AND json_extract(old.config, '$.forecast') IS json_extract(new.config, '$.forecast')"
         )
+        now = time.time()
+        con.execute(
+            "INSERT OR REPLACE INTO run_superseded (run_id, cell_hash, replaced_by, replaced_at) "
+            f"SELECT ?, cell_hash, ?, ? FROM run_cells WHERE run_id = ? AND cell_hash IN ({same})",
+            (run_id, cell_hash, now, run_id, cell_hash),
+        )
+        con.execute(f"DELETE FROM run_cells WHERE run_id = ? AND cell_hash IN ({same})", (run_id, cell_hash))
+        # A cell that comes back (say, the prices were corrected back) is no longer superseded.
+        con.execute("DELETE FROM run_superseded WHERE run_id = ? AND cell_hash = ?", (run_id, cell_hash))
         con.execute(
             "INSERT OR IGNORE INTO run_cells (run_id, cell_hash, added_at) VALUES (?, ?, ?)",
-            (run_id, cell_hash, time.time()),
+            (run_id, cell_hash, now),
         )
+
+    def changed_days(self, run_id: str) -> pd.DataFrame:
+        """The run's days whose content changed under the same name: scenario, controller, seed, the old and new
+        scenario hashes, when (one row per replaced cell whose day's prices or settings differ)."""
+        with closing(self._connect()) as con:
+            return pd.read_sql_query(
+                "SELECT new.scenario, new.controller, new.seed, old.scenario_hash AS old_scenario_hash, "
+                "new.scenario_hash AS new_scenario_hash, s.replaced_at FROM run_superseded s "
+                "JOIN results old ON old.cell_hash = s.cell_hash JOIN results new ON new.cell_hash = s.replaced_by "
+                "WHERE s.run_id = ? AND old.scenario_hash != new.scenario_hash "
+                "ORDER BY new.scenario, new.controller, new.seed", con, params=[run_id])
 
     def link_references(self, run_id: str, rows: Iterable[tuple[str, str, str]]) -> None:
         """Record (scenario_hash, role, cell_hash): the cell that plays ``role`` (reference, nominal, bound) for
