@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import pandas as pd
 
 from benchmark.controller import available_controller_names, controller_names, trained_controller_names
+from benchmark.executors import TimeLimits
 from benchmark.experiment import ControllerSpec, Experiment, load_experiment
 from benchmark.store import DEFAULT_STORE, Store
 
@@ -25,6 +26,8 @@ if TYPE_CHECKING:
 
 # Commands that live in packages `benchmark` must not import statically (dependencies point one way).
 _REPORT = "reports.build:build_report"
+_EXECUTOR_HELP = ("'local' (sandboxed worker processes: a cell that crashes, exits or runs out of time fails "
+                  "alone), 'inline' (in this process, to debug) or 'dask://HOST:PORT'")
 _README = "reports.readme:update_readme"
 
 
@@ -54,6 +57,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from err
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}") from err
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, got {text!r}")
     return value
 
 
@@ -100,8 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--prices", action="append", help="a price CSV (timestamp,price): every complete day")
     run.add_argument("--seeds", type=_seed_list, help="comma-separated seeds, e.g. 0,1,2")
     run.add_argument("--jobs", type=_positive_int, default=2,
-                     help="worker processes for the local pool (1 = in-process; at most one per core)")
-    run.add_argument("--executor", default="local", help="'local' (process pool) or 'dask://HOST:PORT'")
+                     help="worker processes of the local pool (at most one per core)")
+    run.add_argument("--executor", default="local", help=_EXECUTOR_HELP)
+    run.add_argument("--cell-timeout", type=_seconds, default=TimeLimits().cell_s, metavar="SECONDS",
+                     help=f"stop and fail a cell that runs longer (local pool; default {TimeLimits().cell_s:g}, "
+                          "0 = no limit)")
     run.add_argument("--run-id", type=_run_name, help="run name; running again with the same id resumes and adds cells")
     run.add_argument("--no-train", action="store_true",
                      help="do not train policies not yet trained (their play cells wait for a later run)")
@@ -149,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--run-id", type=_run_name, default="default",
                        help="run the policies belong to (default: default)")
     train.add_argument("--jobs", type=_positive_int, default=2, help="seeds trained in parallel processes")
-    train.add_argument("--executor", default="local", help="'local' (process pool) or 'dask://HOST:PORT'")
+    train.add_argument("--executor", default="local", help=_EXECUTOR_HELP)
     store_arg(train)
 
     report = command("report", "generate the HTML report of a run", "report default", "report default --readme")
@@ -189,7 +205,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 0
     store = Store(args.store)
     summary = run_experiment(experiment, store, run_id, jobs=jobs, executor_spec=args.executor,
-                             train=not args.no_train)
+                             train=not args.no_train, limits=TimeLimits(cell_s=args.cell_timeout))
     _print_summary(summary)
     if summary.interrupted:
         print(f"interrupted: run again with --run-id {run_id} to resume", file=sys.stderr)
@@ -289,15 +305,22 @@ def cmd_show(args: argparse.Namespace) -> int:
     run_id = _run_or_latest(store, args.run)
     table = kpi_table(store, run_id)
     summary = aggregate(table)
+    failed = table[table["status"] != "ok"]
     if not args.wide:
-        table, summary = table[_SHOW_CELL_COLUMNS], summary[[c for c in _SHOW_SUMMARY_COLUMNS if c in summary]]
+        shown, summary = table[_SHOW_CELL_COLUMNS], summary[[c for c in _SHOW_SUMMARY_COLUMNS if c in summary]]
+    else:
+        shown = table
     print(f"run {run_id}: {len(table)} cells")
-    print(_format_frame(table, args.wide))
+    print(_format_frame(shown, args.wide))
     print()
     print(_format_frame(summary, args.wide))
-    failed = table[table["status"] != "ok"]
     for _, row in failed.iterrows():
         print(f"failed: {row['controller']} {row['scenario']} seed {row['seed']}: {row['error']}")
+    changed = store.changed_days(run_id)
+    for scenario, rows in changed.groupby("scenario", sort=True):
+        print(f"note: day {scenario} changed content (prices, demand or forecast) since an earlier cell of this "
+              f"run; the newer result replaced the older in {len(rows)} cell(s) "
+              f"({', '.join(sorted(set(rows['controller'])))})")
     return 0
 
 

@@ -29,6 +29,8 @@ from nbconvert import HTMLExporter
 from nbconvert.preprocessors import TagRemovePreprocessor
 from traitlets import default
 
+from reports.display import md_code
+
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = Path(__file__).resolve().parent / "out"
 KERNEL_NAME = "python3"
@@ -197,7 +199,7 @@ def make_notebook(
     )
     params.metadata["tags"] = ["parameters"]
     nb.cells = [
-        _md(f"# Benchmark report: run `{run_id}`\n\n{INTRO}"),
+        _md(f"# Benchmark report: run {md_code(run_id)}\n\n{INTRO}"),
         params,
         _code(
             "from reports import capture, sections, seed_claims\n"

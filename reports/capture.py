@@ -16,7 +16,7 @@ from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.metrics import MIN_DAYS_FOR_CI, aggregate, iqm
 from benchmark.scenario_selection import DAY_TYPES
 from reports.data import REFERENCE_CONTROLLER, ReportData, experiment_role
-from reports.display import Item, NamedFigure
+from reports.display import Item, NamedFigure, md_code
 from reports.fig_capture import capture_strip_figure
 from reports.opportunity import NO_DAY_TYPE, OPPORTUNITY, day_opportunities, ok_cells
 from reports.style import fixed, ordered_controllers, styled
@@ -199,12 +199,12 @@ def roles_sentence(manifest: dict, table: pd.DataFrame | None = None) -> str:
     bound = experiment_role(exp, "bound", REFERENCE_CONTROLLER)
     has_bound = table is None or ("bound_cost" in table and table["bound_cost"].notna().any())
     text = (
-        f"Reference (0 %): `{reference}` at the economic steady state, the cheapest constant operation that "
+        f"Reference (0 %): {md_code(reference)} at the economic steady state, the cheapest constant operation that "
         "meets demand; "
     )
     if bound is None or not has_bound:
         return text + "no perfect-information bound in this run, so capture is undefined."
-    return text + f"bound (100 %): `{bound}` with perfect price information."
+    return text + f"bound (100 %): {md_code(bound)} with perfect price information."
 
 
 def capture_section(data: ReportData) -> list[Item]:

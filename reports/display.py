@@ -3,7 +3,9 @@ displays them and saves each figure as ``fig_<name>.png`` in the report director
 
 from __future__ import annotations
 
+import html
 import io
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +26,30 @@ class NamedFigure:
 
 
 Item = str | pd.DataFrame | NamedFigure | object  # str = markdown; Styler and others are shown as they are
+
+
+# What lets text in Markdown become markup that acts: raw HTML (& < > become entities), code spans (backticks),
+# links and images (brackets), and the backslash that would undo an escape; emphasis and headings only look.
+_ACTIVE_MARKS = re.compile(r"([\\`\[\]])")
+
+
+def _one_line(value: object) -> str:
+    return re.sub(r"[\r\n]+", " ", str(value))  # a blank line would end the paragraph and what protects it
+
+
+def md_text(value: object) -> str:
+    """A user-supplied value (run id, controller or day name, option value, error) as literal Markdown text: no
+    HTML, code span, link or image in it can act (a name like ``z`<img src=x onerror=...>` `` stays text)."""
+    return html.escape(_ACTIVE_MARKS.sub(r"\\\1", _one_line(value)), quote=False)
+
+
+def md_code(value: object) -> str:
+    """``value`` as a code span, literal whatever it holds: fenced by more backticks than any run of them inside
+    (CommonMark), so a backtick in a name cannot close it early; the renderer escapes its HTML."""
+    text = _one_line(value)
+    fence = "`" * (max((len(run) for run in re.findall(r"`+", text)), default=0) + 1)
+    pad = " " if text.startswith("`") or text.endswith("`") else ""
+    return f"{fence}{pad}{text}{pad}{fence}"
 
 
 def figure_png(fig: Figure) -> bytes:

@@ -15,6 +15,7 @@ from matplotlib.ticker import FuncFormatter
 
 from reports.curves import candidate_flags, curve_band, has_values
 from reports.data import REFERENCE_CONTROLLER, policy_meta_frame, policy_metas
+from reports.display import md_text
 from reports.style import controller_palette, currency_of, ordered_controllers
 
 # Columns a learning curve may carry with the eNMPC return on the same validation days (written by training).
@@ -287,15 +288,15 @@ def _curve_panel(
         ax.set_xlim(float(data["timesteps"].min()), float(data["timesteps"].max()) or 1.0)
     if main:
         if not has_values(data, column):
-            notes.append(f"{agent}: its curves record no `{column}` (trained by an older version): no lines.")
+            notes.append(f"{md_text(agent)}: its curves record no `{column}` (trained by an older version): no lines.")
         n_seeds = data["seed"].nunique()
         notes.append(
-            f"{agent}: stars mark the shipped checkpoint of {marked} of {n_seeds} seed(s) (policy meta "
+            f"{md_text(agent)}: stars mark the shipped checkpoint of {marked} of {n_seeds} seed(s) (policy meta "
             "`best_timesteps`)." if marked else
-            f"{agent}: no policy meta with `best_timesteps`, so the shipped checkpoints are not marked."
+            f"{md_text(agent)}: no policy meta with `best_timesteps`, so the shipped checkpoints are not marked."
         )
         if early:
-            notes.append(f"{agent}: the grey span and open circles are evaluations before `learning_starts` "
+            notes.append(f"{md_text(agent)}: the grey span and open circles are evaluations before `learning_starts` "
                          "(the untrained policy): they start the curve but are never shipped.")
     ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
     return notes

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import html
 import shutil
 from pathlib import Path
 
 from benchmark.store import Store
 from benchmark.tables import kpi_table
 from reports.capture import controller_summary, interval_text, number_text, roles_sentence
+from reports.display import md_code
 from reports.seed_claims import claims_markdown, claims_table, is_seed_experiment
 
 START, END = "<!-- headline:start -->", "<!-- headline:end -->"
@@ -62,7 +64,8 @@ HEADLINE_COLUMNS = (
 
 
 def _escape(text: str) -> str:
-    return text.replace("|", "\\|")
+    """A table cell: its HTML inert (controller names come from users), its pipes not column breaks."""
+    return html.escape(text, quote=False).replace("|", "\\|")
 
 
 def headline_table(store: Store, run_id: str) -> str:
@@ -90,7 +93,7 @@ def headline_table(store: Store, run_id: str) -> str:
     lines += [f"- **{_escape(h)}**: {text}" for h, text in HEADLINE_COLUMNS]
     failed = table[table["status"] != "ok"]
     if len(failed):
-        lines.append(f"\n{len(failed)} cell(s) failed: see `python -m benchmark show {run_id}`.")
+        lines.append(f"\n{len(failed)} cell(s) failed: see {md_code(f'python -m benchmark show {run_id}')}.")
     suspicious = table.loc[(table["status"] == "ok") & table["suspicious"].astype(bool), "scenario"].nunique()
     if suspicious:
         lines.append(

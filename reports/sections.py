@@ -12,11 +12,11 @@ from datetime import UTC, datetime
 import pandas as pd
 
 from reports.data import REFERENCE_CONTROLLER, ReportData, experiment_role, price_spreads
-from reports.display import Item, NamedFigure
+from reports.display import Item, NamedFigure, md_code, md_text
 from reports.fig_compute import compute_figure
 from reports.fig_days import day_constraints_figure, day_power_figure
 from reports.fig_learning import learning_curve_figure
-from reports.style import currency_of, styled
+from reports.style import currency_of, escaped_style, styled
 from reports.tables import (
     decision_times,
     kpi_summary,
@@ -44,33 +44,34 @@ def header_section(data: ReportData) -> list[Item]:
     machine = m.get("machine", {}) or {}
     n_ok = int((table["status"] == "ok").sum()) if len(table) else 0
     lines = [
-        f"**Run** `{data.run_id}` in `{data.store_path}`, started {_fmt_time(m.get('started_at'))}.",
+        f"**Run** {md_code(data.run_id)} in {md_code(data.store_path)}, started {_fmt_time(m.get('started_at'))}.",
         "",
-        f"- experiment: `{exp.get('name', '?')}`; controllers: {', '.join(f'`{n}`' for n in names) or '?'}; "
-        f"scenario sets: {', '.join(map(str, exp.get('scenarios', []))) or '?'}; "
-        f"seeds: {exp.get('seeds', '?')}; forecast: {exp.get('forecast', '?')}",
+        f"- experiment: {md_code(exp.get('name', '?'))}; controllers: {', '.join(md_code(n) for n in names) or '?'}; "
+        f"scenario sets: {', '.join(md_text(s) for s in exp.get('scenarios', [])) or '?'}; "
+        f"seeds: {md_text(exp.get('seeds', '?'))}; forecast: {md_text(exp.get('forecast', '?'))}",
         f"- cells: **{len(table)}** ({n_ok} ok, {len(table) - n_ok} failed) on "
         f"{table['scenario'].nunique() if len(table) else 0} days",
-        f"- reference: `{experiment_role(exp, 'reference', 'steady_state')}` (operating point "
-        f"{exp.get('operating_point', '?')}); bound: `{experiment_role(exp, 'bound', REFERENCE_CONTROLLER) or 'none'}`",
-        f"- code version `{m.get('code_version', '?')}`, git revision `{m.get('git') or 'unknown'}`",
-        f"- machine: {machine.get('platform', '?')}, {machine.get('cpus', '?')} CPUs, "
-        f"Python {machine.get('python', '?')}; "
-        f"executor `{m.get('executor', '?')}` with {m.get('jobs', '?')} job(s)",
-        f"- solvers: {', '.join(f'{k}: {v}' for k, v in (m.get('solvers') or {}).items()) or '?'}",
-        f"- this report was executed by Python {sys.version.split()[0]} at `{sys.executable}`",
+        f"- reference: {md_code(experiment_role(exp, 'reference', 'steady_state'))} (operating point "
+        f"{md_text(exp.get('operating_point', '?'))}); bound: "
+        f"{md_code(experiment_role(exp, 'bound', REFERENCE_CONTROLLER) or 'none')}",
+        f"- code version {md_code(m.get('code_version', '?'))}, git revision {md_code(m.get('git') or 'unknown')}",
+        f"- machine: {md_text(machine.get('platform', '?'))}, {md_text(machine.get('cpus', '?'))} CPUs, "
+        f"Python {md_text(machine.get('python', '?'))}; "
+        f"executor {md_code(m.get('executor', '?'))} with {md_text(m.get('jobs', '?'))} job(s)",
+        f"- solvers: {', '.join(f'{md_text(k)}: {md_text(v)}' for k, v in (m.get('solvers') or {}).items()) or '?'}",
+        f"- this report was executed by Python {sys.version.split()[0]} at {md_code(sys.executable)}",
     ]
     items: list[Item] = ["\n".join(lines)]
     versions = m.get("versions") or {}
     if versions:
         frame = pd.DataFrame([versions], index=["version"]).fillna("–")
-        items.append(frame.style.set_caption("Package versions of the run"))
+        items.append(escaped_style(frame).set_caption("Package versions of the run"))
     failed = table[table["status"] != "ok"] if len(table) else table
     if len(failed):
         errors = failed.loc[:, ["controller", "scenario", "seed", "status", "error"]].reset_index(drop=True)
         errors["error"] = errors["error"].fillna("").str.slice(0, 300)
         items.append(
-            errors.style.set_caption(f"Failed cells ({len(failed)})")
+            escaped_style(errors).set_caption(f"Failed cells ({len(failed)})")
             .hide(axis="index")
             .set_properties(subset=["error"], **{"text-align": "left"})
         )
@@ -83,8 +84,9 @@ def learning_curves_section(data: ReportData) -> list[Item]:
     result = learning_curve_figure(data.curves, data.table, data.policies)
     if result is None:
         return [
-            f"No RL learning curves in this run: run `python -m benchmark train --agent direct_rl "
-            f"--run-id {data.run_id}` (or `--agent rl_lmpc`) to train agents and store their curves."
+            f"No RL learning curves in this run: run "
+            f"{md_code(f'python -m benchmark train --agent direct_rl --run-id {data.run_id}')} (or `--agent "
+            "rl_lmpc`) to train agents and store their curves."
         ]
     fig, notes = result
     return [NamedFigure("learning_curves", fig), "\n".join(f"- {n}" for n in notes)]
@@ -92,8 +94,8 @@ def learning_curves_section(data: ReportData) -> list[Item]:
 
 def _no_day(data: ReportData) -> str:
     return (
-        f"No trajectories in run `{data.run_id}`, so there is no day to show: run "
-        f"`python -m benchmark run --run-id {data.run_id} --controller ...` first."
+        f"No trajectories in run {md_code(data.run_id)}, so there is no day to show: run "
+        f"{md_code(f'python -m benchmark run --run-id {data.run_id} --controller ...')} first."
     )
 
 
@@ -103,9 +105,9 @@ def day_power_section(data: ReportData, day: str | None) -> list[Item]:
     spread = price_spreads(data.trajectories).get(day, math.nan)
     fig = day_power_figure(data.trajectories, day, currency_of(data.trajectories["scenario"]), data.table)
     if fig is None:
-        return [f"No trajectories for day `{day}` in this run."]
+        return [f"No trajectories for day {md_code(day)} in this run."]
     return [
-        f"Day **{day}** (daily price spread {spread:.1f} {currency_of([day])}/MWh).",
+        f"Day **{md_text(day)}** (daily price spread {spread:.1f} {md_text(currency_of([day]))}/MWh).",
         NamedFigure("day_power", fig),
     ]
 
@@ -115,7 +117,7 @@ def day_constraints_section(data: ReportData, day: str | None) -> list[Item]:
         return [_no_day(data)]
     fig = day_constraints_figure(data.trajectories, day, data.table)
     if fig is None:
-        return [f"No trajectories for day `{day}` in this run."]
+        return [f"No trajectories for day {md_code(day)} in this run."]
     return [NamedFigure("day_constraints", fig)]
 
 

@@ -51,7 +51,7 @@ import numpy as np
 import pandas as pd
 
 from reports.data import ReportData
-from reports.display import Item
+from reports.display import Item, md_code
 from reports.style import styled
 
 SEED_EXPERIMENT = "seed"
@@ -334,7 +334,7 @@ def claims_section(data: ReportData) -> list[Item]:
     exp = data.manifest.get("experiment") if isinstance(data.manifest, dict) else None
     name = exp.get("name", "?") if isinstance(exp, dict) else "?"
     if not is_seed_experiment(data.manifest) or not _has_agents(data.table, data.curves):
-        why = (f"experiment `{name}`" if not is_seed_experiment(data.manifest)
+        why = (f"experiment {md_code(name)}" if not is_seed_experiment(data.manifest)
                else "no direct_rl or rl_lmpc cells or learning curves")
         return [f"This is not a seed-protocol run ({why}): the seed paper's claims are checked on runs of "
                 "`benchmark/experiments/seed.toml` (`python -m benchmark run --experiment seed --all --run-id seed`)."]

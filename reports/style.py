@@ -3,6 +3,7 @@ currency label of prices, and the table styling every section shares."""
 
 from __future__ import annotations
 
+import html
 from collections.abc import Iterable
 
 import matplotlib
@@ -49,8 +50,15 @@ def currency_of(scenarios: Iterable[str]) -> str:
     return currencies.pop() if len(currencies) == 1 else "currency"
 
 
+def escaped_style(frame: pd.DataFrame, **format_options: object):
+    """``frame.style`` with every text cell, row and column label HTML-escaped: controller and day names, errors
+    and currencies come from users' files."""
+    return (frame.style.format(escape="html", **format_options).format_index(escape="html", axis=0)
+            .format_index(escape="html", axis=1))
+
+
 def styled(frame: pd.DataFrame, caption: str, precision: int = 3, highlight: str | None = None):
-    styler = frame.style.format(precision=precision, na_rep="–", thousands=None).set_caption(caption)
+    styler = escaped_style(frame, precision=precision, na_rep="–", thousands=None).set_caption(html.escape(caption))
     flags = [c for c in frame.columns if frame[c].dtype == bool]
     if flags:
         styler = styler.format(lambda v: "yes" if v else "", subset=flags)

@@ -45,7 +45,7 @@ def store(tmp_path_factory) -> Store:
     store = Store(tmp_path_factory.mktemp("report") / "s.db")
     specs = (ControllerSpec("steady_state"), ControllerSpec("shifter"), ControllerSpec("blowup"))
     full = Experiment("full", specs, scenarios=("epex3",), bound=ControllerSpec("shifter"))
-    assert run_experiment(full, store, "full", jobs=1, progress=False).failed == 3
+    assert run_experiment(full, store, "full", executor_spec="inline", progress=False).failed == 3
     rng = np.random.default_rng(0)
     for seed in range(3):
         steps = np.arange(0, 5001, 500)
@@ -66,7 +66,7 @@ def store(tmp_path_factory) -> Store:
                 "wall_time_s": 50.0, "eval_time_s": 10.0, "config": {"algo": "TD3", "steps": 6000}}
         write_training(store, "full", "rl_lmpc", seed, curve.drop(columns=["controller", "seed"]), meta)
     bare = Experiment("bare", (ControllerSpec("steady_state"),), scenarios=("epex3",), bound=None)
-    run_experiment(bare, store, "bare", jobs=1, progress=False)
+    run_experiment(bare, store, "bare", executor_spec="inline", progress=False)
     return store
 
 
@@ -611,3 +611,36 @@ def test_update_readme_rewrites_only_the_headline_block(store, tmp_path):
     assert (tmp_path / "docs" / "headline_day.png").read_bytes() == b"\x89PNG fake"
     update_readme(str(store.path), "bare", report_dir, readme, tmp_path / "docs")
     assert "no perfect-information bound in this run" in readme.read_text()
+
+
+HOSTILE = "z`<img src=x onerror=alert(1)>`"
+
+
+def test_the_report_escapes_every_user_supplied_name_and_message(tmp_path, registered):
+    from datetime import datetime, timedelta
+
+    start = datetime(2024, 3, 4)
+    prices = tmp_path / "d<img src=x onerror=alert(3)>.csv"
+    prices.write_text("timestamp,price,currency\n" + "".join(
+        f"{(start + timedelta(hours=h)).isoformat()},{50 + 40 * (h > 16)},E<b>UR\n" for h in range(24)))
+    registered("c<img src=x onerror=alert(2)>", "fixture_controllers:Raiser")
+    specs = (ControllerSpec("steady_state"), ControllerSpec("shifter"),
+             ControllerSpec("c<img src=x onerror=alert(2)>", {"message": "<script>alert(4)</script>"}))
+    experiment = Experiment("e<img src=x onerror=alert(5)>", specs, scenarios=(str(prices),),
+                            bound=ControllerSpec("shifter"))
+    store = Store(tmp_path / "s.db")
+    run_experiment(experiment, store, HOSTILE, executor_spec="inline", progress=False)
+    html = build_report(store.path, HOSTILE, out_dir=tmp_path / "out").read_text()
+    assert not re.search(r"<img[^>]*onerror", html) and "<script>alert" not in html and "<b>UR" not in html
+    assert "onerror=alert(1)" in html  # shown, as text
+
+
+def test_markdown_escapes_keep_names_literal():
+    from nbconvert.filters import markdown2html
+
+    from reports.display import md_code, md_text
+
+    assert markdown2html(md_code(HOSTILE)).strip() == "<p><code>z`&lt;img src=x onerror=alert(1)&gt;`</code></p>"
+    assert markdown2html(md_code("a_b\n\n<b>x</b>")).strip() == "<p><code>a_b &lt;b&gt;x&lt;/b&gt;</code></p>"
+    assert markdown2html(md_text("epex_da/2024 [b](javascript:x) ![i](y) <i>")).strip() == \
+        "<p>epex_da/2024 [b](javascript:x) ![i](y) &lt;i&gt;</p>"
