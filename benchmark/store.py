@@ -159,6 +159,14 @@ class Store:
                     if name not in present:
                         con.execute(f"ALTER TABLE trajectories ADD COLUMN {_column_type(name)}")
 
+    def remove_if_unused(self) -> None:
+        """Delete the store's files if it holds no run (a run that stopped at a configuration error leaves no
+        empty store behind)."""
+        if self.read_only or not self.runs().empty:
+            return
+        for suffix in ("", "-wal", "-shm"):
+            Path(f"{self.path}{suffix}").unlink(missing_ok=True)
+
     @contextmanager
     def _guard(self) -> Iterator[None]:
         """SQLite's and the file system's errors as one clear StoreError."""
@@ -373,7 +381,8 @@ class Store:
     # --- trainings ---
     def write_training(self, record: TrainingRecord, run_id: str | None) -> None:
         """Write one finished training (and link it to the run); like cells, a failure never replaces an ok."""
-        curve = record.curve.to_dict(orient="records")
+        # Valid JSON (null, not NaN), so SQLite's own JSON functions can read the stored curves.
+        curve = [{k: _finite_or_none(v) for k, v in row.items()} for row in record.curve.to_dict(orient="records")]
         with closing(self._connect()) as con, con:
             con.execute("BEGIN IMMEDIATE")
             existing = con.execute("SELECT status FROM trainings WHERE training_hash = ?",
@@ -442,14 +451,14 @@ class Store:
     def learning_curves(self, run_id: str) -> pd.DataFrame:
         """One row per evaluation of every training of the run: controller, seed, timesteps, then the curve's
         columns (eval_capture_pct, eval_return, ...)."""
-        frames = [pd.DataFrame(json.loads(row.curve)).assign(controller=row.controller, seed=row.seed)
+        frames = [_curve_frame(row.curve).assign(controller=row.controller, seed=row.seed)
                   for row in self._run_trainings(run_id).itertuples() if row.status == "ok"]
         frames = [f for f in frames if not f.empty]
+        first = ["controller", "seed", "timesteps", "eval_return"]  # the data contract's order (README)
         if not frames:
-            return pd.DataFrame(columns=["controller", "seed", "timesteps", "eval_return"])
+            return pd.DataFrame(columns=first)
         curves = pd.concat(frames, ignore_index=True)
-        first = ["controller", "seed", "timesteps"]
-        return curves[first + [c for c in curves.columns if c not in first]]
+        return curves[[c for c in first if c in curves] + [c for c in curves.columns if c not in first]]
 
     def policies(self, run_id: str) -> pd.DataFrame:
         """The run's trained policies: controller, seed, training_hash, algo, meta (JSON), wall time, created_at."""
@@ -463,6 +472,19 @@ _ANY = "(SELECT value FROM json_each(?))"
 
 def _json_list(hashes: Iterable[str]) -> str:
     return json.dumps(sorted(set(hashes)))
+
+
+def _finite_or_none(v: object) -> object:
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def _curve_frame(text: str) -> pd.DataFrame:
+    """A stored curve as a frame; a column of nulls only is a float column of NaN, as it was written."""
+    frame = pd.DataFrame(json.loads(text))
+    for column in frame.columns:
+        if frame[column].isna().all():
+            frame[column] = np.nan
+    return frame
 
 
 def _sql_value(v: object) -> object:
