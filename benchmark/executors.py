@@ -1,7 +1,8 @@
 """Executors of a run (in-process, a local process pool, a Dask cluster) and the loop that feeds them.
 
 `drain` hands units of work (cells, trainings) to any of them with a bounded number in flight, so an interrupted
-run loses little, and gives each result to the caller the moment it arrives. Ctrl-C and SIGTERM stop a run
+run loses little, and gives each result to the caller the moment it arrives; a unit that fails in any way (see
+`benchmark.sandbox` for the local pool) becomes a failed result of that unit alone. Ctrl-C and SIGTERM stop a run
 (`signals_stop_the_run`); pool workers leave the interrupt to the parent, which stops them.
 """
 
@@ -9,16 +10,49 @@ from __future__ import annotations
 
 import signal
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 from benchmark.cells import single_threaded_blas
 from benchmark.episode import STOP_REQUESTED
+from benchmark.sandbox import SandboxPool, failure_reason
+from benchmark.training import TrainingCell
+
+
+@dataclass(frozen=True)
+class TimeLimits:
+    """Wall-time limits of the units of work in the local pool; a unit past its limit is stopped and fails.
+
+    ``cell_s``: 900 s for a play or reference cell (None or 0: no limit). The slowest built-in cell is an eNMPC
+    day, which takes up to ≈100 s on a loaded 2-core machine; nine times that still passes a machine several
+    times slower, and a stuck cell costs at most 15 minutes. ``training_s_per_step``: a training may take 0.2 s
+    per step of its budget (at least ``cell_s``): a 10 000-step RL-LMPC training, the slowest, took 3.2-3.5 min
+    two at a time on 2 cores with its validation passes, ≈0.02 s a step, so this is ten times that.
+    """
+
+    cell_s: float | None = 900.0
+    training_s_per_step: float | None = 0.2
+
+    def __post_init__(self) -> None:
+        for name in ("cell_s", "training_s_per_step"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int | float) and value >= 0):
+                raise ValueError(f"time limit {name} must be a number of seconds >= 0, got {value!r}")
+
+    def for_unit(self, unit: object) -> float | None:
+        cell = self.cell_s or None
+        if isinstance(unit, TrainingCell):
+            if not self.training_s_per_step:
+                return None
+            return max(cell or 0.0, self.training_s_per_step * unit.spec.steps)
+        return cell
 
 
 class InlineExecutor:
-    """Runs each cell in this process when it is submitted (jobs = 1: simplest to debug, no start-up cost)."""
+    """Runs each unit in this process when it is submitted (``--executor inline``: simplest to debug, no start-up
+    cost, but no sandbox: a controller that exits or crashes ends the run, and there is no time limit)."""
 
     def submit(self, fn: Callable, arg: object) -> Future:
         future: Future = Future()
@@ -33,27 +67,22 @@ class InlineExecutor:
 
 
 @contextmanager
-def process_pool(jobs: int) -> Iterator[ProcessPoolExecutor]:
-    """A pool of ``jobs`` spawned workers (`worker_init`); interrupted, it stops its workers at once rather than
+def sandbox_pool(jobs: int, limits: TimeLimits) -> Iterator[SandboxPool]:
+    """A `SandboxPool` of ``jobs`` workers (`worker_init`); interrupted, it kills its workers at once rather than
     let them finish work nobody will store."""
-    import multiprocessing
-
-    # spawn: torch and CasADi start threads, which fork would copy in a broken state.
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=worker_init)
+    pool = SandboxPool(jobs, limits.for_unit, worker_init)
     try:
         yield pool
     except BaseException:
-        for process in list(getattr(pool, "_processes", {}).values()):
-            process.terminate()
+        pool.shutdown(kill=True)
         raise
-    finally:
-        pool.shutdown(wait=False, cancel_futures=True)
+    pool.shutdown()
 
 
 @contextmanager
-def make_executor(spec: str, jobs: int) -> Iterator[Any]:
-    """'local' (a process pool of ``jobs`` workers) or 'dask://HOST:PORT' (a distributed.Client)."""
+def make_executor(spec: str, jobs: int, limits: TimeLimits | None = None) -> Iterator[Any]:
+    """'local' (a sandboxed pool of ``jobs`` workers), 'inline' (this process) or 'dask://HOST:PORT' (a
+    distributed.Client; its scheduler reschedules the work of a dead worker, and there is no time limit)."""
     if spec.startswith("dask://"):
         from distributed import Client
 
@@ -63,13 +92,12 @@ def make_executor(spec: str, jobs: int) -> Iterator[Any]:
         finally:
             client.close()
     elif spec == "local":
-        if jobs <= 1:
-            yield InlineExecutor()
-            return
-        with process_pool(jobs) as pool:
+        with sandbox_pool(jobs, limits or TimeLimits()) as pool:
             yield pool
+    elif spec == "inline":
+        yield InlineExecutor()
     else:
-        raise ValueError(f"unknown executor {spec!r}; use 'local' or 'dask://HOST:PORT'")
+        raise ValueError(f"unknown executor {spec!r}; use 'local', 'inline' or 'dask://HOST:PORT'")
 
 
 def wait_any(futures: set, timeout: float | None = None) -> tuple[set, set]:
@@ -94,7 +122,7 @@ def signals_stop_the_run() -> Iterator[None]:
     The handler records the request before it raises KeyboardInterrupt: CasADi's integrator and Ipopt catch the
     interrupt inside a solve and report a failed solve instead, so the runner checks the record after every cell
     and drops that cell (an interrupted cell is never stored as failed) rather than going on. Pool workers ignore
-    SIGINT (`worker_init`); the parent stops them.
+    SIGINT (`benchmark.sandbox`); the parent stops them.
     """
     def handler(signum, frame):
         STOP_REQUESTED.set()
@@ -120,9 +148,7 @@ def stop_if_requested() -> None:
 
 
 def worker_init() -> None:
-    """Every pool worker: one BLAS thread (see `single_threaded_blas`) and no SIGINT of its own (Ctrl-C reaches
-    the whole process group; the parent decides and stops the workers)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """Every pool worker: one BLAS thread (see `single_threaded_blas`); the sandbox leaves Ctrl-C to the parent."""
     single_threaded_blas()
 
 
@@ -130,32 +156,41 @@ def in_flight_limit(executor: Any) -> int:
     """How many cells to hand out at once: enough to keep every worker busy, few enough to stay resumable."""
     if isinstance(executor, InlineExecutor):
         return 1  # it runs a cell at submit time: one at a time, so each is written before the next starts
-    workers = getattr(executor, "_max_workers", None)
-    if workers is None and hasattr(executor, "nthreads"):
-        workers = sum(executor.nthreads().values())
+    if isinstance(executor, SandboxPool):
+        workers = executor.workers
+    else:
+        workers = sum(executor.nthreads().values()) if hasattr(executor, "nthreads") else None
     return 2 * max(1, workers or 1)
 
 
 def drain(items: Sequence[Any], fn: Callable, on_result: Callable[[Any], None], executor: Any,
-           on_wait: Callable[[], None] | None = None, poll_s: float | None = None) -> None:
+          failed: Callable[[Any, str], Any], on_wait: Callable[[], None] | None = None,
+          poll_s: float | None = None) -> None:
     """Hand ``items`` to the executor (a bounded number in flight, so an interrupted run loses little) and give
-    each result to ``on_result`` the moment it arrives; ``on_wait`` runs every ``poll_s`` while waiting."""
+    each result to ``on_result`` the moment it arrives; a unit that raised, exited, crashed or ran out of time
+    gives ``failed(item, reason)`` instead, and the rest go on. ``on_wait`` runs every ``poll_s`` while waiting."""
     if not items:
         return
     queue = iter(items)
     limit = in_flight_limit(executor)
-    pending: set = set()
+    pending: dict[Any, Any] = {}
     try:
         while True:
             for item in queue:
-                pending.add(executor.submit(fn, item))
+                pending[executor.submit(fn, item)] = item
                 if len(pending) >= limit:
                     break
             if not pending:
                 break
-            done, pending = wait_any(pending, poll_s)
+            done, _ = wait_any(set(pending), poll_s)
             for fut in done:
-                result = fut.result()
+                item = pending.pop(fut)
+                try:
+                    result = fut.result()
+                except KeyboardInterrupt:
+                    raise
+                except (Exception, SystemExit) as err:
+                    result = failed(item, failure_reason(err))
                 stop_if_requested()  # a unit whose solve swallowed Ctrl-C is not a failed one
                 on_result(result)
             if on_wait is not None:
@@ -163,4 +198,3 @@ def drain(items: Sequence[Any], fn: Callable, on_result: Callable[[Any], None], 
     finally:
         for fut in pending:
             fut.cancel()
-

@@ -28,7 +28,7 @@ from benchmark.controller import (
     check_options,
     make_controller,
 )
-from benchmark.executors import drain, make_executor, signals_stop_the_run
+from benchmark.executors import TimeLimits, drain, make_executor, signals_stop_the_run
 from benchmark.experiment import Experiment
 from benchmark.identity import code_version, dumps
 from benchmark.plan import RunPlan, ValidationDay, plan_run
@@ -40,6 +40,8 @@ from benchmark.training import (
     TrainingRecord,
     ValidationReference,
     execute_training,
+    failed_training,
+    load_trainer,
     read_progress,
 )
 
@@ -116,7 +118,8 @@ def run_cells(cells: Sequence[Cell], store: Store, run_id: str | None, executor:
             phase.advance(1, f"{record.controller} {record.scenario} {record.status}")
 
         # Polled while waiting, so a log shows the phase alive even when no cell finishes for minutes.
-        drain(cells, execute_cell, write, executor, on_wait=lambda: phase.set_done(phase.done), poll_s=5.0)
+        drain(cells, execute_cell, write, executor, failed_record, on_wait=lambda: phase.set_done(phase.done),
+              poll_s=5.0)
 
 
 def run_trainings(trainings: Sequence[TrainingCell], store: Store, run_id: str | None, executor: Any,
@@ -144,8 +147,8 @@ def run_trainings(trainings: Sequence[TrainingCell], store: Store, run_id: str |
             progress.note(_training_line(record, len(records), len(trainings)))
             phase.set_done(steps_done(), f"{record.agent} seed {record.seed} {record.status}")
 
-        drain(trainings, execute_training, write, executor, on_wait=lambda: phase.set_done(steps_done()),
-               poll_s=5.0)
+        drain(trainings, execute_training, write, executor, failed_training,
+              on_wait=lambda: phase.set_done(steps_done()), poll_s=5.0)
     return records
 
 
@@ -178,6 +181,25 @@ def check_controllers(cells: Sequence[Cell]) -> None:
         except Exception as err:
             raise ValueError(f"controller {cell.controller} ({cell.target}) with options {cell.options} cannot be "
                              f"built: {type(err).__name__}: {err}") from err
+
+
+def check_trainings(trainings: Sequence[TrainingCell]) -> None:
+    """Check every distinct training spec once, before any cell runs, with its trainer's ``check`` (if it has one):
+    an unknown algorithm, a key it does not take or a budget that cannot train must not surface only after the
+    reference and validation cells."""
+    seen: set[str] = set()
+    for t in trainings:
+        key = dumps([t.trainer, asdict(t.spec)])
+        if key in seen:
+            continue
+        seen.add(key)
+        check = getattr(load_trainer(t.trainer), "check", None)
+        if check is None:
+            continue
+        try:
+            check(t.spec)
+        except Exception as err:
+            raise ValueError(f"[training] of {t.agent}: {err}") from err
 
 
 def run_roles(plan: RunPlan, store: Store, run_id: str, executor: Any, progress: RunProgress) -> None:
@@ -230,19 +252,23 @@ def run_experiment(
     progress: bool | None = None,
     train: bool = True,
     play: bool = True,
+    limits: TimeLimits | None = None,
 ) -> RunSummary:
     """Run the experiment's life cycle (module docstring); ``train`` False skips trainings not yet finished (their
-    play cells wait), ``play`` False stops after the trainings (`python -m benchmark train`)."""
+    play cells wait), ``play`` False stops after the trainings (`python -m benchmark train`). ``executor_spec``
+    "local" plays every unit in a sandboxed worker process (``limits``: their time limits), "inline" in this
+    process."""
     plan = plan_run(experiment, store, run_id, params)
     first_roles = list(next(iter(plan.roles.values())).values()) if plan.roles else []
     check_controllers([*first_roles, *plan.play])
+    check_trainings(list(plan.trainings.values()))
     store.ensure_run(run_id, manifest(experiment, plan.params, jobs, executor_spec))
     hashes = {c.cell_hash for c in plan.play} if play else set()
     before = store.ok_cell_hashes(hashes)
     display = RunProgress(progress)
     interrupted, records, waiting = False, [], 0
     try:
-        with signals_stop_the_run(), make_executor(executor_spec, jobs) as executor:
+        with signals_stop_the_run(), make_executor(executor_spec, jobs, limits) as executor:
             if play:
                 run_roles(plan, store, run_id, executor, display)
             todo = plan.trainings_to_do() if train else []

@@ -142,12 +142,17 @@ def execute_training(cell: TrainingCell) -> TrainingRecord:
     try:
         outcome = load_trainer(cell.trainer).train(cell)
     except Exception as err:
-        return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "failed", f"{type(err).__name__}: {err}",
-                              cell.spec.algo, b"", {}, pd.DataFrame(), time.perf_counter() - started)
+        return failed_training(cell, f"{type(err).__name__}: {err}", time.perf_counter() - started)
     if outcome.interrupted or STOP_REQUESTED.is_set():  # a policy cut short is never stored as trained
         raise KeyboardInterrupt
     return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "ok", None, outcome.algo, outcome.policy,
                           dict(outcome.meta), outcome.curve, time.perf_counter() - started)
+
+
+def failed_training(cell: TrainingCell, error: str, wall_time_s: float = 0.0) -> TrainingRecord:
+    """A training that failed (its error, or what its sandbox saw: an exit, a crash, its time limit)."""
+    return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "failed", error, cell.spec.algo, b"", {},
+                          pd.DataFrame(), wall_time_s)
 
 
 def read_progress(path: str | Path) -> int:

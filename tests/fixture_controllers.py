@@ -38,13 +38,14 @@ class Raiser:
 
     def __init__(self, config: ControllerConfig) -> None:
         self.fail_at = int(config.options.get("fail_at", 3))
+        self.message = str(config.options.get("message", "controller blew up on purpose"))
 
     def reset(self, scenario: Scenario) -> None:
         return None
 
     def act(self, observation: Observation) -> Action:
         if observation.step == self.fail_at:
-            raise RuntimeError("controller blew up on purpose")
+            raise RuntimeError(self.message)
         return Action(inputs=OVERPRODUCING_INPUTS.copy())
 
 
@@ -53,6 +54,32 @@ class NanController(Raiser):
 
     def act(self, observation: Observation) -> Action:
         return Action(inputs=np.full(4, np.nan))
+
+
+class Misbehaver(OverProducer):
+    """At step 2 does what its option ``how`` says: "exit" (sys.exit(0)), "crash" (a segfault, as a native
+    library's crash), "hang" (never returns), "os_exit" (os._exit(3))."""
+
+    name = "misbehaver"
+
+    def __init__(self, config: ControllerConfig) -> None:
+        super().__init__(config)
+        self.how = str(config.options.get("how", "exit"))
+
+    def act(self, observation: Observation) -> Action:
+        if observation.step == 2:
+            import os
+            import signal
+            import sys
+
+            if self.how == "exit":
+                sys.exit(0)
+            elif self.how == "crash":
+                os.kill(os.getpid(), signal.SIGSEGV)
+            elif self.how == "os_exit":
+                os._exit(3)
+            time.sleep(3600)
+        return super().act(observation)
 
 
 class InterruptSwallower(OverProducer):

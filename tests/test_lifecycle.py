@@ -25,6 +25,9 @@ ROOT = Path(__file__).resolve().parent.parent
 DAYS = ("epex_da/2024-03-10", "epex_da/2024-06-02")
 
 
+INLINE = {"executor_spec": "inline", "progress": False}  # in this process: monkeypatched fixtures reach it
+
+
 @pytest.fixture
 def toy(registered):
     registered("toy_rl", fixture_controllers.TOY_ENTRY)
@@ -62,15 +65,15 @@ def test_a_trained_toy_controller_is_one_registry_entry_through_run_show_export_
 
 def test_a_second_run_trains_and_plays_nothing_and_keeps_every_timestamp(toy, tmp_path):
     store = Store(tmp_path / "s.db")
-    first = run_experiment(_experiment("steady_state", toy), store, "life", progress=False)
+    first = run_experiment(_experiment("steady_state", toy), store, "life", **INLINE)
     assert (first.trainings, first.trained, first.failed) == (2, 2, 0) and first.finished == first.total == 6
     stamps = (store.cells("life")[["cell_hash", "created_at"]], store.policies("life")[["training_hash", "created_at"]])
-    again = run_experiment(_experiment("steady_state", toy), store, "life", progress=False)
+    again = run_experiment(_experiment("steady_state", toy), store, "life", **INLINE)
     assert (again.trained, again.computed, again.finished) == (0, 0, 6)
     assert stamps[0].equals(store.cells("life")[["cell_hash", "created_at"]])
     assert stamps[1].equals(store.policies("life")[["training_hash", "created_at"]])
     # Another run with the same trainings finds them too: a policy is never trained twice.
-    other = run_experiment(_experiment(toy), store, "other", progress=False)
+    other = run_experiment(_experiment(toy), store, "other", **INLINE)
     assert other.trained == 0 and set(store.policies("other")["training_hash"]) == set(stamps[1]["training_hash"])
 
 
@@ -78,7 +81,7 @@ def test_trainings_get_their_validation_references_from_cells_of_the_experiments
     store = Store(tmp_path / "s.db")
     experiment = replace(_experiment(toy, seeds=(0,)), training=TrainingSpec(steps=100),
                          bound=ControllerSpec("lmpc"))  # any controller can be the bound; the LMPC is quick
-    run_experiment(experiment, store, "life", progress=False)
+    run_experiment(experiment, store, "life", **INLINE)
     (reference,) = json.loads(store.policies("life")["meta"].iloc[0])["references"]
     cells = store.cells(hashes=store.ok_cell_hashes(store.cells()["cell_hash"])).set_index("controller")
     validation = cells[cells["scenario"] == "epex_da/2023-03-02"]
@@ -88,8 +91,8 @@ def test_trainings_get_their_validation_references_from_cells_of_the_experiments
 
 def test_a_run_trained_anew_under_the_same_id_counts_each_day_once(toy, tmp_path):
     store = Store(tmp_path / "s.db")
-    run_experiment(_experiment("steady_state", toy, steps=300), store, "life", progress=False)
-    again = run_experiment(_experiment("steady_state", toy, steps=600), store, "life", progress=False)
+    run_experiment(_experiment("steady_state", toy, steps=300), store, "life", **INLINE)
+    again = run_experiment(_experiment("steady_state", toy, steps=600), store, "life", **INLINE)
     assert again.trained == 2
     table = kpi_table(store, "life")
     assert len(table) == 6 and not table.duplicated(["controller", "scenario", "seed"]).any()
@@ -109,28 +112,28 @@ def test_budget_and_options_are_part_of_a_trainings_identity(toy, tmp_path):
 def test_a_training_stopped_by_ctrl_c_is_not_stored_and_is_trained_next_time(toy, tmp_path, monkeypatch):
     store = Store(tmp_path / "s.db")
     monkeypatch.setattr(fixture_controllers, "STOP_NEXT_TRAINING", True)
-    stopped = run_experiment(_experiment(toy, seeds=(0,)), store, "life", progress=False)
+    stopped = run_experiment(_experiment(toy, seeds=(0,)), store, "life", **INLINE)
     assert stopped.interrupted and store.policies("life").empty and store.cells("life").empty
     monkeypatch.setattr(fixture_controllers, "STOP_NEXT_TRAINING", False)
-    resumed = run_experiment(_experiment(toy, seeds=(0,)), store, "life", progress=False)
+    resumed = run_experiment(_experiment(toy, seeds=(0,)), store, "life", **INLINE)
     assert (resumed.trained, resumed.finished, resumed.failed) == (1, 2, 0)
 
 
 def test_a_failed_training_fails_its_play_cells_only_and_is_trained_again(toy, tmp_path, monkeypatch):
     store = Store(tmp_path / "s.db")
     monkeypatch.setattr(fixture_controllers, "FAIL_NEXT_TRAINING", True)
-    summary = run_experiment(_experiment("steady_state", toy, seeds=(0,)), store, "life", progress=False)
+    summary = run_experiment(_experiment("steady_state", toy, seeds=(0,)), store, "life", **INLINE)
     assert (summary.training_failed, summary.failed, summary.finished) == (1, 2, 2)
     errors = store.cells("life").set_index("controller")["error"]
     assert errors["toy_rl"].str.contains("training failed: RuntimeError: the toy trainer failed on purpose").all()
     monkeypatch.setattr(fixture_controllers, "FAIL_NEXT_TRAINING", False)
-    again = run_experiment(_experiment("steady_state", toy, seeds=(0,)), store, "life", progress=False)
+    again = run_experiment(_experiment("steady_state", toy, seeds=(0,)), store, "life", **INLINE)
     assert (again.trained, again.failed, again.finished) == (1, 0, 4)
 
 
 def test_no_train_leaves_play_cells_of_untrained_policies_waiting(toy, tmp_path):
     store = Store(tmp_path / "s.db")
-    summary = run_experiment(_experiment("steady_state", toy), store, "life", progress=False, train=False)
+    summary = run_experiment(_experiment("steady_state", toy), store, "life", **INLINE, train=False)
     assert (summary.trained, summary.waiting, summary.finished, summary.total) == (0, 4, 2, 6)
 
 
@@ -204,12 +207,12 @@ def test_an_experiment_file_registers_a_whole_entry_trained_controllers_included
     try:
         experiment = load_experiment(tmp_path / "mine.toml")
         assert is_trained("my_rl")
-        summary = run_experiment(experiment, Store(tmp_path / "s.db"), "mine", progress=False)
+        summary = run_experiment(experiment, Store(tmp_path / "s.db"), "mine", **INLINE)
         assert (summary.trained, summary.finished, summary.failed) == (1, 1, 0)
         bad = (tmp_path / "mine.toml").read_text().replace("[controllers.my_rl]", "[controllers.my_rl]\nspeed = 1")
         (tmp_path / "bad.toml").write_text(bad)
         with pytest.raises(ValueError, match=r"unknown toy_rl option\(s\) \['speed'\]"):
-            run_experiment(load_experiment(tmp_path / "bad.toml"), Store(tmp_path / "s.db"), "bad", progress=False)
+            run_experiment(load_experiment(tmp_path / "bad.toml"), Store(tmp_path / "s.db"), "bad", **INLINE)
     finally:
         unregister_controller("my_rl")
     with pytest.raises(ValueError, match=r"\[register.x\] needs target = .* or like"):
@@ -276,7 +279,7 @@ def test_a_budget_sweep_registers_the_agent_like_itself_under_other_names(toy, t
     try:
         experiment = load_experiment(tmp_path / "sweep.toml")
         assert controller_entry("toy_600") == controller_entry("toy_rl")
-        summary = run_experiment(experiment, Store(tmp_path / "s.db"), "sweep", progress=False)
+        summary = run_experiment(experiment, Store(tmp_path / "s.db"), "sweep", **INLINE)
         assert (summary.trained, summary.finished) == (2, 2)
         curves = Store(tmp_path / "s.db").learning_curves("sweep")
         assert curves.groupby("controller")["timesteps"].max().to_dict() == {"toy_600": 600, "toy_rl": 200}

@@ -59,7 +59,7 @@ def _cell(name, scenario, params, tmp_path, **options):
 def test_steady_state_saves_exactly_nothing_and_violates_nothing(params, days, tmp_path):
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (ControllerSpec("steady_state"),), scenarios=("epex3",), bound=None)
-    summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    summary = run_experiment(experiment, store, "t", executor_spec="inline", progress=False)
     assert summary.finished == len(days) == 3
     table = kpi_table(store, "t")
     assert (table["savings_pct"] == 0.0).all()
@@ -122,9 +122,9 @@ def test_same_cell_twice_gives_identical_kpis(params, days, tmp_path):
 def test_rerun_with_same_id_skips_finished_cells(params, tmp_path):
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (ControllerSpec("overproducer"),), scenarios=("epex3",), bound=None, seeds=(0,))
-    first = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    first = run_experiment(experiment, store, "t", executor_spec="inline", progress=False)
     assert first.computed == 3
-    again = run_experiment(experiment.with_overrides(seeds=[0, 1]), store, "t", jobs=1, progress=False)
+    again = run_experiment(experiment.with_overrides(seeds=[0, 1]), store, "t", executor_spec="inline", progress=False)
     assert (again.total, again.finished, again.computed) == (6, 6, 3)
 
 
@@ -144,7 +144,7 @@ def test_a_play_cell_that_is_also_the_bound_is_computed_once(params, days, tmp_p
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (ControllerSpec("shifter"),), scenarios=(days[0].name,),
                             bound=ControllerSpec("shifter"))
-    summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    summary = run_experiment(experiment, store, "t", executor_spec="inline", progress=False)
     assert summary.finished == 1 and summary.computed == 1
     assert played.count("shifter") == 1  # the bound's cell is the play cell
     assert played.count("steady_state") == 2  # the day's reference and nominal cells, once each
@@ -163,7 +163,7 @@ def test_a_recomputed_cell_replaces_the_old_one_in_its_run(params, days, tmp_pat
 def test_export_has_the_contract_columns(params, tmp_path):
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (ControllerSpec("overproducer"),), scenarios=("epex3",), bound=None)
-    run_experiment(experiment, store, "t", jobs=1, progress=False)
+    run_experiment(experiment, store, "t", executor_spec="inline", progress=False)
     kpis_path, traj_path, curves_path = export_run(store, "t", tmp_path / "out")
     kpis = pd.read_csv(kpis_path)
     assert list(kpis.columns[:4]) == ["controller", "scenario", "seed", "status"]
