@@ -28,6 +28,7 @@ RL-LMPC environment step, 7.5 instead of 11.7 s of CPU per 300 steps, on 2 loade
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import sys
 import time
@@ -64,6 +65,7 @@ from agents.sb3 import (
     learning_starts,
     model_bytes,
 )
+from baselines.lmpc import LmpcOptions
 from benchmark.episode import STOP_REQUESTED
 from benchmark.experiment import TrainingSpec
 from benchmark.plant import PlantParameters
@@ -366,6 +368,37 @@ class Sb3Trainer:
 
     def validation_scenarios(self, spec: TrainingSpec) -> list[Scenario]:
         return resolve_scenarios(spec.validation_days) if spec.validation_days else validation_scenarios()
+
+    def check(self, spec: TrainingSpec) -> None:
+        """Everything `train` would refuse, before any cell runs: the algorithm, its arguments, the reward, env
+        and LMPC options, the training days, and a budget that would store an untrained policy."""
+        cls = algorithm_class(spec.algo)
+        kwargs = hyperparameters(cls.__name__, spec.preset, dict(spec.algo_kwargs))
+        accepted = inspect.signature(cls.__init__).parameters
+        unknown = sorted(set(kwargs) - set(accepted))
+        if unknown:
+            raise ValueError(f"{cls.__name__} takes no argument(s) {unknown} (algo_kwargs)")
+        if spec.sampling not in SAMPLING:
+            raise ValueError(f"unknown sampling {spec.sampling!r}; valid: {', '.join(SAMPLING)}")
+        reward_from_options(spec.reward)
+        EnvOptions.from_mapping(spec.env)
+        if self.agent == "rl_lmpc" and spec.lmpc:
+            LmpcOptions.from_mapping(spec.lmpc)
+        if spec.train_days:
+            resolve_scenarios(spec.train_days)
+
+        def default(name: str) -> Any:
+            return kwargs.get(name, accepted[name].default if name in accepted else None)
+
+        starts, rollout = default("learning_starts"), default("n_steps")
+        if isinstance(starts, int) and spec.steps <= starts:
+            raise ValueError(f"steps = {spec.steps} is not above {cls.__name__}'s learning_starts = {starts}: no "
+                             "gradient step would be taken and the random policy stored as trained; raise steps "
+                             "or lower algo_kwargs.learning_starts")
+        if isinstance(rollout, int) and spec.steps < rollout:
+            raise ValueError(f"steps = {spec.steps} is below {cls.__name__}'s rollout of n_steps = {rollout}: it "
+                             f"would train {rollout} steps, not {spec.steps}; raise steps or lower "
+                             "algo_kwargs.n_steps")
 
     def train(self, cell: TrainingCell) -> TrainingOutcome:
         kwargs = cell.spec.train_kwargs()

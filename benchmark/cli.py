@@ -9,14 +9,20 @@ import os
 import sqlite3
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pandas as pd
 
-from benchmark.controller import available_controller_names, controller_names, trained_controller_names
+from benchmark.controller import (
+    BUILT_IN_CONTROLLERS,
+    available_controller_names,
+    check_importable,
+    controller_names,
+    trained_controller_names,
+)
 from benchmark.executors import TimeLimits
 from benchmark.experiment import ControllerSpec, Experiment, load_experiment
 from benchmark.store import DEFAULT_STORE, Store
@@ -185,12 +191,23 @@ def _experiment_from_args(args: argparse.Namespace) -> Experiment:
         raise ValueError("say which controllers: --all, --controller NAME[,NAME...], or --experiment FILE for that "
                          "file's controllers")
     if args.all and not controllers:
-        # Every registered controller, as the profile configures it (or with defaults when it does not).
-        controllers = available_controller_names()
+        # Every registered controller, as the profile configures it (or with defaults when it does not); a
+        # built-in whose optional packages are missing is left out with a word, a user's that fails is an error.
+        available = set(available_controller_names())
+        controllers = [c for c in controller_names() if c in available or c not in BUILT_IN_CONTROLLERS]
+        for name in sorted(set(controller_names()) - set(controllers)):
+            print(f"note: --all leaves out {name}: it is not installed here (`list controllers`)", file=sys.stderr)
     unknown = [c for c in controllers if c not in controller_names()]
     if unknown:
         raise ValueError(f"unknown controller {unknown[0]!r}; valid names: {', '.join(controller_names())}")
-    scenarios = _names(args.scenarios) + list(args.prices or [])
+    twice = sorted({c for c in controllers if controllers.count(c) > 1})
+    if twice:
+        raise ValueError(f"controller(s) {twice} named more than once in --controller")
+    for name in controllers:
+        check_importable(name)
+    # A path that exists is one scenario entry even with a comma in its name.
+    scenarios = [n for v in args.scenarios or () for n in ([v] if Path(v).exists() else _names([v]))]
+    scenarios += list(args.prices or [])
     return experiment.with_overrides(controllers, scenarios or None, args.seeds, no_bound=args.no_bound)
 
 
@@ -203,9 +220,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.dry_run:
         _print_plan(experiment, args.store, run_id, jobs)
         return 0
-    store = Store(args.store)
-    summary = run_experiment(experiment, store, run_id, jobs=jobs, executor_spec=args.executor,
-                             train=not args.no_train, limits=TimeLimits(cell_s=args.cell_timeout))
+    summary = _run_in_store(args.store, lambda store: run_experiment(
+        experiment, store, run_id, jobs=jobs, executor_spec=args.executor, train=not args.no_train,
+        limits=TimeLimits(cell_s=args.cell_timeout)))
     _print_summary(summary)
     if summary.interrupted:
         print(f"interrupted: run again with --run-id {run_id} to resume", file=sys.stderr)
@@ -219,13 +236,30 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_in_store(path: str, run: Callable[[Store], RunSummary]) -> RunSummary:
+    """``run`` on the store at ``path``; a store this call created is removed again if the run stopped before its
+    first cell (a configuration error)."""
+    existed = Path(path).exists()
+    store = Store(path)
+    try:
+        return run(store)
+    except BaseException:
+        if not existed:
+            store.remove_if_unused()
+        raise
+
+
 def _print_plan(experiment: Experiment, store_path: str, run_id: str, jobs: int) -> None:
-    """The plan against the store as it is (read-only; an empty store where there is none yet)."""
+    """The plan against the store as it is (read-only; an empty store where there is none yet; a directory or
+    anything else that is not a store is named)."""
     from benchmark.plan import describe_plan, plan_run
+    from benchmark.runner import check_trainings
 
     with tempfile.TemporaryDirectory() as empty:
-        store = Store(store_path, read_only=True) if Path(store_path).is_file() else Store(Path(empty) / "empty.db")
-        print(describe_plan(plan_run(experiment, store, run_id), store, jobs))
+        store = Store(store_path, read_only=True) if Path(store_path).exists() else Store(Path(empty) / "empty.db")
+        plan = plan_run(experiment, store, run_id)
+        check_trainings(list(plan.trainings.values()))  # a training that cannot run is no plan
+        print(describe_plan(plan, store, jobs))
 
 
 def _print_summary(summary: RunSummary) -> None:
@@ -330,6 +364,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     store = Store(args.store, read_only=True)
     store.require_run(args.run)
     fmt, directory = ("csv", args.csv) if args.csv else ("parquet", args.parquet)
+    _writable_dir(directory)
     for path in export_run(store, args.run, directory, fmt):
         print(path)
     return 0
@@ -352,8 +387,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     training = replace(experiment.training, **{k: v for k, v in overrides.items() if v is not None})
     spec = next((s for s in experiment.controllers if s.name == args.agent), ControllerSpec(args.agent))
     experiment = replace(experiment, controllers=(replace(spec, seeds=tuple(range(args.seeds))),), training=training)
-    summary = run_experiment(experiment, Store(args.store), args.run_id, jobs=_jobs(args.jobs),
-                             executor_spec=args.executor, play=False)
+    summary = _run_in_store(args.store, lambda store: run_experiment(
+        experiment, store, args.run_id, jobs=_jobs(args.jobs), executor_spec=args.executor, play=False))
     _print_summary(summary)
     print(f"run: {args.run_id}")
     if summary.interrupted:
@@ -361,9 +396,22 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 1 if summary.training_failed else 0
 
 
+def _writable_dir(path: str | Path) -> None:
+    """Make ``path`` (a directory) or fail now, naming it, if files cannot be written there: before the work."""
+    directory = Path(path)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as err:
+        raise OSError(f"cannot write into {directory}: {err.strerror or err}; choose another directory") from err
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     store = Store(args.store, read_only=True)
     run_id = _run_or_latest(store, args.run)
+    if args.out:
+        _writable_dir(args.out)
     path = _hook(_REPORT)(store_path=str(store.path), run_id=run_id, out_dir=args.out)
     if args.readme:
         root = Path(__file__).resolve().parent.parent

@@ -113,8 +113,11 @@ class ControllerEntry:
     def __post_init__(self) -> None:
         for name in ("target", "options", "trainer"):
             value = getattr(self, name)
-            if (value or name == "target") and ":" not in value:
-                raise ValueError(f"controller {name} must look like 'module:attribute', got {value!r}")
+            if not isinstance(value, str):
+                raise ValueError(f"controller {name} must be a 'module:attribute' string, got {value!r}")
+            module, colon, attr = value.partition(":")
+            if (value or name == "target") and not (module and colon and attr and ":" not in attr):
+                raise ValueError(f"controller {name} must look like 'module:attribute' (one colon), got {value!r}")
         if self.trainer and not self.seeded:
             raise ValueError("a trained controller is seeded (one policy per seed)")
 
@@ -202,11 +205,25 @@ def available_controller_names() -> list[str]:
     names = []
     for name in controller_names():
         try:
-            controller_factory(name)
-        except (ImportError, AttributeError):
+            check_importable(name)
+        except ValueError:
             continue
         names.append(name)
     return names
+
+
+def check_importable(name: str) -> None:
+    """Import what the registry entry of ``name`` names (factory, options check, trainer); ValueError naming the
+    controller, the target and the error when one does not import (whatever the module raises)."""
+    entry = controller_entry(name)
+    for role, target in (("target", entry.target), ("options", entry.options), ("trainer", entry.trainer)):
+        if not target:
+            continue
+        try:
+            load_factory(target)
+        except Exception as err:
+            raise ValueError(f"controller {name}: its {role} {target!r} cannot be imported: "
+                             f"{type(err).__name__}: {err}") from err
 
 
 def controller_target(name: str) -> str:

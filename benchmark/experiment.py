@@ -16,6 +16,7 @@ from benchmark.controller import (
     register_controller,
     trained_controller_names,
 )
+from benchmark.options import check_types
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
@@ -60,6 +61,7 @@ class TrainingSpec:
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise ValueError(f"[training] {name} must be an integer >= 1, got {value!r}")
+        check_types(TrainingSpec, {f.name: getattr(self, f.name) for f in fields(self)}, "[training]")
         for name in ("algo_kwargs", "reward", "env", "lmpc"):
             if not isinstance(getattr(self, name), dict):
                 raise ValueError(f"[training] {name} must be a table, got {getattr(self, name)!r}")
@@ -130,6 +132,13 @@ class Experiment:
                 raise ValueError(f"unknown controller {spec.name!r}; valid names: {', '.join(valid)}")
         if not self.controllers:
             raise ValueError("an experiment needs at least one controller")
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ValueError(f"an experiment's name (its run id by default) must be a non-empty string, got "
+                             f"{self.name!r}")
+        names = [spec.name for spec in self.controllers]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"controller(s) {twice} named more than once: each plays once per day and seed")
         if not self.scenarios or not all(isinstance(x, str) and x for x in self.scenarios):
             raise ValueError(f"scenarios must be a non-empty list of set names, days or CSV paths, got "
                              f"{list(self.scenarios)!r}")

@@ -43,16 +43,21 @@ def _accepts(annotation: Any, value: Any) -> bool:
     return True  # containers and anything richer: the dataclass's own checks decide
 
 
+def check_types(cls: type, values: Mapping[str, Any], label: str) -> None:
+    """ValueError naming the first value of ``values`` that does not fit its field's type in dataclass ``cls``."""
+    hints = typing.get_type_hints(cls)
+    for name, value in values.items():
+        if not _accepts(hints.get(name, Any), value):
+            raise ValueError(f"{label} option {name} = {value!r}: expected {_type_name(hints[name])}")
+
+
 def options_from_mapping(cls: type[T], options: Mapping[str, Any] | None, label: str) -> T:
     """``cls(**options)`` for a dataclass of options, with one clear ValueError for an unknown key, a value of the
     wrong type or one its own checks refuse (``label`` names the option set in the message)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     check_keys(options, fields, label)
-    hints = typing.get_type_hints(cls)
     values = dict(options or {})
-    for name, value in values.items():
-        if not _accepts(hints.get(name, Any), value):
-            raise ValueError(f"{label} option {name} = {value!r}: expected {_type_name(hints[name])}")
+    check_types(cls, values, label)
     try:
         return cls(**values)
     except (TypeError, ValueError) as err:

@@ -74,7 +74,7 @@ def test_malformed_price_file_names_file_and_line(capsys, tmp_path):
 
 def test_run_prints_its_id_last_and_show_export_work(capsys, tmp_path):
     store = str(tmp_path / "s.db")
-    assert main(["run", "--controller", "steady_state", "--scenarios", "epex3", "--jobs", "1", "--no-bound",
+    assert main(["run", "--controller", "steady_state", "--scenarios", "epex3", "--executor", "inline", "--no-bound",
                  "--store", store, "--run-id", "mine"]) == 0
     assert capsys.readouterr().out.strip().splitlines()[-1] == "run: mine"
     assert main(["show", "mine", "--store", store]) == 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import re
 import sys
+import time
 from datetime import datetime, timedelta
 
 import pandas as pd
@@ -75,7 +76,7 @@ def test_two_files_with_one_name_keep_their_days_apart(tmp_path):
     names = sorted(s.name for s in scenarios_for(experiment, 0))
     assert names == ["a/prices/2024-03-04", "a/prices/2024-03-05", "b/prices/2024-03-04", "b/prices/2024-03-05"]
     store = Store(tmp_path / "s.db")
-    summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    summary = run_experiment(experiment, store, "t", executor_spec="inline", progress=False)
     assert summary.finished == 4
     table = kpi_table(store, "t")
     assert table["scenario"].nunique() == 4 and (table["savings_pct"] == 0.0).all()
@@ -123,8 +124,8 @@ def test_run_exits_non_zero_when_a_cell_failed(tmp_path, capsys, registered):
 
     registered("raiser", "fixture_controllers:Raiser")  # fails at step 3
     store = str(tmp_path / "s.db")
-    code = main(["run", "--controller", "raiser", "--scenarios", "epex3", "--jobs", "1", "--no-bound", "--store",
-                 store, "--run-id", "r"])
+    code = main(["run", "--controller", "raiser", "--scenarios", "epex3", "--executor", "inline", "--no-bound",
+                 "--store", store, "--run-id", "r"])
     err = capsys.readouterr().err
     assert code == 1 and "3 cell(s) failed" in err and "benchmark show r" in err
 
@@ -149,7 +150,7 @@ def test_an_experiment_file_alone_runs_its_controllers(tmp_path):
 def test_show_skips_a_run_that_never_got_a_cell(tmp_path):
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (ControllerSpec("steady_state"),), scenarios=("epex3",), bound=None)
-    run_experiment(experiment, store, "full", jobs=1, progress=False)
+    run_experiment(experiment, store, "full", executor_spec="inline", progress=False)
     store.ensure_run("empty", {"created_by": "a failed attempt"})
     assert store.latest_run() == "full"
 
@@ -200,7 +201,7 @@ def test_a_controller_that_cannot_be_built_stops_the_run_before_any_cell(spec, m
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (spec,), scenarios=("epex3",), bound=None)
     with pytest.raises(ValueError, match=message):
-        run_experiment(experiment, store, "t", jobs=1, progress=False)
+        run_experiment(experiment, store, "t", executor_spec="inline", progress=False)
     assert store.runs().empty  # no cell ran, no empty run was left behind
 
 
@@ -208,7 +209,7 @@ def test_a_register_target_that_does_not_import_stops_the_run(tmp_path, register
     registered("ghost", "no_such_module_anywhere:Ghost")
     experiment = Experiment("t", (ControllerSpec("ghost"),), scenarios=("epex3",), bound=None)
     with pytest.raises(ValueError, match="ModuleNotFoundError"):
-        run_experiment(experiment, Store(tmp_path / "s.db"), "t", jobs=1, progress=False)
+        run_experiment(experiment, Store(tmp_path / "s.db"), "t", executor_spec="inline", progress=False)
 
 
 def test_terminal_tables_fit_120_columns_and_print_round_off_as_zero(tmp_path, capsys):
@@ -216,7 +217,7 @@ def test_terminal_tables_fit_120_columns_and_print_round_off_as_zero(tmp_path, c
 
     store = str(tmp_path / "s.db")
     day = get_set("epex3")[0].name  # one day is enough for the widths; an LMPC day gives real solve times
-    assert main(["run", "--controller", "steady_state,lmpc", "--scenarios", day, "--jobs", "1", "--no-bound",
+    assert main(["run", "--controller", "steady_state,lmpc", "--scenarios", day, "--executor", "inline", "--no-bound",
                  "--store", store, "--run-id", "r"]) == 0
     capsys.readouterr()
     for argv in (["show", "r"], ["list", "runs"], ["list", "scenarios"]):
@@ -286,7 +287,7 @@ def test_ctrl_c_swallowed_inside_a_solve_stops_the_run_and_stores_no_failed_cell
     registered("swallower", "fixture_controllers:InterruptSwallower")
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (ControllerSpec("swallower"),), scenarios=("epex3",), bound=None)
-    summary = run_experiment(experiment, store, "t", jobs=1, progress=False)
+    summary = run_experiment(experiment, store, "t", executor_spec="inline", progress=False)
     assert summary.interrupted
     assert summary.failed == 0 and store.cells("t").empty  # the interrupted day is not a failed cell
     from benchmark.episode import STOP_REQUESTED
@@ -312,3 +313,149 @@ def test_a_day_of_zero_prices_is_skipped_with_its_reason(tmp_path):
     loaded = read_price_file(path)
     assert [s.day.isoformat() for s in loaded.scenarios] == ["2024-03-05"]
     assert "2024-03-04 (every price is 0)" in loaded.note
+
+
+def _run_cli(*argv: str) -> int:
+    from benchmark.cli import main
+
+    return main(list(argv))
+
+
+def test_a_corrected_day_replaces_its_older_cell_in_show_export_and_the_report(tmp_path, capsys):
+    from reports.data import load_run
+
+    start = datetime(2024, 3, 4)
+    prices = [50.0 + 40.0 * (h > 16) for h in range(24)]
+    first = _csv(tmp_path / "v1" / "prices.csv", start, prices)
+    corrected = _csv(tmp_path / "v2" / "prices.csv", start, [p + 30.0 * (h == 18) for h, p in enumerate(prices)])
+    store = str(tmp_path / "s.db")
+    for path in (first, corrected):  # one day name, two contents, one run id
+        assert _run_cli("run", "--controller", "steady_state", "--prices", path, "--no-bound", "--executor",
+                        "inline", "--store", store, "--run-id", "fix") == 0
+    capsys.readouterr()
+    assert _run_cli("show", "fix", "--store", store) == 0
+    out = capsys.readouterr().out
+    assert "run fix: 1 cells" in out
+    assert re.search(r"note: day prices/2024-03-04 changed content .* replaced the older in 1 cell", out)
+    newer = load_price_file_cost(corrected)
+    assert _run_cli("export", "fix", "--csv", str(tmp_path / "out"), "--store", store) == 0
+    kpis = pd.read_csv(tmp_path / "out" / "kpis.csv")
+    assert len(kpis) == 1 and kpis["cost"].iloc[0] == pytest.approx(newer)
+    table = load_run(store, "fix").table  # what the report reads
+    assert len(table) == 1 and table["cost"].iloc[0] == pytest.approx(newer)
+
+
+def load_price_file_cost(path: str) -> float:
+    """The steady state's cost of a one-day price file, computed directly."""
+    from benchmark.cells import execute_cell
+    from benchmark.scenarios import load_price_file
+
+    day = load_price_file(path, "prices")[0]
+    cell = Cell("steady_state", {}, day, 0, PlantParameters(), "", None, target=controller_target("steady_state"))
+    return float(execute_cell(cell).kpis["cost"])
+
+
+def test_show_lists_the_failed_cells_of_a_run(tmp_path, capsys, registered):
+    registered("raiser", "fixture_controllers:Raiser")
+    store = str(tmp_path / "s.db")
+    day = get_set("epex3")[0].name
+    assert _run_cli("run", "--controller", "steady_state,raiser", "--scenarios", day, "--no-bound", "--executor",
+                    "inline", "--store", store, "--run-id", "r") == 1
+    capsys.readouterr()
+    assert _run_cli("show", "r", "--store", store) == 0
+    captured = capsys.readouterr()
+    assert f"failed: raiser {day} seed 0: " in captured.out and "blew up on purpose" in captured.out
+    assert "error" not in captured.err
+
+
+DAY = "epex_da/2023-07-15"
+
+
+def _toml(tmp_path, text: str) -> str:
+    path = tmp_path / "exp.toml"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("toml", "argv", "message"),
+    [
+        ('[controllers.lmpc]\npreview = "false"\n', [], "preview = 'false': expected true or false"),
+        ('name = ""\n[controllers.steady_state]\n', [], "name (its run id by default) must be a non-empty string"),
+        ('name = ["a", "b"]\n[controllers.steady_state]\n', [], "must be a non-empty string, got ['a', 'b']"),
+        ("[controllers.steady_state]\n", ["--controller", "lmpc,lmpc,lmpc"], "['lmpc'] named more than once"),
+        ('[register]\nghost = "no_such_module_anywhere:Ghost"\n[controllers.steady_state]\n', ["--all", "--dry-run"],
+         "controller ghost: its target 'no_such_module_anywhere:Ghost' cannot be imported: ModuleNotFoundError"),
+        ('[register]\nghost = "no_such_module_anywhere:Ghost"\n[controllers.steady_state]\n', ["--all"],
+         "controller ghost: its target"),
+        ('[register]\nmine = "m:A:extra"\n', [], "must look like 'module:attribute' (one colon), got 'm:A:extra'"),
+        ('[training]\nalgo = "NOPE"\n[controllers.rl_lmpc]\n', [],
+         "[training] of rl_lmpc: unknown RL algorithm 'NOPE'"),
+        ('[training]\nbound = "false"\n[controllers.rl_lmpc]\n', [],
+         "[training] option bound = 'false': expected bool"),
+        ("[training]\nsteps = 300\n[controllers.rl_lmpc]\n", [],
+         "steps = 300 is not above TD3's learning_starts = 1000"),
+        ('[training]\nsteps = 500\nalgo = "PPO"\n[controllers.direct_rl]\n', [],
+         "steps = 500 is below PPO's rollout of n_steps = 2048"),
+        ('[training]\nalgo_kwargs = { learnin_rate = 1e-3 }\n[controllers.direct_rl]\n', [],
+         "TD3 takes no argument(s) ['learnin_rate']"),
+    ],
+)
+def test_bad_input_stops_the_run_before_any_cell_and_leaves_no_store(toml, argv, message, tmp_path, capsys):
+    experiment = _toml(tmp_path, f'scenarios = ["{DAY}"]\nbound = {{ controller = "none" }}\n{toml}')
+    store = tmp_path / "new" / "s.db"
+    assert _run_cli("run", "--experiment", experiment, *argv, "--store", str(store)) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.startswith("error: ") and "Traceback" not in err
+    assert not store.exists()  # a configuration error creates no store file
+
+
+def test_price_paths_that_are_pipes_are_explained_and_commas_in_paths_work(tmp_path, capsys):
+    fifo = tmp_path / "prices.fifo"
+    os.mkfifo(fifo)
+    store = str(tmp_path / "s.db")
+    assert _run_cli("run", "--controller", "steady_state", "--prices", str(fifo), "--no-bound", "--store",
+                    store) == 2
+    assert "is not a regular file (a pipe, a device or a directory)" in capsys.readouterr().err
+    comma = _csv(tmp_path / "my,prices.csv", datetime(2024, 3, 4), [40.0 + h for h in range(24)])
+    assert _run_cli("run", "--controller", "steady_state", "--scenarios", comma, "--no-bound", "--executor",
+                    "inline", "--store", store, "--run-id", "c") == 0
+
+
+def test_a_day_priced_per_kwh_gets_a_note(tmp_path):
+    from benchmark.scenarios import PriceFileWarning, load_price_file
+
+    path = _csv(tmp_path / "kwh.csv", datetime(2024, 3, 4), [0.05 + 0.01 * h for h in range(24)])
+    with pytest.warns(PriceFileWarning, match=r"within ±2: prices are read per MWh; if these are per kWh"):
+        load_price_file(path)
+
+
+def test_outputs_that_cannot_be_written_fail_before_the_work(tmp_path, capsys):
+    store = tmp_path / "s.db"
+    experiment = Experiment("t", (ControllerSpec("steady_state"),), scenarios=(DAY,), bound=None)
+    run_experiment(experiment, Store(store), "t", executor_spec="inline", progress=False)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    for argv in (["report", "t", "--out", str(blocker / "out")], ["export", "t", "--csv", str(blocker / "out")]):
+        started = time.perf_counter()
+        assert _run_cli(*argv, "--store", str(store)) == 2
+        assert f"cannot write into {blocker / 'out'}" in capsys.readouterr().err
+        assert time.perf_counter() - started < 5  # no notebook was run first
+    assert _run_cli("run", "--controller", "steady_state", "--dry-run", "--store", str(tmp_path)) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+def test_learning_curves_are_stored_as_valid_json_and_exported_in_the_documented_order(tmp_path):
+    import sqlite3
+
+    from stored import write_training
+
+    store = Store(tmp_path / "s.db")
+    curve = pd.DataFrame({"timesteps": [0, 100], "eval_capture_pct": [float("nan"), 3.0],
+                          "eval_return": [-1.0, float("inf")], "never": [float("nan")] * 2})
+    write_training(store, "r", "direct_rl", 0, curve)
+    with sqlite3.connect(store.path) as con:
+        assert con.execute("SELECT json_valid(curve) FROM trainings").fetchone() == (1,)
+    curves = store.learning_curves("r")
+    assert list(curves.columns[:4]) == ["controller", "seed", "timesteps", "eval_return"]
+    assert curves["never"].dtype == float and curves["eval_capture_pct"].isna().tolist() == [True, False]

@@ -32,7 +32,9 @@ class LmpcController:
         self.params = config.params
         setpoint = opts.pop("setpoint_mol_s", None)
         schedule = opts.pop("setpoint_schedule", None)
-        self.preview = bool(opts.pop("preview", False))
+        self.preview = opts.pop("preview", False)
+        if not isinstance(self.preview, bool):  # "false" is a true string, not a False
+            raise ValueError(f"lmpc controller option preview = {self.preview!r}: expected true or false")
         if setpoint is not None and schedule is not None:
             raise ValueError("give either setpoint_mol_s or setpoint_schedule, not both")
         self.setpoint = None if setpoint is None else float(setpoint)

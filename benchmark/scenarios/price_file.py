@@ -29,6 +29,8 @@ UNKNOWN_CURRENCY = "currency"  # the label of a user's prices whose file names n
 # Beyond any market's price limits (SIDC intraday +-9 999 EUR/MWh, ERCOT's cap 5 000 USD/MWh), so a value outside is
 # a unit or decimal-separator slip rather than a price.
 PRICE_LIMIT_PER_MWH = 10_000.0
+# A whole day of wholesale prices within ±2 per MWh is rare; the same day priced per kWh (0.02-0.5) always is.
+PER_KWH_HINT = 2.0
 # Clocks change at night: a missing or repeated hour starting at 00:00 .. 03:00 marks a daylight-saving day.
 DST_HOURS = range(4)
 
@@ -338,4 +340,9 @@ def load_price_file(
     loaded = read_price_file(path, market_name, currency=currency)
     if loaded.skipped:
         warnings.warn(loaded.note, PriceFileWarning, stacklevel=2)
+    small = [s.name for s in loaded.scenarios if np.max(np.abs(s.prices)) <= PER_KWH_HINT]
+    if small:
+        warnings.warn(f"{path}: every price of {len(small)} day(s) (first {small[0]}) is within "
+                      f"±{PER_KWH_HINT:g}: prices are read per MWh; if these are per kWh, multiply them by 1000 "
+                      "(else those days look as if there were nothing to save)", PriceFileWarning, stacklevel=2)
     return list(loaded.scenarios)

@@ -285,6 +285,9 @@ def resolve_scenarios(spec: str | Path) -> list[Scenario]:
         return day
     if Path(spec).is_file():
         return load_price_file(spec)
+    if Path(spec).exists():
+        raise ValueError(f"{spec} is not a regular file (a pipe, a device or a directory): the suite reads a price "
+                         "file more than once, so save the prices to a file and pass its path")
     raise _unknown_set(str(spec))
 
 
