@@ -64,8 +64,7 @@ HEADLINE_COLUMNS = (
 
 
 def _escape(text: str) -> str:
-    """A table cell: its HTML inert (controller names come from users), its pipes not column breaks."""
-    return html.escape(text, quote=False).replace("|", "\\|")
+    return text.replace("|", "\\|")
 
 
 def headline_table(store: Store, run_id: str) -> str:
@@ -76,7 +75,7 @@ def headline_table(store: Store, run_id: str) -> str:
     lines = ["| " + " | ".join(_escape(h) for h in headers) + " |", "|" + "---|" * len(headers)]
     for controller, s in summary.iterrows():
         cells = (
-            str(controller),
+            html.escape(str(controller), quote=False),  # a user's controller name: its HTML stays text
             str(int(s["days"])),
             interval_text(s, "capture_pct", 1),
             number_text(s["pooled_savings_pct"], 2),
