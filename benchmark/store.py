@@ -56,6 +56,13 @@ CREATE TABLE IF NOT EXISTS run_cells (
     added_at REAL NOT NULL,
     PRIMARY KEY (run_id, cell_hash)
 );
+CREATE TABLE IF NOT EXISTS run_superseded (
+    run_id TEXT NOT NULL REFERENCES runs(run_id),
+    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
+    replaced_by TEXT NOT NULL REFERENCES results(cell_hash),
+    replaced_at REAL NOT NULL,
+    PRIMARY KEY (run_id, cell_hash)
+);
 CREATE TABLE IF NOT EXISTS run_references (
     run_id TEXT NOT NULL REFERENCES runs(run_id),
     scenario_hash TEXT NOT NULL,
@@ -151,6 +158,14 @@ class Store:
                 for name in TRAJECTORY_COLUMNS:
                     if name not in present:
                         con.execute(f"ALTER TABLE trajectories ADD COLUMN {_column_type(name)}")
+
+    def remove_if_unused(self) -> None:
+        """Delete the store's files if it holds no run (a run that stopped at a configuration error leaves no
+        empty store behind)."""
+        if self.read_only or not self.runs().empty:
+            return
+        for suffix in ("", "-wal", "-shm"):
+            Path(f"{self.path}{suffix}").unlink(missing_ok=True)
 
     @contextmanager
     def _guard(self) -> Iterator[None]:
@@ -272,21 +287,40 @@ class Store:
 
     @staticmethod
     def _link(con: sqlite3.Connection, run_id: str, cell_hash: str) -> None:
-        """Add a cell to a run, replacing the run's older result of the same cell: same controller, options, day,
-        forecast and seed from older code, or with a policy trained anew (so a run never counts a day twice)."""
-        con.execute(
-            "DELETE FROM run_cells WHERE run_id = ? AND cell_hash != ? AND cell_hash IN ("
-            " SELECT old.cell_hash FROM results old JOIN results new ON new.cell_hash = ?"
-            " WHERE old.controller = new.controller AND old.scenario_hash = new.scenario_hash"
-            " AND old.seed = new.seed"
+        """Add a cell to a run, replacing the run's older result of the same cell: same controller, options, day
+        name, forecast and seed, from older code, with a policy trained anew or on a day whose prices changed
+        since (so a run never counts a day twice). What it replaces is kept in ``run_superseded``."""
+        same = (
+            "SELECT old.cell_hash FROM results old JOIN results new ON new.cell_hash = ?"
+            " WHERE old.cell_hash != new.cell_hash AND old.controller = new.controller"
+            " AND old.scenario = new.scenario AND old.seed = new.seed"
             " AND json_extract(old.config, '$.options') IS json_extract(new.config, '$.options')"
-            " AND json_extract(old.config, '$.forecast') IS json_extract(new.config, '$.forecast'))",
-            (run_id, cell_hash, cell_hash),
+            " AND json_extract(old.config, '$.forecast') IS json_extract(new.config, '$.forecast')"
         )
+        now = time.time()
+        con.execute(
+            "INSERT OR REPLACE INTO run_superseded (run_id, cell_hash, replaced_by, replaced_at) "
+            f"SELECT ?, cell_hash, ?, ? FROM run_cells WHERE run_id = ? AND cell_hash IN ({same})",
+            (run_id, cell_hash, now, run_id, cell_hash),
+        )
+        con.execute(f"DELETE FROM run_cells WHERE run_id = ? AND cell_hash IN ({same})", (run_id, cell_hash))
+        # A cell that comes back (say, the prices were corrected back) is no longer superseded.
+        con.execute("DELETE FROM run_superseded WHERE run_id = ? AND cell_hash = ?", (run_id, cell_hash))
         con.execute(
             "INSERT OR IGNORE INTO run_cells (run_id, cell_hash, added_at) VALUES (?, ?, ?)",
-            (run_id, cell_hash, time.time()),
+            (run_id, cell_hash, now),
         )
+
+    def changed_days(self, run_id: str) -> pd.DataFrame:
+        """The run's days whose content changed under the same name: scenario, controller, seed, the old and new
+        scenario hashes, when (one row per replaced cell whose day's prices or settings differ)."""
+        with closing(self._connect()) as con:
+            return pd.read_sql_query(
+                "SELECT new.scenario, new.controller, new.seed, old.scenario_hash AS old_scenario_hash, "
+                "new.scenario_hash AS new_scenario_hash, s.replaced_at FROM run_superseded s "
+                "JOIN results old ON old.cell_hash = s.cell_hash JOIN results new ON new.cell_hash = s.replaced_by "
+                "WHERE s.run_id = ? AND old.scenario_hash != new.scenario_hash "
+                "ORDER BY new.scenario, new.controller, new.seed", con, params=[run_id])
 
     def link_references(self, run_id: str, rows: Iterable[tuple[str, str, str]]) -> None:
         """Record (scenario_hash, role, cell_hash): the cell that plays ``role`` (reference, nominal, bound) for
@@ -347,7 +381,8 @@ class Store:
     # --- trainings ---
     def write_training(self, record: TrainingRecord, run_id: str | None) -> None:
         """Write one finished training (and link it to the run); like cells, a failure never replaces an ok."""
-        curve = record.curve.to_dict(orient="records")
+        # Valid JSON (null, not NaN), so SQLite's own JSON functions can read the stored curves.
+        curve = [{k: _finite_or_none(v) for k, v in row.items()} for row in record.curve.to_dict(orient="records")]
         with closing(self._connect()) as con, con:
             con.execute("BEGIN IMMEDIATE")
             existing = con.execute("SELECT status FROM trainings WHERE training_hash = ?",
@@ -416,14 +451,14 @@ class Store:
     def learning_curves(self, run_id: str) -> pd.DataFrame:
         """One row per evaluation of every training of the run: controller, seed, timesteps, then the curve's
         columns (eval_capture_pct, eval_return, ...)."""
-        frames = [pd.DataFrame(json.loads(row.curve)).assign(controller=row.controller, seed=row.seed)
+        frames = [_curve_frame(row.curve).assign(controller=row.controller, seed=row.seed)
                   for row in self._run_trainings(run_id).itertuples() if row.status == "ok"]
         frames = [f for f in frames if not f.empty]
+        first = ["controller", "seed", "timesteps", "eval_return"]  # the data contract's order (README)
         if not frames:
-            return pd.DataFrame(columns=["controller", "seed", "timesteps", "eval_return"])
+            return pd.DataFrame(columns=first)
         curves = pd.concat(frames, ignore_index=True)
-        first = ["controller", "seed", "timesteps"]
-        return curves[first + [c for c in curves.columns if c not in first]]
+        return curves[[c for c in first if c in curves] + [c for c in curves.columns if c not in first]]
 
     def policies(self, run_id: str) -> pd.DataFrame:
         """The run's trained policies: controller, seed, training_hash, algo, meta (JSON), wall time, created_at."""
@@ -437,6 +472,19 @@ _ANY = "(SELECT value FROM json_each(?))"
 
 def _json_list(hashes: Iterable[str]) -> str:
     return json.dumps(sorted(set(hashes)))
+
+
+def _finite_or_none(v: object) -> object:
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def _curve_frame(text: str) -> pd.DataFrame:
+    """A stored curve as a frame; a column of nulls only is a float column of NaN, as it was written."""
+    frame = pd.DataFrame(json.loads(text))
+    for column in frame.columns:
+        if frame[column].isna().all():
+            frame[column] = np.nan
+    return frame
 
 
 def _sql_value(v: object) -> object:

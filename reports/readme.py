@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import html
 import shutil
 from pathlib import Path
 
 from benchmark.store import Store
 from benchmark.tables import kpi_table
 from reports.capture import controller_summary, interval_text, number_text, roles_sentence
+from reports.display import md_code
 from reports.seed_claims import claims_markdown, claims_table, is_seed_experiment
 
 START, END = "<!-- headline:start -->", "<!-- headline:end -->"
@@ -83,7 +85,7 @@ def headline_table(store: Store, run_id: str) -> str:
     lines = ["| " + " | ".join(_escape(h) for h in headers) + " |", "|" + "---|" * len(headers)]
     for controller, s in summary.iterrows():
         cells = (
-            str(controller),
+            html.escape(str(controller), quote=False),  # a user's controller name: its HTML stays text
             str(int(s["days"])),
             interval_text(s, "capture_pct", 1),
             number_text(s["pooled_savings_pct"], 2),
@@ -102,7 +104,7 @@ def headline_table(store: Store, run_id: str) -> str:
     lines += [f"- **{_escape(h)}**: {text}" for h, text in HEADLINE_COLUMNS]
     failed = table[table["status"] != "ok"]
     if len(failed):
-        lines.append(f"\n{len(failed)} cell(s) failed: see `python -m benchmark show {run_id}`.")
+        lines.append(f"\n{len(failed)} cell(s) failed: see {md_code(f'python -m benchmark show {run_id}')}.")
     suspicious = table.loc[(table["status"] == "ok") & table["suspicious"].astype(bool), "scenario"].nunique()
     if suspicious:
         lines.append(
