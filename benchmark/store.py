@@ -313,8 +313,13 @@ class Store:
 
     def changed_days(self, run_id: str) -> pd.DataFrame:
         """The run's days whose content changed under the same name: scenario, controller, seed, the old and new
-        scenario hashes, when (one row per replaced cell whose day's prices or settings differ)."""
+        scenario hashes, when (one row per replaced cell whose day's prices or settings differ). A store written
+        before cells were replaced, read without writing, has no such table: nothing in it was replaced."""
         with closing(self._connect()) as con:
+            exists = "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'run_superseded'"
+            if not con.execute(exists).fetchone():
+                return pd.DataFrame(columns=["scenario", "controller", "seed", "old_scenario_hash",
+                                             "new_scenario_hash", "replaced_at"])
             return pd.read_sql_query(
                 "SELECT new.scenario, new.controller, new.seed, old.scenario_hash AS old_scenario_hash, "
                 "new.scenario_hash AS new_scenario_hash, s.replaced_at FROM run_superseded s "

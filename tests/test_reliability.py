@@ -459,3 +459,16 @@ def test_learning_curves_are_stored_as_valid_json_and_exported_in_the_documented
     curves = store.learning_curves("r")
     assert list(curves.columns[:4]) == ["controller", "seed", "timesteps", "eval_return"]
     assert curves["never"].dtype == float and curves["eval_capture_pct"].isna().tolist() == [True, False]
+
+
+def test_a_store_from_before_cells_were_replaced_is_read_without_writing(tmp_path, capsys):
+    """A store an older version wrote lacks the table of replaced cells; reading it (show) must not need it."""
+    import sqlite3
+
+    path = tmp_path / "old.db"
+    Store(path).ensure_run("old", {})
+    with sqlite3.connect(path) as con:
+        con.execute("DROP TABLE run_superseded")
+    assert Store(path, read_only=True).changed_days("old").empty
+    assert _run_cli("show", "old", "--store", str(path)) == 0
+    assert "error" not in capsys.readouterr().err
