@@ -15,10 +15,6 @@ capture (pooled savings when there is no bound) is kept as the bytes of an SB3 z
 the final policy's score is reported beside it. Ctrl-C stops training and returns the best checkpoint so far with
 ``interrupted=True``.
 
-Sample efficiency (`steps_to_fraction`): the first evaluation at which the rolling mean of three consecutive
-evaluations reaches a capture level (50 %, 80 %); a seed that never gets there is counted at the budget and
-flagged censored, never dropped.
-
 One torch thread by default: small networks do not gain from more on 2 cores, and one thread makes the same seed
 give the same curve. NumPy's BLAS gets one thread while training too: the LMPC's and the plant's small matrix
 products gain nothing from a second, whose spinning worker took a second core (measured: 34 instead of 44 ms per
@@ -75,8 +71,6 @@ from benchmark.units import STEPS_PER_DAY
 
 PROGRESS_EVERY = 200  # steps between progress-file updates
 CURVE_KEYS = ("timesteps", "eval_capture_pct")  # the rest of a curve's columns are extras; wall times vary by run
-CAPTURE_LEVELS = (50.0, 80.0)
-ROLLING_EVALUATIONS = 3
 SAMPLING = ("opportunity", "uniform")
 TRAINING_PERIOD = "train"
 
@@ -416,38 +410,3 @@ class Sb3Trainer:
 
 DIRECT_RL_TRAINER = Sb3Trainer("direct_rl")
 RL_LMPC_TRAINER = Sb3Trainer("rl_lmpc")
-
-
-# --------------------------------------------------------------------------------------------- sample efficiency
-
-
-def steps_to_fraction(timesteps: Sequence[float], captures: Sequence[float], level_pct: float, budget: float,
-                      window: int = ROLLING_EVALUATIONS) -> tuple[float, bool]:
-    """(steps, censored): the first timestep at which the rolling mean of ``window`` consecutive evaluations
-    (the current and the previous ones) reaches ``level_pct`` capture; (budget, True) if it never does."""
-    t = np.asarray(timesteps, dtype=float)
-    c = np.asarray(captures, dtype=float)
-    if t.shape != c.shape or t.size == 0:
-        raise ValueError(f"timesteps and captures must be non-empty and of equal length, got {t.shape}, {c.shape}")
-    if window < 1:
-        raise ValueError(f"window must be >= 1, got {window}")
-    rolling = pd.Series(c).rolling(window, min_periods=window).mean().to_numpy()
-    reached = np.flatnonzero(rolling >= level_pct)
-    return (float(t[reached[0]]), False) if reached.size else (float(budget), True)
-
-
-def sample_efficiency(curve: pd.DataFrame, budget: float, levels: Sequence[float] = CAPTURE_LEVELS
-                      ) -> dict[str, float | bool]:
-    """Steps to each capture level (`steps_to_fraction`) over the checkpoint candidates (evaluations after
-    learning_starts: an untrained policy's score says nothing about learning), with its censored flag."""
-    if "candidate" in curve:
-        curve = curve[curve["candidate"].astype(bool)]
-    out: dict[str, float | bool] = {}
-    for level in levels:
-        if curve.empty:
-            steps, censored = float(budget), True
-        else:
-            steps, censored = steps_to_fraction(curve["timesteps"], curve["eval_capture_pct"], level, budget)
-        out[f"steps_to_{level:g}"] = steps
-        out[f"steps_to_{level:g}_censored"] = censored
-    return out

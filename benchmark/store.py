@@ -19,93 +19,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
 import pandas as pd
 
 from benchmark.controller import TrainedPolicy
 from benchmark.episode import TRAJECTORY_COLUMNS
 from benchmark.identity import dumps
+from benchmark.store_schema import (
+    ANY,
+    SCHEMA,
+    column_type,
+    curve_frame,
+    finite_or_none,
+    json_list,
+    sql_value,
+)
 
 if TYPE_CHECKING:
     from benchmark.training import TrainingRecord
 
 DEFAULT_STORE = Path("results") / "benchmark.db"
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS runs (
-    run_id TEXT PRIMARY KEY,
-    created_at REAL NOT NULL,
-    manifest TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS results (
-    cell_hash TEXT PRIMARY KEY,
-    controller TEXT NOT NULL,
-    scenario TEXT NOT NULL,
-    scenario_hash TEXT NOT NULL,
-    seed INTEGER NOT NULL,
-    config TEXT NOT NULL,
-    status TEXT NOT NULL,
-    error TEXT,
-    wall_time_s REAL,
-    kpis TEXT NOT NULL,
-    created_at REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS run_cells (
-    run_id TEXT NOT NULL REFERENCES runs(run_id),
-    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
-    added_at REAL NOT NULL,
-    PRIMARY KEY (run_id, cell_hash)
-);
-CREATE TABLE IF NOT EXISTS run_superseded (
-    run_id TEXT NOT NULL REFERENCES runs(run_id),
-    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
-    replaced_by TEXT NOT NULL REFERENCES results(cell_hash),
-    replaced_at REAL NOT NULL,
-    PRIMARY KEY (run_id, cell_hash)
-);
-CREATE TABLE IF NOT EXISTS run_references (
-    run_id TEXT NOT NULL REFERENCES runs(run_id),
-    scenario_hash TEXT NOT NULL,
-    role TEXT NOT NULL,
-    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
-    PRIMARY KEY (run_id, scenario_hash, role)
-);
-CREATE TABLE IF NOT EXISTS trajectories (
-    cell_hash TEXT NOT NULL REFERENCES results(cell_hash),
-    {trajectory_columns},
-    PRIMARY KEY (cell_hash, step)
-);
-CREATE TABLE IF NOT EXISTS trainings (
-    training_hash TEXT PRIMARY KEY,
-    controller TEXT NOT NULL,
-    seed INTEGER NOT NULL,
-    status TEXT NOT NULL,
-    error TEXT,
-    algo TEXT NOT NULL,
-    policy BLOB NOT NULL,
-    meta TEXT NOT NULL,
-    curve TEXT NOT NULL,
-    wall_time_s REAL,
-    created_at REAL NOT NULL
-);
-CREATE TABLE IF NOT EXISTS run_trainings (
-    run_id TEXT NOT NULL REFERENCES runs(run_id),
-    controller TEXT NOT NULL,
-    seed INTEGER NOT NULL,
-    training_hash TEXT NOT NULL REFERENCES trainings(training_hash),
-    added_at REAL NOT NULL,
-    PRIMARY KEY (run_id, controller, seed)
-);
-"""
-
-
-def _column_type(name: str) -> str:
-    if name in ("step", "solver_failed", "solved"):
-        return f"{name} INTEGER"
-    if name == "solver_status":
-        return f"{name} TEXT"
-    return f"{name} REAL"
-
 
 @dataclass(frozen=True)
 class CellRecord:
@@ -151,13 +83,13 @@ class Store:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             with closing(self._connect()) as con, con:
                 con.execute("PRAGMA journal_mode=WAL")
-                columns = ",\n    ".join(_column_type(c) for c in TRAJECTORY_COLUMNS)
-                con.executescript(_SCHEMA.format(trajectory_columns=columns))
+                columns = ",\n    ".join(column_type(c) for c in TRAJECTORY_COLUMNS)
+                con.executescript(SCHEMA.format(trajectory_columns=columns))
                 # A store made by an older version lacks newer trajectory columns; add them (NULL for old rows).
                 present = {row[1] for row in con.execute("PRAGMA table_info(trajectories)")}
                 for name in TRAJECTORY_COLUMNS:
                     if name not in present:
-                        con.execute(f"ALTER TABLE trajectories ADD COLUMN {_column_type(name)}")
+                        con.execute(f"ALTER TABLE trajectories ADD COLUMN {column_type(name)}")
 
     def remove_if_unused(self) -> None:
         """Delete the store's files if it holds no run (a run that stopped at a configuration error leaves no
@@ -243,8 +175,8 @@ class Store:
     def ok_cell_hashes(self, hashes: Iterable[str]) -> set[str]:
         """Which of these cells are already finished successfully (in any run)."""
         with closing(self._connect()) as con:
-            rows = con.execute(f"SELECT cell_hash FROM results WHERE status = 'ok' AND cell_hash IN {_ANY}",
-                               (_json_list(hashes),))
+            rows = con.execute(f"SELECT cell_hash FROM results WHERE status = 'ok' AND cell_hash IN {ANY}",
+                               (json_list(hashes),))
             return {r[0] for r in rows}
 
     def write_cell(self, record: CellRecord, run_id: str | None) -> None:
@@ -275,7 +207,7 @@ class Store:
             marks = ",".join("?" * (len(TRAJECTORY_COLUMNS) + 1))
             con.executemany(
                 f"INSERT INTO trajectories (cell_hash, {', '.join(TRAJECTORY_COLUMNS)}) VALUES ({marks})",
-                ((record.cell_hash, *(_sql_value(v) for v in row)) for row in traj.itertuples(index=False)),
+                ((record.cell_hash, *(sql_value(v) for v in row)) for row in traj.itertuples(index=False)),
             )
             if run_id is not None:
                 self._link(con, run_id, record.cell_hash)
@@ -358,8 +290,8 @@ class Store:
             query += " JOIN run_cells c ON c.cell_hash = r.cell_hash WHERE c.run_id = ?"
             args.append(run_id)
         if hashes is not None:  # selected in SQL: reading every stored result to keep a few is wasted I/O
-            query += (" AND" if run_id is not None else " WHERE") + f" r.cell_hash IN {_ANY}"
-            args.append(_json_list(hashes))
+            query += (" AND" if run_id is not None else " WHERE") + f" r.cell_hash IN {ANY}"
+            args.append(json_list(hashes))
         with closing(self._connect()) as con:
             frame = pd.read_sql_query(query + " ORDER BY r.controller, r.scenario, r.seed", con, params=args)
         kpis = pd.DataFrame([json.loads(k) for k in frame["kpis"]], index=frame.index)
@@ -387,7 +319,7 @@ class Store:
     def write_training(self, record: TrainingRecord, run_id: str | None) -> None:
         """Write one finished training (and link it to the run); like cells, a failure never replaces an ok."""
         # Valid JSON (null, not NaN), so SQLite's own JSON functions can read the stored curves.
-        curve = [{k: _finite_or_none(v) for k, v in row.items()} for row in record.curve.to_dict(orient="records")]
+        curve = [{k: finite_or_none(v) for k, v in row.items()} for row in record.curve.to_dict(orient="records")]
         with closing(self._connect()) as con, con:
             con.execute("BEGIN IMMEDIATE")
             existing = con.execute("SELECT status FROM trainings WHERE training_hash = ?",
@@ -415,15 +347,15 @@ class Store:
     def ok_training_hashes(self, hashes: Iterable[str]) -> set[str]:
         """Which of these trainings are finished (in any run)."""
         with closing(self._connect()) as con:
-            rows = con.execute(f"SELECT training_hash FROM trainings WHERE status = 'ok' AND training_hash IN {_ANY}",
-                               (_json_list(hashes),))
+            rows = con.execute(f"SELECT training_hash FROM trainings WHERE status = 'ok' AND training_hash IN {ANY}",
+                               (json_list(hashes),))
             return {r[0] for r in rows}
 
     def failed_trainings(self, hashes: Iterable[str]) -> dict[str, str]:
         """Training hash -> error, of those of these trainings that are stored as failed."""
         with closing(self._connect()) as con:
             rows = con.execute(f"SELECT training_hash, error FROM trainings WHERE status != 'ok' AND training_hash IN "
-                               f"{_ANY}", (_json_list(hashes),))
+                               f"{ANY}", (json_list(hashes),))
             return {h: str(e) for h, e in rows}
 
     def trained_policy(self, training_hash: str) -> TrainedPolicy | None:
@@ -456,7 +388,7 @@ class Store:
     def learning_curves(self, run_id: str) -> pd.DataFrame:
         """One row per evaluation of every training of the run: controller, seed, timesteps, then the curve's
         columns (eval_capture_pct, eval_return, ...)."""
-        frames = [_curve_frame(row.curve).assign(controller=row.controller, seed=row.seed)
+        frames = [curve_frame(row.curve).assign(controller=row.controller, seed=row.seed)
                   for row in self._run_trainings(run_id).itertuples() if row.status == "ok"]
         frames = [f for f in frames if not f.empty]
         first = ["controller", "seed", "timesteps", "eval_return"]  # the data contract's order (README)
@@ -469,30 +401,3 @@ class Store:
         """The run's trained policies: controller, seed, training_hash, algo, meta (JSON), wall time, created_at."""
         frame = self._run_trainings(run_id)
         return frame[frame["status"] == "ok"].drop(columns=["curve", "status", "error"]).reset_index(drop=True)
-
-
-# Membership in a set of hashes passed as one JSON array: any number of them, one bound parameter.
-_ANY = "(SELECT value FROM json_each(?))"
-
-
-def _json_list(hashes: Iterable[str]) -> str:
-    return json.dumps(sorted(set(hashes)))
-
-
-def _finite_or_none(v: object) -> object:
-    return None if isinstance(v, float) and not math.isfinite(v) else v
-
-
-def _curve_frame(text: str) -> pd.DataFrame:
-    """A stored curve as a frame; a column of nulls only is a float column of NaN, as it was written."""
-    frame = pd.DataFrame(json.loads(text))
-    for column in frame.columns:
-        if frame[column].isna().all():
-            frame[column] = np.nan
-    return frame
-
-
-def _sql_value(v: object) -> object:
-    if isinstance(v, np.generic):
-        return v.item()
-    return v

@@ -212,7 +212,7 @@ def sample_efficiency_items(policies: pd.DataFrame, curves: pd.DataFrame) -> lis
             "The learning curves record no validation capture (a store from before capture-based training, or "
             "agents trained without the eNMPC bound), so steps to 50 % / 80 % capture are not shown."
         ]
-    from agents.training import ROLLING_EVALUATIONS
+    from agents.sample_efficiency import ROLLING_EVALUATIONS
 
     levels = steps_levels(seeds)
     names = {f"steps_to_{lv}": f"steps to {lv} %" for lv in levels}

@@ -17,7 +17,7 @@ protocol):
 - **Converged at** (claim 1), per seed of a learning curve. Let s_0, …, s_{n−1} be the seed's validation scores at
   its evaluations t_0 < … < t_{n−1} (t_0 is the untrained policy, step 0): ``eval_capture_pct`` when that column is
   there and finite at every evaluation of the seed, else ``eval_return``. Let r_i = (s_{i−2} + s_{i−1} + s_i) / 3
-  for i ≥ 2 be the trailing 3-evaluation rolling mean (the convention of `agents.training.steps_to_fraction`),
+  for i ≥ 2 be the trailing 3-evaluation rolling mean (the convention of `agents.sample_efficiency.steps_to_fraction`),
   initial = s_0 and final = r_{n−1} (the rolling mean at the end of training). The seed converged at t_k for the
   smallest k ≥ 2 such that |r_j − final| ≤ 0.1 · |final − initial| for every j ≥ k: from t_k on, the smoothed
   curve stays within 10 % of the seed's total improvement of where it ends. k = n − 1 always qualifies, so every

@@ -220,15 +220,15 @@ def _finite(value: object) -> float | None:
 
 
 def sample_efficiency_seeds(policies: pd.DataFrame | None, curves: pd.DataFrame) -> pd.DataFrame:
-    """Per RL agent and seed: steps to 50 % and 80 % validation capture (`agents.training.sample_efficiency`: the
-    first evaluation whose 3-evaluation rolling mean reaches the level; never → the step budget, flagged
+    """Per RL agent and seed: steps to 50 % and 80 % validation capture (`agents.sample_efficiency`: the first
+    evaluation whose 3-evaluation rolling mean reaches the level; never → the step budget, flagged
     censored), the budget, and the best and final validation capture.
 
     Empty when the curves record no capture (an older store); seeds trained without the bound (capture all NaN)
     are left out, since every level would look censored for a reason that is not the agent's."""
     if curves.empty or not has_values(curves, "eval_capture_pct"):
         return pd.DataFrame()
-    from agents.training import sample_efficiency  # torch and SB3: only when there is something to compute
+    from agents.sample_efficiency import sample_efficiency
 
     meta = policy_metas(policies)
     rows = []

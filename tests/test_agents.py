@@ -35,10 +35,9 @@ from agents.observations import (
 )
 from agents.policy import PolicyController
 from agents.rewards import EconomicReward, SeedReward, day_inventory_value, reward_from_options, trajectory_rewards
+from agents.sample_efficiency import sample_efficiency, steps_to_fraction
 from agents.training import (
-    sample_efficiency,
     selection_score,
-    steps_to_fraction,
     train,
     training_scenarios,
     validation_scenarios,
