@@ -198,8 +198,8 @@ class EconomicReward:
         economic = step_cost(price, day.reference_power_w, CONTROL_INTERVAL_S) - cost
         path = {name: min(self.path_cap, value) for name, value in path_penalties(outputs, self).items()}
         tank = float(outputs["n_tank_mol"])
-        value = day_inventory_value(tank, day, outputs["sump_holdup_mol"]) if last else 0.0
-        terminal = self.tolerance_penalty(tank) - value if last else 0.0
+        terminal = (self.tolerance_penalty(tank) - day_inventory_value(tank, day, outputs["sump_holdup_mol"])
+                    if last else 0.0)
         after = 0.0 if last else self.gamma * self.potential(tank, day)
         shaping = after - self.potential(tank_before_mol, day)
         total = self.reward_scale * (economic - sum(path.values()) - terminal + shaping)

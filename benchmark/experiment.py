@@ -17,7 +17,7 @@ from benchmark.controller import (
     trained_controller_names,
 )
 from benchmark.metrics import INVENTORY_PRICES
-from benchmark.options import check_types
+from benchmark.options import check_keys, check_types
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
@@ -254,8 +254,9 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
 def _scoring(table: object, source: str) -> dict[str, str]:
     """``[scoring]``: ``inventory_price = "mean" | "median"`` (the statistic of a day's prices at which its
     end-of-day inventories are valued)."""
-    if not isinstance(table, dict) or set(table) - {"inventory_price"}:
-        raise ValueError(f"{source}: [scoring] takes inventory_price = \"mean\" or \"median\", got {table!r}")
+    if not isinstance(table, dict):
+        raise ValueError(f"{source}: [scoring] must be a table, e.g. inventory_price = \"mean\", got {table!r}")
+    check_keys(table, ("inventory_price",), f"{source}: [scoring]")
     return dict(table)
 
 
