@@ -25,6 +25,9 @@ from benchmark.plant import (
     plant_functions,
     steady_state,
 )
+from benchmark.cache import CACHE_ENV
+from benchmark.plant import simulator
+from benchmark.plant.compiled import JIT_ENV, jit_enabled
 from benchmark.plant.overview import OVERVIEW_OUTPUTS, format_overview, plant_overview
 
 COMPONENTS = ("n2", "o2", "ar")
@@ -277,6 +280,31 @@ def test_same_day_twice_is_bit_identical(params, nominal, day):
     for a, b in zip(first, again, strict=True):
         assert np.array_equal(a.state.x, b.state.x) and np.array_equal(a.state.z, b.state.z)
         assert a.integrals == b.integrals
+
+
+def test_compiled_plant_gives_the_uncompiled_day_to_the_digit(params, nominal, day, monkeypatch, tmp_path):
+    """The compiled integrator and outputs (the default where gcc is found) against CasADi's virtual machine,
+    then compiled anew into an empty cache, then loaded from the files that compile wrote."""
+    if not jit_enabled():
+        pytest.skip("no C compiler here: the plant runs uncompiled")
+    inputs, default_day = day
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+
+    def day_with_fresh_functions(jit: str) -> list[StepResult]:
+        monkeypatch.setenv(JIT_ENV, jit)
+        simulator._integrator.cache_clear()
+        simulator._output_function.cache_clear()
+        return simulate(Stepper(params), nominal[0], inputs)
+
+    uncompiled = day_with_fresh_functions("0")
+    assert not any(tmp_path.iterdir())
+    compiled_now = day_with_fresh_functions("1")
+    assert sorted(p.name.split("-")[0] for p in tmp_path.iterdir()) == ["plant_outputs", "plant_step"]
+    loaded = day_with_fresh_functions("1")
+    for a, *others in zip(default_day, uncompiled, compiled_now, loaded, strict=True):
+        for b in others:
+            assert np.array_equal(a.state.x, b.state.x) and np.array_equal(a.state.z, b.state.z)
+            assert a.integrals == b.integrals and a.outputs == b.outputs
 
 
 # ------------------------------------------------------------------------------------------ linearisation

@@ -9,6 +9,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from benchmark.plant.compiled import compiled
 from benchmark.plant.model import (
     OUTPUT_NAMES,
     QUADRATURE_NAMES,
@@ -156,8 +157,18 @@ def evaluate_outputs(
     params: PlantParameters, state: PlantState, inputs, demand_mol_s: float | None = None
 ) -> dict[str, float]:
     demand = params.demand_mol_s if demand_mol_s is None else demand_mol_s
-    y = np.asarray(plant_functions(params).outputs(state.x, state.z, inputs, demand)).ravel()
+    y = np.asarray(_output_function(params)(state.x, state.z, inputs, demand)).ravel()
     return dict(zip(OUTPUT_NAMES, (float(v) for v in y), strict=True))
+
+
+@cache
+def _output_function(params: PlantParameters) -> ca.Function:
+    """The plant's outputs, compiled like the integrator (they are evaluated after every step)."""
+    outputs = plant_functions(params).outputs
+    args = [ca.SX.sym(outputs.name_in(i), outputs.sparsity_in(i)) for i in range(outputs.n_in())]
+    fast = compiled("plant_outputs", outputs.serialize(),
+                    lambda jit: ca.Function("plant_outputs", args, outputs.call(args), jit))
+    return fast or outputs
 
 
 class Stepper:
@@ -210,15 +221,16 @@ class Stepper:
     def _check_state(self, state: PlantState) -> None:
         """Reject states no integrator can start from, naming the offending entry."""
         lay = self.layout
-        names = lay.state_names()
         if state.x.shape != (lay.n_x,) or state.z.shape != (lay.n_z,):
             raise ValueError(f"plant state must have x of shape ({lay.n_x},) and z of shape ({lay.n_z},)")
+        if np.isfinite(state.x).all() and (state.x >= 0.0).all():
+            return
+        names = lay.state_names()
         bad = np.flatnonzero(~np.isfinite(state.x))
         if bad.size:
             raise ValueError(f"plant state {names[bad[0]]} is not finite: {state.x[bad[0]]}")
         bad = np.flatnonzero(state.x < 0.0)
-        if bad.size:
-            raise ValueError(f"plant state {names[bad[0]]} is negative: {state.x[bad[0]]:.6g} mol")
+        raise ValueError(f"plant state {names[bad[0]]} is negative: {state.x[bad[0]]:.6g} mol")
 
     def _failure_message(self, state: PlantState, u: np.ndarray, reason: str) -> str:
         lay = self.layout
@@ -244,7 +256,10 @@ def _integrator(params: PlantParameters, dt_s: float, rtol: float, atol: float) 
     quad = fn.quadrature(x, z, p[:4], p[4])
     dae = {"x": x, "z": z, "p": p, "ode": ode, "alg": alg, "quad": quad}
     opts = {"abstol": atol, "reltol": rtol, "calc_ic": True, "max_num_steps": 20000}
-    return ca.integrator("plant_step", "idas", dae, 0.0, dt_s, opts)
+    identity = ca.Function("plant_dae", [x, z, p], [ode, alg, quad]).serialize() + f"|{dt_s}|{opts}"
+    fast = compiled("plant_step", identity, lambda jit: ca.integrator("plant_step", "idas", dae, 0.0, dt_s,
+                                                                       {**opts, **jit}))
+    return fast or ca.integrator("plant_step", "idas", dae, 0.0, dt_s, opts)
 
 
 @dataclass(frozen=True)
