@@ -267,6 +267,11 @@ def _print_summary(summary: RunSummary) -> None:
                if summary.trainings else "")
     print(f"{summary.finished} of {summary.total} cells ok, {summary.failed} failed, {summary.computed} computed now"
           f"{trained}", file=sys.stderr)
+    for name, seconds in summary.phases:
+        share = 100 * seconds / summary.wall_time_s if summary.wall_time_s > 0 else float("nan")
+        print(f"phase {name}: {seconds:.1f} s, {share:.0f} % of the run's {summary.wall_time_s:.1f} s")
+    if summary.peak_worker_rss_mb is not None:
+        print(f"peak worker memory: {summary.peak_worker_rss_mb / 1024:.2f} GB")
 
 
 def cmd_list(args: argparse.Namespace) -> int:

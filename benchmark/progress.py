@@ -58,6 +58,7 @@ class PhaseProgress:
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+        self.run.durations[self.name] = self.run.durations.get(self.name, 0.0) + time.perf_counter() - self.started
 
     def __enter__(self) -> PhaseProgress:
         return self
@@ -75,6 +76,7 @@ class RunProgress:
         self.mode = "off" if enabled is False else "bar" if enabled or tty else "log"
         self.every_s = every_s
         self.started = time.perf_counter()
+        self.durations: dict[str, float] = {}  # wall seconds per phase name, in the order the phases ran
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.started

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import platform
+import resource
 import subprocess
 import sys
 import time
@@ -58,6 +59,9 @@ class RunSummary:
     trained: int = 0  # of them, trained now
     training_failed: int = 0
     waiting: int = 0  # play cells not played because their policy is not trained (--no-train)
+    phases: tuple[tuple[str, float], ...] = ()  # (phase, wall seconds) in the order they ran
+    wall_time_s: float = 0.0
+    peak_worker_rss_mb: float | None = None  # the largest resident set of a worker (None: not measurable here)
 
 
 def manifest(experiment: Experiment, params: PlantParameters, jobs: int, executor: str) -> dict[str, Any]:
@@ -299,7 +303,19 @@ def run_experiment(
     failed = int((table["status"] != "ok").sum())
     return RunSummary(run_id, len(hashes), ok, ok + failed - len(before), failed, interrupted,
                       trainings=len(plan.trainings), trained=sum(r.status == "ok" for r in records),
-                      training_failed=sum(r.status != "ok" for r in records), waiting=waiting)
+                      training_failed=sum(r.status != "ok" for r in records), waiting=waiting,
+                      phases=tuple(display.durations.items()), wall_time_s=display.elapsed(),
+                      peak_worker_rss_mb=peak_worker_rss_mb(executor_spec))
+
+
+def peak_worker_rss_mb(executor_spec: str) -> float | None:
+    """The peak resident memory of the largest worker [MB]: of this process's finished child processes for the
+    local pool (the kernel keeps each child's high-water mark), of this process itself inline; a Dask cluster's
+    workers are elsewhere (None)."""
+    who = {"local": resource.RUSAGE_CHILDREN, "inline": resource.RUSAGE_SELF}.get(executor_spec)
+    if who is None:
+        return None
+    return resource.getrusage(who).ru_maxrss / 1024  # Linux reports kB
 
 
 def play_cells(plan: RunPlan, store: Store, run_id: str, executor: Any, progress: RunProgress,

@@ -76,7 +76,13 @@ def test_run_prints_its_id_last_and_show_export_work(capsys, tmp_path):
     store = str(tmp_path / "s.db")
     assert main(["run", "--controller", "steady_state", "--scenarios", "epex3", "--executor", "inline", "--no-bound",
                  "--store", store, "--run-id", "mine"]) == 0
-    assert capsys.readouterr().out.strip().splitlines()[-1] == "run: mine"
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[-1] == "run: mine"
+    # One line per phase that ran, its seconds and share; then the worker's (here: this process's) peak memory.
+    phases = [line.split(":")[0].removeprefix("phase ") for line in out if line.startswith("phase ")]
+    assert phases == ["reference", "nominal"]  # the steady state plays no cell of its own: it is the reference
+    memory = next(line for line in out if line.startswith("peak worker memory: "))
+    assert 0.01 < float(memory.split()[-2]) < 24
     assert main(["show", "mine", "--store", store]) == 0
     shown = capsys.readouterr().out
     assert all(day.name in shown for day in get_set("epex3"))  # one row per day of the set

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from benchmark.cache import CACHE_ENV
 from benchmark.plant import (
     INPUT_NAMES,
     OUTPUT_NAMES,
@@ -23,10 +24,9 @@ from benchmark.plant import (
     evaluate_outputs,
     linearise,
     plant_functions,
+    simulator,
     steady_state,
 )
-from benchmark.cache import CACHE_ENV
-from benchmark.plant import simulator
 from benchmark.plant.compiled import JIT_ENV, jit_enabled
 from benchmark.plant.overview import OVERVIEW_OUTPUTS, format_overview, plant_overview
 
