@@ -27,7 +27,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import BasePolicy
 
 from agents.actions import ActionMap, make_action_map
 from agents.observations import EnvOptions, ObservationEncoder
@@ -67,7 +69,7 @@ class PolicyController:
     def act(self, observation: Observation) -> Action:
         x = self.encoder(observation, self._previous_action)
         started = time.perf_counter()
-        action, _ = self.model.policy.predict(x, deterministic=True)
+        action = deterministic_action(self.model.policy, x)
         inference = time.perf_counter() - started
         self._previous_action = np.clip(np.asarray(action, dtype=float).ravel(), -1.0, 1.0)
         mapped = self.action_map(action, observation)
@@ -77,6 +79,21 @@ class PolicyController:
         return Action(
             inputs=mapped.inputs, solver_status=mapped.solver_status, solver_failed=mapped.solver_failed, stats=stats
         )
+
+
+def deterministic_action(policy: BasePolicy, observation: np.ndarray) -> np.ndarray:
+    """What ``policy.predict(observation, deterministic=True)`` returns for one observation, without switching
+    every module to evaluation mode again at each call (which was most of a decision's 0.7 ms)."""
+    if policy.training:
+        policy.set_training_mode(False)
+    tensor, _ = policy.obs_to_tensor(observation)
+    with torch.no_grad():
+        action = policy._predict(tensor, deterministic=True).cpu().numpy().reshape(policy.action_space.shape)
+    if not isinstance(policy.action_space, spaces.Box):
+        return action
+    if policy.squash_output:
+        return policy.unscale_action(action)
+    return np.clip(action, policy.action_space.low, policy.action_space.high)
 
 
 def check_options(options: Mapping[str, Any]) -> None:

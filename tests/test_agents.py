@@ -33,7 +33,7 @@ from agents.observations import (
     squash_prices,
     suite_observation,
 )
-from agents.policy import PolicyController
+from agents.policy import PolicyController, deterministic_action
 from agents.rewards import EconomicReward, SeedReward, day_inventory_value, reward_from_options, trajectory_rewards
 from agents.sample_efficiency import sample_efficiency, steps_to_fraction
 from agents.training import (
@@ -740,6 +740,19 @@ def test_direct_policy_controller_plays_a_day_like_the_env(params, direct_run, d
     controller.reset(day)
     action = controller.act(_observation_of(params, day))
     assert action.inputs.shape == (4,) and 0 < action.stats["inference_time_s"] < 0.1
+
+
+@pytest.mark.parametrize("algo", ["TD3", "SAC", "PPO"])
+def test_deterministic_action_is_what_predict_returns(params, day, algo):
+    env = make_env("rl_lmpc", params, [day])
+    model = sb3.algorithm_class(algo)("MlpPolicy", env, seed=0, device="cpu")
+    model.policy.set_training_mode(True)  # as SB3 leaves it after a gradient step
+    observations = np.random.default_rng(0).uniform(-3, 3, (20, *env.observation_space.shape)).astype(np.float32)
+    for obs in observations:
+        expected, _ = model.policy.predict(obs, deterministic=True)
+        model.policy.set_training_mode(True)
+        assert np.array_equal(deterministic_action(model.policy, obs), expected)
+    assert not model.policy.training
 
 
 def test_policies_round_trip_through_the_store(params, direct_run, day, tmp_path):

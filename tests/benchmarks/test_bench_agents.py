@@ -1,6 +1,7 @@
 """Timings of the RL agents: environment steps, one policy decision, and training wall time.
 
-Targets: a policy decision ≤ 0.2 ms; 10 000 TD3 training steps ≤ 5 min for each agent. The training benchmarks
+Targets: a policy decision ≤ 0.2 ms; one TD3 update as fast as torch allows; 10 000 TD3 training steps ≤ 5 min
+for each agent. The training benchmarks
 (RL-LMPC's marked slow) run a reduced 300 steps once (pedantic, rounds=1) with ``learning_starts`` 100 and record in
 ``extra_info`` the 10 000-step wall time extrapolated from the training time between the 100th and 300th step
 (after the random warm-up steps, evaluation time excluded). Validation is one day against references without the
@@ -12,8 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
-from agents import validation
+from agents import sb3, validation
 from agents.envs import make_env
 from agents.training import train, training_scenarios, validation_scenarios
 from benchmark.controller import ControllerConfig, Observation, make_controller
@@ -69,6 +71,18 @@ def test_bench_policy_decision(benchmark, params, day, references, tmp_path):
     obs = Observation(0, 0.0, evaluate_outputs(params, state, inputs), state, inputs, day.forecast(0, 144))
     action = benchmark(controller.act, obs)
     assert action.inputs.shape == (4,) and action.stats["inference_time_s"] > 0
+
+
+def test_bench_td3_update(benchmark, params, day):
+    """One TD3 gradient step of the default table ([256, 256], batch 256, one torch thread) on direct-RL
+    transitions: the floor of a training's wall time is this times (steps − learning_starts)."""
+    torch.set_num_threads(1)
+    kwargs = {**sb3.hyperparameters("TD3"), "learning_starts": 256}
+    model = sb3.algorithm_class("TD3")("MlpPolicy", make_env("direct_rl", params, [day]), seed=0, device="cpu",
+                                       **kwargs)
+    model.learn(total_timesteps=300)  # fills the buffer past one batch and sets up the logger
+    benchmark(model.train, gradient_steps=1, batch_size=kwargs["batch_size"])
+    assert model._n_updates > 300 - 256
 
 
 def _bench_training(benchmark, agent: str, day, references) -> None:
