@@ -10,6 +10,7 @@ the plan without running anything (``run --dry-run`` prints it).
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import platform
 import resource
@@ -79,12 +80,39 @@ def manifest(experiment: Experiment, params: PlantParameters, jobs: int, executo
         "git": _git_revision(),
         "versions": versions,
         "solvers": {"casadi_ipopt": "bundled with casadi (MUMPS)", "pyomo_ipopt": _ipopt_version()},
-        "machine": {"platform": platform.platform(), "python": sys.version.split()[0],
-                    "cpus": os.cpu_count(), "processor": platform.processor()},
+        "machine": machine(),
         "executor": executor,
         "jobs": jobs,
         "started_at": time.time(),
     }
+
+
+def machine() -> dict[str, Any]:
+    """What a run's numbers depend on beyond the code: the CPU model and its vector extensions (the RL rows differed
+    between two machines of one kind, one with AVX-512), and the kernels torch dispatches to on it."""
+    cpu_model, flags = platform.processor(), set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name":
+                cpu_model = value.strip()
+            elif key.strip() == "flags":
+                flags = set(value.split())
+                break
+    except OSError:
+        pass
+    return {"platform": platform.platform(), "python": sys.version.split()[0], "cpus": os.cpu_count(),
+            "processor": platform.processor(), "cpu_model": cpu_model,
+            "simd": sorted(f for f in flags if f in ("avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")),
+            "torch_cpu_capability": _torch_cpu_capability()}
+
+
+def _torch_cpu_capability() -> str | None:
+    if importlib.util.find_spec("torch") is None:
+        return None
+    import torch
+
+    return str(torch.backends.cpu.get_cpu_capability())
 
 
 def _git_revision() -> str | None:

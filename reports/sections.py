@@ -55,7 +55,9 @@ def header_section(data: ReportData) -> list[Item]:
         f"{md_text(exp.get('operating_point', '?'))}); bound: "
         f"{md_code(experiment_role(exp, 'bound', REFERENCE_CONTROLLER) or 'none')}",
         f"- code version {md_code(m.get('code_version', '?'))}, git revision {md_code(m.get('git') or 'unknown')}",
-        f"- machine: {md_text(machine.get('platform', '?'))}, {md_text(machine.get('cpus', '?'))} CPUs, "
+        f"- machine: {md_text(machine.get('cpu_model') or '?')} ({md_text(machine.get('cpus', '?'))} CPUs; "
+        f"{md_text(', '.join(machine.get('simd') or []) or 'vector extensions not recorded')}; torch kernels "
+        f"{md_text(machine.get('torch_cpu_capability') or '?')}), {md_text(machine.get('platform', '?'))}, "
         f"Python {md_text(machine.get('python', '?'))}; "
         f"executor {md_code(m.get('executor', '?'))} with {md_text(m.get('jobs', '?'))} job(s)",
         f"- solvers: {', '.join(f'{md_text(k)}: {md_text(v)}' for k, v in (m.get('solvers') or {}).items()) or '?'}",

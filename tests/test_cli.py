@@ -10,6 +10,7 @@ import pytest
 
 from benchmark.cli import main
 from benchmark.scenarios import get_set, list_sets
+from benchmark.store import Store
 
 
 def test_plant_json_has_the_stable_names(capsys):
@@ -83,6 +84,10 @@ def test_run_prints_its_id_last_and_show_export_work(capsys, tmp_path):
     assert phases == ["reference", "nominal"]  # the steady state plays no cell of its own: it is the reference
     memory = next(line for line in out if line.startswith("peak worker memory: "))
     assert 0.01 < float(memory.split()[-2]) < 24
+    # The manifest names what the numbers depend on beyond the code: the CPU, its vector units, torch's kernels.
+    machine = Store(store, read_only=True).manifest("mine")["machine"]
+    assert machine["cpu_model"] and machine["cpus"] >= 1 and isinstance(machine["simd"], list)
+    assert machine["torch_cpu_capability"] in {"DEFAULT", "NO AVX", "AVX2", "AVX512", "ZVECTOR", "VSX"}
     assert main(["show", "mine", "--store", store]) == 0
     shown = capsys.readouterr().out
     assert all(day.name in shown for day in get_set("epex3"))  # one row per day of the set
