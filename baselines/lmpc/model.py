@@ -159,20 +159,26 @@ def prediction_matrices(m: PredictionModel, dx0: np.ndarray, horizon: int) -> tu
     x_{j+1} = A x_j + B Δu_j + offset;  y_j = C x_{j+1} + D Δu_j (the output the episode records for interval
     j). Returns Γ (horizon·ny × horizon·nu, block lower triangular) and free (horizon·ny).
     """
-    ny, nu = m.c.shape[0], m.b.shape[1]
-    markov = []  # C A^m B
-    ak_b = m.b
-    for _ in range(horizon):
-        markov.append(m.c @ ak_b)
-        ak_b = m.a @ ak_b
-    gamma = np.zeros((horizon * ny, horizon * nu))
-    for j in range(horizon):
-        for i in range(j + 1):
-            gamma[j * ny:(j + 1) * ny, i * nu:(i + 1) * nu] = markov[j - i]
-        gamma[j * ny:(j + 1) * ny, j * nu:(j + 1) * nu] += m.d
-    free = np.zeros(horizon * ny)
-    x = dx0
-    for j in range(horizon):
-        x = m.a @ x + m.offset
-        free[j * ny:(j + 1) * ny] = m.c @ x
-    return gamma, free
+    n, ny, nu = m.a.shape[0], m.c.shape[0], m.b.shape[1]
+    w = nu + 2
+    # Columns k·w.. of `columns` hold A^k [B, offset, A dx0], k < horizon, filled by doubling (A^s times the first
+    # s blocks gives the next s): log2(horizon) products with powers of A instead of horizon small ones, whose
+    # cost is the call, not the flops. One product with C then gives every Markov parameter C A^k B, the
+    # offset's response C A^k offset and the state's C A^(k+1) dx0.
+    columns = np.empty((n, horizon * w))
+    columns[:, :w] = np.column_stack([m.b, m.offset, m.a @ dx0])
+    power, filled = m.a, 1
+    while filled < horizon:
+        count = min(filled, horizon - filled)
+        columns[:, filled * w:(filled + count) * w] = power @ columns[:, :count * w]
+        filled += count
+        if filled < horizon:
+            power = power @ power
+    response = (m.c @ columns).reshape(ny, horizon, w).transpose(1, 0, 2)  # (horizon, ny, w)
+    free = (np.cumsum(response[:, :, nu], axis=0) + response[:, :, nu + 1]).ravel()
+    # Block (j, i) of Γ is C A^(j-i) B for i <= j (plus D on the diagonal), zero above: index a zero block there.
+    markov = np.concatenate([response[:, :, :nu], np.zeros((1, ny, nu))])
+    lag = np.subtract.outer(np.arange(horizon), np.arange(horizon))
+    blocks = markov[np.where(lag >= 0, lag, horizon)]
+    blocks[np.arange(horizon), np.arange(horizon)] += m.d
+    return blocks.transpose(0, 2, 1, 3).reshape(horizon * ny, horizon * nu), free

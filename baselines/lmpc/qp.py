@@ -101,31 +101,46 @@ def qp_structure(o: LmpcOptions, input_lower: np.ndarray, input_upper: np.ndarra
 
 
 class CondensedQp:
-    """Solves QpData by the chosen backend; the cvxpy problem is built once, on first use."""
+    """Solves QpData by the chosen backend; the PIQP solver is kept between solves, the cvxpy problem is built
+    once, on first use."""
 
     def __init__(self, options: LmpcOptions, structure: QpStructure) -> None:
         self.options, self.structure = options, structure
         self._cvx: tuple[cp.Problem, dict[str, cp.Parameter], cp.Variable] | None = None
+        st = structure
+        self._wm = st.w_move[:, None] * st.move
+        self._move_hessian = self._wm.T @ self._wm + options.w_input * np.eye(st.n_v)
+        self._x_l = np.concatenate([st.v_lower, np.zeros(st.n_s)])
+        self._x_u = np.concatenate([st.v_upper, np.full(st.n_s, np.inf)])
+        self._piqp: piqp.DenseSolver | None = None
+        self._g_track = self._g_soft = np.empty(0)  # the matrices behind the kept solver's P and G
 
     def dense(self, data: QpData) -> DenseQp:
         """The QP's dense matrices; objective ½ zᵀPz + cᵀz + constant."""
+        p, g = self._matrices(data)
+        c, h_l, h_u = self._vectors(data)
+        return DenseQp(p=p, c=c, g=g, h_l=h_l, h_u=h_u, x_l=self._x_l, x_u=self._x_u)
+
+    def _matrices(self, data: QpData) -> tuple[np.ndarray, np.ndarray]:
+        """P and G (Fortran order, as PIQP takes them): they depend on the data only through g_track, g_soft."""
         o, st = self.options, self.structure
         nv, ns = st.n_v, st.n_s
-        wm = st.w_move[:, None] * st.move
-        e_prev = st.w_move * (st.move_first @ data.v_prev)
-        p_vv = 2.0 * (data.g_track.T @ data.g_track + wm.T @ wm + o.w_input * np.eye(nv))
-        c_v = 2.0 * (data.g_track.T @ data.f_track - wm.T @ e_prev - o.w_input * data.v_target)
-        p = np.zeros((nv + ns, nv + ns))
-        p[:nv, :nv] = p_vv
+        p = np.zeros((nv + ns, nv + ns), order="F")
+        p[:nv, :nv] = 2.0 * (data.g_track.T @ data.g_track + self._move_hessian)
         p[nv:, nv:] = 2.0 * o.slack_quadratic * np.eye(ns)
-        c = np.concatenate([c_v, np.full(ns, o.slack_linear)])
         eye = np.eye(ns)
-        g = np.block([[data.g_soft, eye], [data.g_soft, -eye]])
+        g = np.asfortranarray(np.block([[data.g_soft, eye], [data.g_soft, -eye]]))
+        return p, g
+
+    def _vectors(self, data: QpData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        o, st = self.options, self.structure
+        ns = st.n_s
+        e_prev = st.w_move * (st.move_first @ data.v_prev)
+        c_v = 2.0 * (data.g_track.T @ data.f_track - self._wm.T @ e_prev - o.w_input * data.v_target)
+        c = np.concatenate([c_v, np.full(ns, o.slack_linear)])
         h_l = np.concatenate([data.soft_lo, np.full(ns, -np.inf)])
         h_u = np.concatenate([np.full(ns, np.inf), data.soft_hi])
-        x_l = np.concatenate([st.v_lower, np.zeros(ns)])
-        x_u = np.concatenate([st.v_upper, np.full(ns, np.inf)])
-        return DenseQp(p=p, c=c, g=g, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
+        return c, h_l, h_u
 
     def solve(self, data: QpData, backend: str | None = None) -> QpResult:
         backend = backend or self.options.backend
@@ -134,17 +149,30 @@ class CondensedQp:
         return self._solve_piqp(data) if backend == "piqp" else self._solve_cvxpy(data)
 
     def _solve_piqp(self, data: QpData) -> QpResult:
-        qp = self.dense(data)
-        solver = piqp.DenseSolver()
-        s = solver.settings
-        o = self.options
-        s.eps_abs, s.eps_rel, s.max_iter, s.num_threads = o.qp_eps_abs, o.qp_eps_rel, o.qp_max_iter, 1
-        solver.setup(np.asfortranarray(qp.p), qp.c, G=np.asfortranarray(qp.g), h_l=qp.h_l, h_u=qp.h_u,
-                     x_l=qp.x_l, x_u=qp.x_u)
+        """One PIQP solve on the solver kept from the last one: its data are replaced by `update` (P and G only
+        when g_track or g_soft changed), which saves the solver's construction; the solution is a fresh setup's
+        to round-off (PIQP starts every solve from its own initial point, and re-runs its preconditioner)."""
+        c, h_l, h_u = self._vectors(data)
+        solver = self._piqp
+        if solver is None:
+            p, g = self._matrices(data)
+            solver = piqp.DenseSolver()
+            s = solver.settings
+            o = self.options
+            s.eps_abs, s.eps_rel, s.max_iter, s.num_threads = o.qp_eps_abs, o.qp_eps_rel, o.qp_max_iter, 1
+            solver.setup(p, c, G=g, h_l=h_l, h_u=h_u, x_l=self._x_l, x_u=self._x_u)
+        elif np.array_equal(data.g_track, self._g_track) and np.array_equal(data.g_soft, self._g_soft):
+            solver.update(c=c, h_l=h_l, h_u=h_u)
+        else:
+            p, g = self._matrices(data)
+            solver.update(P=p, c=c, G=g, h_l=h_l, h_u=h_u)
         status = solver.solve()
         ok = status == piqp.PIQP_SOLVED
-        z = np.asarray(solver.result.x)
+        z = np.array(solver.result.x)
         ok = ok and bool(np.all(np.isfinite(z)))
+        # After a failure the next QP starts from a new solver: nothing of a failed solve can carry over.
+        self._piqp = solver if ok else None
+        self._g_track, self._g_soft = data.g_track.copy(), data.g_soft.copy()
         return QpResult(v=z[: self.structure.n_v], status=str(status).split(".")[-1], ok=ok,
                         iterations=int(solver.result.info.iter))
 

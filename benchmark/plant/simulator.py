@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import cache
 
@@ -295,6 +296,8 @@ class DiscreteLinearModel:
 
 @cache
 def _jacobians(params: PlantParameters) -> ca.Function:
+    """The dense matrix [[f_x f_z f_u f], [g_x g_z g_u 0], [h_x h_z h_u y]] at (x, z, u, p) as one output: one
+    array to fill per evaluation (eleven sparse outputs cost more in DM -> NumPy conversion than to evaluate)."""
     fn = plant_functions(params)
     lay = fn.layout
     x = ca.SX.sym("x", lay.n_x)
@@ -303,10 +306,39 @@ def _jacobians(params: PlantParameters) -> ca.Function:
     p = ca.SX.sym("p", 1)
     ode, alg = fn.dae(x, z, u, p)
     y = fn.outputs(x, z, u, p)
-    outs = [ode, y]
-    for e in (ode, alg, y):
-        outs += [ca.jacobian(e, x), ca.jacobian(e, z), ca.jacobian(e, u)]
-    return ca.Function("plant_jacobians", [x, z, u, p], outs)
+    values = ca.vertcat(ode, ca.SX.zeros(lay.n_z), y)
+    jac = ca.horzcat(ca.jacobian(ca.vertcat(ode, alg, y), ca.vertcat(x, z, u)), values)
+    return ca.Function("plant_jacobians", [x, z, u, p], [ca.densify(jac)])
+
+
+class _JacobianBuffer:
+    """Evaluates `_jacobians` in place through CasADi's FunctionBuffer: arguments and result live in NumPy arrays
+    bound once, so a call converts nothing (≈10x faster than a DM call)."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self._buffer, self._evaluate = fn.buffer()
+        self._args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._result = np.zeros(fn.size_out(0), order="F")  # CasADi stores dense nonzeros column-major
+        self._views = [memoryview(a) for a in self._args] + [memoryview(self._result.reshape(-1, order="F"))]
+        for i, view in enumerate(self._views[:-1]):
+            self._buffer.set_arg(i, view)
+        self._buffer.set_res(0, self._views[-1])
+
+    def __call__(self, *args) -> np.ndarray:
+        for buf, value in zip(self._args, args, strict=True):
+            buf[:] = value
+        self._evaluate()
+        return self._result.copy()
+
+
+_buffers = threading.local()  # a FunctionBuffer's bound arrays are shared state: one set per thread
+
+
+def _jacobian_buffer(params: PlantParameters) -> _JacobianBuffer:
+    cache_ = _buffers.__dict__.setdefault("jacobians", {})
+    if params not in cache_:
+        cache_[params] = _JacobianBuffer(_jacobians(params))
+    return cache_[params]
 
 
 def linearise(
@@ -315,18 +347,21 @@ def linearise(
     """Exact linearisation of the index-1 DAE, algebraics eliminated by the Schur complement."""
     demand = params.demand_mol_s if demand_mol_s is None else demand_mol_s
     u = np.asarray(inputs, dtype=float)
-    vals = [np.asarray(v) for v in _jacobians(params)(state.x, state.z, u, demand)]
-    f0, y0 = vals[0].ravel(), vals[1].ravel()
-    fx, fz, fu, gx, gz, gu, hx, hz, hu = vals[2:]
-    gz_inv_gx = np.linalg.solve(gz, gx)
-    gz_inv_gu = np.linalg.solve(gz, gu)
+    lay = plant_functions(params).layout
+    nx, nz = lay.n_x, lay.n_z
+    jac = _jacobian_buffer(params)(state.x, state.z, u, demand)
+    g = slice(nx, nx + nz)
+    fh = np.r_[0:nx, nx + nz : jac.shape[0]]  # rows of f and h
+    xu = np.r_[0:nx, nx + nz : nx + nz + 4]  # columns of x and u
+    # [A B; C D] = [f_x f_u; h_x h_u] - [f_z; h_z] g_z⁻¹ [g_x g_u]
+    abcd = jac[np.ix_(fh, xu)] - jac[fh, g] @ np.linalg.solve(jac[g, g], jac[g, xu])
     return LinearModel(
-        a=fx - fz @ gz_inv_gx,
-        b=fu - fz @ gz_inv_gu,
-        c=hx - hz @ gz_inv_gx,
-        d=hu - hz @ gz_inv_gu,
-        f0=f0,
-        y0=y0,
+        a=abcd[:nx, :nx],
+        b=abcd[:nx, nx:],
+        c=abcd[nx:, :nx],
+        d=abcd[nx:, nx:],
+        f0=jac[:nx, -1].copy(),
+        y0=jac[nx + nz :, -1].copy(),
         x0=state.x.copy(),
         u0=u.copy(),
     )
