@@ -9,7 +9,8 @@ from the working directory):
 ``play`` runs each cell as the runner does (`benchmark.cells.execute_cell`'s steps: one BLAS thread, the
 registered controller with default options, `run_episode`, `score_episode`). ``compare`` prints, per KPI, the
 largest relative change over the cells, |after − before| / max(|before|, floor), with the floor of
-``ABSOLUTE_FLOOR`` so that KPIs near zero (violation times, terminal deviations) are not divided by zero.
+``ABSOLUTE_FLOOR`` so that KPIs near zero (violation times, terminal deviations) are not divided by zero, and the
+largest absolute change, per controller and over all cells; wall-clock KPIs (``TIMING_KPIS``) are left out.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ sys.path.insert(0, os.getcwd())  # the checkout the script is run from, not the 
 
 CONTROLLERS = ("lmpc", "sbm", "rule_lmpc")
 ABSOLUTE_FLOOR = 1e-9
+# Wall-clock KPIs: they measure the machine, not the controller, and are reported apart.
+TIMING_KPIS = ("solve_max_s", "solve_p50_s", "solve_p95_s")
 
 
 def play_cell(controller: str, index: int) -> tuple[str, str, dict[str, float], str]:
@@ -44,9 +47,8 @@ def play_cell(controller: str, index: int) -> tuple[str, str, dict[str, float], 
 
 
 def play(out: str, jobs: int) -> None:
-    from benchmark.scenarios import get_set
-
     import baselines
+    from benchmark.scenarios import get_set
 
     print(f"playing with {baselines.__file__}", flush=True)
     cells = [(c, i) for c in CONTROLLERS for i in range(len(get_set("default")))]
@@ -71,19 +73,30 @@ def compare(before_path: str, after_path: str) -> None:
     bad = [k for k in before if before[k]["status"] != after[k]["status"]]
     if bad:
         raise SystemExit(f"episode status differs in {bad}")
-    worst: dict[str, tuple[float, str, float, float]] = {}
-    for cell, b in before.items():
+    for controller in (*CONTROLLERS, "all"):
+        cells = [k for k in before if controller == "all" or k.startswith(f"{controller}|")]
+        print(f"\n{controller}: {len(cells)} cells")
+        print(f"{'KPI':28s} {'max rel. change':>15s} {'max abs. change':>15s}  {'cell (largest rel.)':36s} "
+              f"{'before':>12s} {'after':>12s}")
+        for name, (rel, absolute, cell, vb, va) in sorted(largest_changes(before, after, cells).items()):
+            print(f"{name:28s} {rel:15.3e} {absolute:15.3e}  {cell:36s} {vb:12.6g} {va:12.6g}")
+
+
+def largest_changes(before: dict, after: dict, cells: list[str]) -> dict[str, tuple[float, float, str, float, float]]:
+    worst: dict[str, tuple[float, float, str, float, float]] = {}
+    for cell in cells:
         a = after[cell]["kpis"]
-        for name, vb in b["kpis"].items():
+        for name, vb in before[cell]["kpis"].items():
             va = a[name]
-            if math.isnan(vb) and math.isnan(va):
+            if name in TIMING_KPIS or (math.isnan(vb) and math.isnan(va)):
                 continue
             rel = abs(va - vb) / max(abs(vb), ABSOLUTE_FLOOR)
-            if name not in worst or rel > worst[name][0]:
-                worst[name] = (rel, cell, vb, va)
-    print(f"{'KPI':34s} {'max rel. change':>15s}  {'cell':40s} {'before':>14s} {'after':>14s}")
-    for name, (rel, cell, vb, va) in sorted(worst.items()):
-        print(f"{name:34s} {rel:15.3e}  {cell:40s} {vb:14.6g} {va:14.6g}")
+            absolute = max(abs(va - vb), worst.get(name, (0.0, 0.0))[1])
+            if name not in worst or rel >= worst[name][0]:
+                worst[name] = (rel, absolute, cell, vb, va)
+            else:
+                worst[name] = (*worst[name][:1], absolute, *worst[name][2:])
+    return worst
 
 
 def main() -> None:

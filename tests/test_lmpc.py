@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,13 +14,23 @@ from baselines.lmpc import (
     Lmpc,
     LmpcController,
     LmpcOptions,
+    PredictionModel,
     balanced_basis,
+    prediction_matrices,
     product_range,
 )
+from baselines.lmpc.qp import CondensedQp
 from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.controller import ControllerConfig, make_controller
 from benchmark.episode import run_episode
-from benchmark.plant import PlantParameters, Stepper, economic_steady_state, evaluate_outputs, steady_state
+from benchmark.plant import (
+    PlantParameters,
+    Stepper,
+    economic_steady_state,
+    evaluate_outputs,
+    linearise,
+    steady_state,
+)
 from benchmark.scenarios import get_set
 
 PARAMS = PlantParameters()
@@ -218,6 +230,92 @@ def test_reduced_model_keeps_predictions(lmpc, stepper):
     assert free_err[0] < 1e-9 and free_err[1] < 0.05 and free_err[2] < 0.05 and free_err[3] < 100.0, free_err
 
 
+def step_by_step_predictions(m: PredictionModel, dx0: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """The predictions' definition, one interval after the other: x_{j+1} = A x_j + B Δu_j + offset,
+    y_j = C x_{j+1} + D Δu_j."""
+    n, ny, nu = m.a.shape[0], m.c.shape[0], m.b.shape[1]
+    gamma = np.zeros((horizon * ny, horizon * nu))
+    for i in range(horizon):  # column block i: the response to a unit Δu_i alone, from x_0 = 0
+        for k in range(nu):
+            x = np.zeros(n)
+            for j in range(horizon):
+                du = np.eye(nu)[k] if j == i else np.zeros(nu)
+                x = m.a @ x + m.b @ du
+                gamma[j * ny:(j + 1) * ny, i * nu + k] = m.c @ x + m.d @ du
+    free, x = np.zeros(horizon * ny), dx0
+    for j in range(horizon):
+        x = m.a @ x + m.offset
+        free[j * ny:(j + 1) * ny] = m.c @ x
+    return gamma, free
+
+
+@pytest.mark.parametrize(("n", "horizon"), [(60, 16), (5, 1), (9, 2), (12, 7), (8, 33)])
+def test_prediction_matrices_follow_the_model_step_by_step(n, horizon):
+    rng = np.random.default_rng(n + horizon)
+    a = rng.standard_normal((n, n))
+    a *= 0.97 / np.abs(np.linalg.eigvals(a)).max()
+    m = PredictionModel(a=a, b=rng.standard_normal((n, 4)), c=rng.standard_normal((4, n)),
+                        d=rng.standard_normal((4, 4)), offset=rng.standard_normal(n), x0=np.zeros(n),
+                        y0=np.zeros(4), u0=np.zeros(4))
+    dx0 = rng.standard_normal(n)
+    gamma, free = prediction_matrices(m, dx0, horizon)
+    ref_gamma, ref_free = step_by_step_predictions(m, dx0, horizon)
+    np.testing.assert_allclose(gamma, ref_gamma, rtol=0, atol=1e-12 * np.abs(ref_gamma).max())
+    np.testing.assert_allclose(free, ref_free, rtol=0, atol=1e-12 * np.abs(ref_free).max())
+
+
+def test_kept_piqp_solver_solves_like_a_fresh_one(stepper):
+    """The solver kept between QPs (its data updated: everything after a re-linearisation, only the vectors for
+    a new setpoint at the same point) returns what a newly built solver does, to round-off."""
+    lmpc = Lmpc(PARAMS, LmpcOptions())
+    worst = []
+
+    def compare(state, inputs, sp):
+        for setpoint in (sp, sp + 0.5):  # the second QP has the first's matrices
+            data = lmpc.qp_data(state, inputs, setpoint)
+            kept, fresh = lmpc.solve_qp(data), CondensedQp(lmpc.options, lmpc.structure).solve(data)
+            assert kept.ok and fresh.ok
+            worst.append(np.abs(kept.v - fresh.v).max())
+
+    closed_loop(lmpc, stepper, np.repeat([18.24, 15.0, 22.0], 3), on_step=compare)
+    assert max(worst) <= 1e-9, worst
+
+
+def test_kept_linearisation_decides_like_a_fresh_one(stepper):
+    """Within relinearise_tol of its point the kept model decides as a re-linearisation would, to 1e-6 of the
+    input range (measured ≤ 1e-7 for distances ≤ 1e-5 over 16 days); beyond it the model is re-linearised."""
+    options = LmpcOptions()
+    kept, fresh = Lmpc(PARAMS, options), Lmpc(PARAMS, replace(options, relinearise_tol=0.0))
+    outcomes = []
+
+    def compare(state, inputs, sp):
+        model = kept._matrices.model if kept._matrices is not None else None
+        distance = np.inf if model is None else kept.linearisation_distance(model, state, inputs)
+        ours, theirs = kept.solve(state, inputs, sp), fresh.solve(state, inputs, sp)
+        relinearised = kept._matrices.model is not model
+        assert relinearised == (distance > options.relinearise_tol), distance
+        if not relinearised:
+            assert (np.abs(ours.inputs - theirs.inputs) / kept.input_range).max() <= 1e-6, distance
+        outcomes.append(relinearised)
+
+    # Held demand from the reference state (the plant barely moves), a step to 20 mol/s, settling at 20.
+    closed_loop(kept, stepper, np.repeat([18.24, 20.0], [8, 10]), on_step=compare)
+    assert 2 <= sum(outcomes) <= len(outcomes) - 4, outcomes
+
+
+def test_linearise_in_threads_equals_linearise_in_turn(nominal):
+    """linearise fills preallocated per-thread buffers: threads must not see each other's."""
+    state, inputs = nominal
+    points = [(state, inputs + np.array([k, 0.0, 0.0, 0.0])) for k in range(8)]
+    in_turn = [linearise(PARAMS, s, u) for s, u in points]
+    with ThreadPoolExecutor(4) as pool:
+        threaded = list(pool.map(lambda p: linearise(PARAMS, *p), points * 4))
+    for k, lin in enumerate(threaded):
+        ref = in_turn[k % len(points)]
+        for name in ("a", "b", "c", "d", "f0", "y0"):
+            np.testing.assert_array_equal(getattr(lin, name), getattr(ref, name), err_msg=name)
+
+
 def test_balanced_basis_needs_more_states_than_integrators():
     a = np.diag([1.0, 0.5, 0.1])
     b = np.ones((3, 1))
@@ -267,6 +365,7 @@ def test_cvxpy_solver_error_is_counted(lmpc, monkeypatch):
         ({"w_move": [1.0, 1.0]}, "w_move"),
         ({"w_product": -1.0}, "weights"),
         ({"linearisation": "exact"}, "linearisation"),
+        ({"relinearise_tol": -1e-6}, "relinearise_tol"),
     ],
 )
 def test_bad_options_raise(options, message):

@@ -2,9 +2,10 @@
 
 Model (``model``): the exact linearisation of the plant DAE, algebraics eliminated, discretised with a zero-order
 hold at the LMPC sample time and by default re-linearised at the current state and previous input before every
-solve (successive linearisation): impurity is strongly nonlinear in xi_top and the product flow bilinear in the
-inputs. The product tank is dropped (its dynamics are production - demand, the scheduler's business); the sump
-holdup, an integrator, stays and is tracked through the drain. State information: the simulator state from the
+solve (successive linearisation; kept while the point moves less than ``relinearise_tol``): impurity is strongly
+nonlinear in xi_top and the product flow bilinear in the inputs. The product tank is dropped (its dynamics are
+production - demand, the scheduler's business); the sump holdup, an integrator, stays and is tracked through the
+drain. State information: the simulator state from the
 observation (the same for every controller), projected onto the reduced coordinates when a reduced model is chosen.
 
 QP (``qp``, condensed: only inputs and slacks are variables): tracking of product, impurity, dT_IRC and sump

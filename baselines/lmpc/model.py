@@ -153,32 +153,51 @@ def _psd_factor(m: np.ndarray) -> np.ndarray:
     return vecs * np.sqrt(np.clip(vals, 0.0, None))
 
 
-def prediction_matrices(m: PredictionModel, dx0: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-    """End-of-interval output predictions y_j - y0 = Γ[j] Δu + free[j], j = 0..horizon-1, with Δu = u - u_lin.
+@dataclass(frozen=True)
+class HorizonPredictions:
+    """The model's end-of-interval output predictions over the horizon, y_j - y0 = Γ[j] Δu + free[j], with
+    Δu = u - u_lin, split into what depends on the model only and the state deviation dx0 (so that a kept model
+    costs one product per decision): free = offset_response + state_response dx0.
 
     x_{j+1} = A x_j + B Δu_j + offset;  y_j = C x_{j+1} + D Δu_j (the output the episode records for interval
-    j). Returns Γ (horizon·ny × horizon·nu, block lower triangular) and free (horizon·ny).
+    j). Γ is horizon·ny × horizon·nu, block lower triangular; state_response stacks C A^(j+1).
     """
+
+    gamma: np.ndarray
+    offset_response: np.ndarray
+    state_response: np.ndarray
+
+    def free(self, dx0: np.ndarray) -> np.ndarray:
+        return self.offset_response + self.state_response @ dx0
+
+
+def horizon_predictions(m: PredictionModel, horizon: int) -> HorizonPredictions:
     n, ny, nu = m.a.shape[0], m.c.shape[0], m.b.shape[1]
-    w = nu + 2
-    # Columns k·w.. of `columns` hold A^k [B, offset, A dx0], k < horizon, filled by doubling (A^s times the first
-    # s blocks gives the next s): log2(horizon) products with powers of A instead of horizon small ones, whose
-    # cost is the call, not the flops. One product with C then gives every Markov parameter C A^k B, the
-    # offset's response C A^k offset and the state's C A^(k+1) dx0.
-    columns = np.empty((n, horizon * w))
-    columns[:, :w] = np.column_stack([m.b, m.offset, m.a @ dx0])
+    # Blocks k = 0..horizon of `rows` hold C A^k, filled by doubling (the first s blocks times A^s give the next
+    # s): log2(horizon) products with powers of A rather than horizon small ones, whose cost is the call, not
+    # the flops. One product with [B, offset] then gives every Markov parameter and the offset's response.
+    rows = np.empty(((horizon + 1) * ny, n))
+    rows[:ny] = m.c
     power, filled = m.a, 1
     while filled < horizon:
         count = min(filled, horizon - filled)
-        columns[:, filled * w:(filled + count) * w] = power @ columns[:, :count * w]
+        rows[filled * ny:(filled + count) * ny] = rows[:count * ny] @ power
         filled += count
         if filled < horizon:
             power = power @ power
-    response = (m.c @ columns).reshape(ny, horizon, w).transpose(1, 0, 2)  # (horizon, ny, w)
-    free = (np.cumsum(response[:, :, nu], axis=0) + response[:, :, nu + 1]).ravel()
+    rows[horizon * ny:] = rows[(horizon - 1) * ny:horizon * ny] @ m.a
+    response = (rows[:horizon * ny] @ np.column_stack([m.b, m.offset])).reshape(horizon, ny, nu + 1)
+    offset_response = np.cumsum(response[:, :, nu], axis=0).ravel()  # x_{j+1} holds sum_{k<=j} A^k offset
     # Block (j, i) of Γ is C A^(j-i) B for i <= j (plus D on the diagonal), zero above: index a zero block there.
     markov = np.concatenate([response[:, :, :nu], np.zeros((1, ny, nu))])
     lag = np.subtract.outer(np.arange(horizon), np.arange(horizon))
     blocks = markov[np.where(lag >= 0, lag, horizon)]
     blocks[np.arange(horizon), np.arange(horizon)] += m.d
-    return blocks.transpose(0, 2, 1, 3).reshape(horizon * ny, horizon * nu), free
+    gamma = blocks.transpose(0, 2, 1, 3).reshape(horizon * ny, horizon * nu)
+    return HorizonPredictions(gamma=gamma, offset_response=offset_response, state_response=rows[ny:])
+
+
+def prediction_matrices(m: PredictionModel, dx0: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Γ and free of `HorizonPredictions` for the state deviation dx0."""
+    p = horizon_predictions(m, horizon)
+    return p.gamma, p.free(dx0)

@@ -11,11 +11,12 @@ import numpy as np
 from baselines.lmpc.model import (
     CONTROLLED_OUTPUTS,
     SOFT_OUTPUTS,
+    HorizonPredictions,
     PredictionModel,
     discrete_output_model,
     from_model_outputs,
+    horizon_predictions,
     output_limits,
-    prediction_matrices,
     prediction_model,
     reduction_basis,
     to_model_outputs,
@@ -24,6 +25,18 @@ from baselines.lmpc.options import LmpcOptions
 from baselines.lmpc.qp import CondensedQp, QpData, QpResult, qp_structure
 from benchmark.plant import PlantParameters, PlantState, evaluate_outputs, plant_functions, target_calculator
 from benchmark.plant import operating_point as plant_operating_point
+
+
+@dataclass(frozen=True)
+class _ModelMatrices:
+    """What the QP takes from a prediction model alone, kept with the model (see LmpcOptions.relinearise_tol)."""
+
+    model: PredictionModel
+    predictions: HorizonPredictions
+    gamma_u: np.ndarray  # physical inputs of the control-horizon blocks -> outputs
+    gamma: np.ndarray  # per scaled input v
+    g_track: np.ndarray
+    g_soft: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -74,6 +87,10 @@ class Lmpc:
                        if self.options.reduced_order else None)
         self._fixed: PredictionModel | None = (prediction_model(self._reference_model, self._basis)
                        if self.options.linearisation == "fixed" else None)
+        # Reference-state magnitudes that make the re-linearisation distance relative (every entry is a holdup
+        # or a component holdup, > 0 at a steady state).
+        self._state_scale = np.abs(self._state_without_tank(self.reference_state))
+        self._matrices: _ModelMatrices | None = None
 
     # ----- model -----------------------------------------------------------------------------------------
     def _discrete_model(self, state: PlantState, inputs: np.ndarray):
@@ -109,40 +126,61 @@ class Lmpc:
         refs[:, 0] = setpoints
         return refs.ravel(), v_target
 
+    def linearisation_distance(self, model: PredictionModel, state: PlantState, inputs: np.ndarray) -> float:
+        """How far (state, inputs) lie from the model's linearisation point: the largest state change relative to
+        the reference steady state's value of that state, or input change relative to the input range."""
+        dx = np.abs(self._state_without_tank(state) - model.x0) / self._state_scale
+        du = np.abs(np.asarray(inputs, dtype=float) - model.u0) / self.input_range
+        return float(max(dx.max(), du.max()))
+
+    def _model_matrices(self, state: PlantState, u_prev: np.ndarray) -> _ModelMatrices:
+        """The prediction model's QP matrices: the fixed model's, or those of the successive linearisation at
+        (state, u_prev), kept while the point stays within ``relinearise_tol`` of the last one."""
+        o, st = self.options, self.structure
+        kept = self._matrices
+        if o.linearisation == "fixed":
+            model = self._fixed
+        elif kept is not None and self.linearisation_distance(kept.model, state, u_prev) <= o.relinearise_tol:
+            model = kept.model
+        else:
+            model = prediction_model(self._discrete_model(state, u_prev), self._basis)
+        if kept is not None and kept.model is model:
+            return kept
+        predictions = horizon_predictions(model, o.horizon)
+        gamma_u = predictions.gamma @ st.blocking
+        gamma = gamma_u * np.tile(self.input_range, o.control_horizon)
+        self._matrices = _ModelMatrices(model=model, predictions=predictions, gamma_u=gamma_u, gamma=gamma,
+                                        g_track=st.w_track[:, None] * gamma,
+                                        g_soft=gamma[st.soft_rows] / st.soft_scale[:, None])
+        return self._matrices
+
     def qp_data(self, state: PlantState, previous_inputs: np.ndarray, product_setpoint: float | np.ndarray
                 ) -> QpData:
         """Condensed QP for the state, previous input and product setpoint (scalar or over the horizon)."""
         o, st = self.options, self.structure
         u_prev = np.asarray(previous_inputs, dtype=float)
-        if o.linearisation == "successive":
-            model = prediction_model(self._discrete_model(state, u_prev), self._basis)
-            dx0 = np.zeros(model.a.shape[0])
-            bias = np.zeros(4)
-        else:
-            model = self._fixed
-            dx = self._state_without_tank(state) - model.x0
-            dx0 = dx if model.projection is None else model.projection @ dx
+        mats = self._model_matrices(state, u_prev)
+        model = mats.model
+        # Zero when the successive linearisation is at this very state; else the state's distance from its point.
+        dx = self._state_without_tank(state) - model.x0
+        dx0 = dx if model.projection is None else model.projection @ dx
+        bias = np.zeros(4)
+        if o.linearisation == "fixed":
             # Output bias: measured outputs minus the model's, held over the horizon (offset-free tracking).
             y_meas = evaluate_outputs(self.params, state, u_prev, self.demand_mol_s)
             y_model = model.y0 + model.c @ dx0 + model.d @ (u_prev - model.u0)
             bias = to_model_outputs(np.array([y_meas[nm] for nm in CONTROLLED_OUTPUTS])) - y_model
-        gamma_full, free_full = prediction_matrices(model, dx0, o.horizon)
-        gamma_u = gamma_full @ st.blocking  # physical inputs of the nc blocks -> outputs
-        scale = np.tile(self.input_range, o.control_horizon)
-        gamma = gamma_u * scale  # per scaled input v
         n = o.horizon
         u_ref_minus_lin = np.tile(self.reference_inputs - model.u0, o.control_horizon)
-        free = np.tile(model.y0 + bias, n) + free_full + gamma_u @ u_ref_minus_lin
+        free = np.tile(model.y0 + bias, n) + mats.predictions.free(dx0) + mats.gamma_u @ u_ref_minus_lin
         refs, v_target = self._targets(self._setpoint_vector(product_setpoint))
-        g_track = st.w_track[:, None] * gamma
         f_track = st.w_track * (free - refs)
-        g_soft = gamma[st.soft_rows] / st.soft_scale[:, None]
         soft_free = free[st.soft_rows]
         soft_lo = (np.tile(self.soft_lower, n) - soft_free) / st.soft_scale
         soft_hi = (np.tile(self.soft_upper, n) - soft_free) / st.soft_scale
         v_prev = (u_prev - self.reference_inputs) / self.input_range
-        return QpData(g_track=g_track, f_track=f_track, g_soft=g_soft, soft_lo=soft_lo, soft_hi=soft_hi,
-                      v_prev=v_prev, v_target=v_target, gamma=gamma, free=free)
+        return QpData(g_track=mats.g_track, f_track=f_track, g_soft=mats.g_soft, soft_lo=soft_lo, soft_hi=soft_hi,
+                      v_prev=v_prev, v_target=v_target, gamma=mats.gamma, free=free)
 
     # ----- solving ---------------------------------------------------------------------------------------
     def cvxpy_problem(self) -> tuple[cp.Problem, dict[str, cp.Parameter], cp.Variable]:

@@ -29,6 +29,14 @@ class LmpcOptions:
     with the discretisation). It predicts impurity far better than "fixed" (the reference point's model plus an
     output-bias correction): worst one-step impurity error 155 vs 542 ppm, median 0.02 vs 4.6 ppm, over steps
     spanning the range (tests/test_lmpc.py checks this); product tracking is alike with both.
+    relinearise_tol: the successive linearisation keeps its last model (and the QP's matrices) while the state and
+    the previous input lie within this distance of its point (`Lmpc.linearisation_distance`: the largest state
+    change relative to the reference steady state's value of that state, or input change relative to its
+    range), and predicts from there with the state's deviation; the matrix exponential of the discretisation is
+    most of a re-linearisation's cost. 1e-5: a decision from a model kept that close differs from a re-linearised
+    one by ≤ 1e-7 of the input range (measured over 855 decisions of lmpc, rule_lmpc and sbm on three default
+    days; 4e-6 at distances up to 1e-4). Holding demand the plant moves ≈4e-7 per interval, so the model is
+    kept for ≈20 intervals; setpoint moves re-linearise at once. 0 re-linearises at every new point.
     reduced_order: 0 keeps the full 60-state model (tank dropped). The condensed QP's size does not depend on
     the state dimension, so truncation buys little time; an order >= 2 projects the model on a balanced basis
     computed once at the reference point (the sump integrator, |λ| >= 0.999, kept exactly, the stable part
@@ -58,6 +66,7 @@ class LmpcOptions:
     dt_s: float = CONTROL_INTERVAL_S
     linearisation: str = "successive"
     reduced_order: int = 0
+    relinearise_tol: float = 1e-5
     w_product: float = 100.0
     w_impurity: float = 1.0
     w_dt: float = 0.1
@@ -90,6 +99,8 @@ class LmpcOptions:
             raise ValueError(
                 f"LMPC reduced_order must be 0 (full model) or an integer >= 2, got {self.reduced_order!r}"
             )
+        if not (np.isfinite(self.relinearise_tol) and self.relinearise_tol >= 0):
+            raise ValueError(f"LMPC relinearise_tol must be finite and >= 0, got {self.relinearise_tol!r}")
         if len(self.w_move) != 4:
             raise ValueError(f"LMPC w_move needs 4 weights (one per input), got {self.w_move!r}")
         weights = (self.w_product, self.w_impurity, self.w_dt, self.w_sump, self.w_input, *self.w_move)
