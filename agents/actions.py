@@ -126,6 +126,7 @@ class LmpcActionMap:
         if key not in self._lmpcs:
             self._lmpcs[key] = Lmpc(self.params, self.options, demand_mol_s=key[0], operating_point=operating_point)
         self._lmpc = self._lmpcs[key]
+        self._lmpc.reset()
         self.centre = np.clip(np.array([key[0]]), self.lower, self.upper)
 
     def reset(self, scenario: Scenario) -> None:

@@ -303,6 +303,16 @@ def test_kept_linearisation_decides_like_a_fresh_one(stepper):
     assert 2 <= sum(outcomes) <= len(outcomes) - 4, outcomes
 
 
+def test_reset_repeats_a_new_lmpcs_decisions_exactly(stepper):
+    """After reset the kept model and solver are gone: the same decisions as a new LMPC's, to the last bit."""
+    lmpc = Lmpc(PARAMS, LmpcOptions())
+    first = closed_loop(lmpc, stepper, [18.24, 20.0, 20.0, 16.0])
+    lmpc.reset()
+    again = closed_loop(lmpc, stepper, [18.24, 20.0, 20.0, 16.0])
+    for a, b in zip(first["solutions"], again["solutions"], strict=True):
+        np.testing.assert_array_equal(a.inputs, b.inputs)
+
+
 def test_linearise_in_threads_equals_linearise_in_turn(nominal):
     """linearise fills preallocated per-thread buffers: threads must not see each other's."""
     state, inputs = nominal

@@ -58,6 +58,7 @@ class LmpcController:
             self._lmpc = Lmpc(self.params, self.options, scenario.demand_mol_s, scenario.operating_point)
             self._key = key
             self._demand = scenario.demand_mol_s
+        self._lmpc.reset()
 
     def setpoint_at(self, step: int) -> float | np.ndarray:
         if self.schedule is not None:

@@ -92,6 +92,13 @@ class Lmpc:
         self._state_scale = np.abs(self._state_without_tank(self.reference_state))
         self._matrices: _ModelMatrices | None = None
 
+    def reset(self) -> None:
+        """Forget the kept model and QP solver, so that an episode's decisions do not depend on earlier ones'
+        (a kept solver's solutions differ from a new one's by round-off; an environment reset with a seed must
+        repeat its steps exactly)."""
+        self._matrices = None
+        self.qp.reset()
+
     # ----- model -----------------------------------------------------------------------------------------
     def _discrete_model(self, state: PlantState, inputs: np.ndarray):
         return discrete_output_model(self.params, state, inputs, self.demand_mol_s, self.options.dt_s)

@@ -115,6 +115,10 @@ class CondensedQp:
         self._piqp: piqp.DenseSolver | None = None
         self._g_track = self._g_soft = np.empty(0)  # the matrices behind the kept solver's P and G
 
+    def reset(self) -> None:
+        """The next PIQP solve builds a new solver."""
+        self._piqp = None
+
     def dense(self, data: QpData) -> DenseQp:
         """The QP's dense matrices; objective ½ zᵀPz + cᵀz + constant."""
         p, g = self._matrices(data)

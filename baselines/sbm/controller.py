@@ -45,6 +45,7 @@ class SbmController:
             self.model = sbm_model(self.params, self.options.lmpc, demand, self._cache_dir,
                                    scenario.operating_point)
             self._demand = demand
+        self._lmpc.reset()
         self.schedule = None
         self.plans = []
         self._productions = []
