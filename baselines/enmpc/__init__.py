@@ -3,8 +3,10 @@
 The plant's own CasADi functions (``plant_functions(params).dae`` / ``.outputs`` / ``.quadrature``) are discretised
 by Radau collocation on the quarter-hour control grid (piecewise-constant inputs, one or more finite elements per
 interval) and the economic NLP is solved by Ipopt (MUMPS, exact Hessian). In closed loop the horizon shrinks to
-the end of the day and the problem is re-solved every ``resolve_every`` intervals, warm-started from the previous
-solution shifted; between solves the stored plan is applied.
+the end of the day; with a perfect forecast the day is solved once and its plan played through the plant (re-solved
+only if the plant leaves it), otherwise the problem is re-solved every ``resolve_every`` intervals
+(``EnmpcOptions.replan``), warm-started from the previous solution shifted; between solves the stored plan is
+applied.
 
 NLP layout. The decision vector is one block per control interval, ``[u (4), X (m·n_x), Z (m·n_z)]`` with
 m = degree · elements collocation points, followed by the global variables (one slack per terminal condition when
@@ -40,6 +42,7 @@ from baselines.enmpc.nlp import CollocationNlp, radau_collocation
 from baselines.enmpc.options import (
     DERIVATIVE_MODES,
     INITIALISATIONS,
+    REPLAN_MODES,
     TERMINAL_MODES,
     TERMINAL_SUMP_MODES,
     EnmpcOptions,
@@ -53,6 +56,7 @@ __all__ = [
     "DERIVATIVE_MODES",
     "ENERGY_NAMES",
     "INITIALISATIONS",
+    "REPLAN_MODES",
     "TERMINAL_MODES",
     "TERMINAL_SUMP_MODES",
     "CollocationNlp",

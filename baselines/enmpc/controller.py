@@ -6,12 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from baselines.enmpc.nlp import variable_scales
 from baselines.enmpc.options import EnmpcOptions
 from baselines.enmpc.problem import EnmpcProblem, enmpc_problem
 from baselines.enmpc.solution import EnmpcSolution
+from benchmark.constraints import PATH_CONSTRAINTS, PathConstraint
 from benchmark.controller import Action, ControllerConfig, Observation
 from benchmark.episode import initial_state
-from benchmark.metrics import inventory_price
+from benchmark.metrics import VIOLATION_TIME_TOLERANCE, inventory_price
 from benchmark.plant import plant_functions
 from benchmark.scenarios import Scenario
 
@@ -31,14 +33,18 @@ class SolveRecord:
     predicted_cost: float
     warm: bool  # the first attempt started from the shifted previous solution
     attempts: int  # 2 when a failed warm start was retried cold
+    reason: str = "scheduled"  # "first", "scheduled" (periodic), "drift" or "retry"
+    drift: float = 0.0  # the plant's departure from the plan that triggered it (see EnmpcOptions.drift_tol)
 
 
 class EnmpcController:
-    """Shrinking-horizon eNMPC: re-solves every ``resolve_every`` intervals and applies the plan in between.
+    """Shrinking-horizon eNMPC: solves the rest of the day and applies the plan until the next re-solve.
 
-    A solve that does not converge falls back to the previous feasible plan (the nominal steady state when there is
-    none), is flagged ``solver_failed`` and is retried at the next interval; a warm-started solve that fails is
-    first retried once from the cold initial guess.
+    When it re-solves is ``EnmpcOptions.replan``: every ``resolve_every`` intervals ("periodic"), or only when the
+    measured plant leaves the plan ("once"; "auto" chooses it for a perfect forecast, see ``reset``). A solve that
+    does not converge falls back to the previous feasible plan (the nominal steady state when there is none), is
+    flagged ``solver_failed`` and is retried at the next interval; a warm-started solve that fails is first retried
+    once from the cold initial guess.
     """
 
     name = "enmpc"
@@ -56,6 +62,9 @@ class EnmpcController:
         self._sump_start: float | None = None  # the day-start sump holdup, the terminal sump target
         self._price_statistic = "mean"
         self._inventory_price: float | None = None  # the day's, its end-of-day inventories are valued at
+        self._once = self.options.replan == "once"
+        self._x_scale = variable_scales(self.params)[0]
+        self._path_checks = _path_checks()
 
     def reset(self, scenario: Scenario) -> None:
         self._demand = scenario.demand_mol_s
@@ -68,6 +77,9 @@ class EnmpcController:
         # target is the day-start holdup whatever initial state the episode chose.
         self._sump_start = None
         self._price_statistic, self._inventory_price = scenario.inventory_price, None
+        # A perfect forecast is what the plan was solved on: an hourly re-solve would re-find the same plan.
+        self._once = self.options.replan == "once" or (
+            self.options.replan == "auto" and scenario.forecast_kind == "perfect")
 
     def problem(self, n_intervals: int) -> EnmpcProblem:
         return enmpc_problem(self.params, self.options, n_intervals)
@@ -86,13 +98,33 @@ class EnmpcController:
             # Past the end of the planning horizon (a short test day): hold the last applied input.
             return Action(inputs=np.asarray(observation.previous_inputs, dtype=float), solver_status="beyond_horizon",
                           solved=False, stats={"resolved": 0.0})
-        if self._plan is None or self._retry or k % self.options.resolve_every == 0:
-            return self._resolve(observation, remaining)
+        if self._plan is None:
+            return self._resolve(observation, remaining, "first")
+        if self._retry:
+            return self._resolve(observation, remaining, "retry")
         offset = k - self._plan_start
+        drift = self._drift(observation, offset)
+        if self._once:
+            if drift > self.options.drift_tol or self._violated(observation):
+                return self._resolve(observation, remaining, "drift", drift)
+        elif k % self.options.resolve_every == 0:
+            return self._resolve(observation, remaining, "scheduled", drift)
         return Action(inputs=self._plan.inputs[offset].copy(), solver_status="plan", solved=False,
-                      stats={"resolved": 0.0, "plan_offset": float(offset)})
+                      stats={"resolved": 0.0, "plan_offset": float(offset), "plan_drift": drift})
 
-    def _resolve(self, observation: Observation, remaining: int) -> Action:
+    def _drift(self, observation: Observation, offset: int) -> float:
+        """Largest deviation of the measured state from the plan's prediction for this interval start, each state in
+        its nominal magnitude (the NLP's scale)."""
+        assert self._plan is not None
+        measured = np.asarray(observation.state.x, dtype=float)
+        return float(np.max(np.abs(measured - self._plan.states[offset]) / self._x_scale))
+
+    def _violated(self, observation: Observation) -> bool:
+        """A measured output beyond a path constraint by more than the scorer counts as time in violation."""
+        return any(c.violation(np.array([observation.outputs[c.output]]))[0] > threshold
+                   for c, threshold in self._path_checks)
+
+    def _resolve(self, observation: Observation, remaining: int, reason: str, drift: float = 0.0) -> Action:
         k, o = observation.step, self.options
         problem = self.problem(remaining)
         prices = np.asarray(observation.forecast, dtype=float)[:remaining]
@@ -122,7 +154,7 @@ class EnmpcController:
         success = sol is not None and sol.success
         predicted = sol.predicted_cost if sol is not None else float("nan")
         self.history.append(SolveRecord(k, remaining, status, success, iterations, coarse_iterations, elapsed,
-                                        ipopt_time, predicted, warm is not None, tried))
+                                        ipopt_time, predicted, warm is not None, tried, reason, drift))
         stats = {"resolved": 1.0, "ipopt_iterations": float(iterations + coarse_iterations), "ipopt_time_s": ipopt_time,
                  "predicted_cost": predicted, "horizon_intervals": float(remaining)}
         if success:
@@ -135,3 +167,8 @@ class EnmpcController:
         else:
             inputs = np.asarray(self._fallback, dtype=float).copy()
         return Action(inputs=inputs, solver_status=status, solver_failed=True, stats=stats)
+
+
+def _path_checks() -> list[tuple[PathConstraint, float]]:
+    """Each path constraint with the violation beyond which the scorer counts time in violation."""
+    return [(c, VIOLATION_TIME_TOLERANCE * (c.upper - c.lower)) for c in PATH_CONSTRAINTS]

@@ -70,6 +70,7 @@ class EnmpcProblem(CollocationNlp):
         super().__init__(params, options, n_intervals, dt_s)
         self._solvers: dict[str, ca.Function] = {}
         self._stop: StopOnRequest | None = None
+        self._newton: ca.Function | None = None
         self._solver("cold")
         self.build_time_s = time.perf_counter() - self._build_started
 
@@ -97,10 +98,15 @@ class EnmpcProblem(CollocationNlp):
             # Ipopt's default 0.1).
             "mu_init": 1e-3,
         }
+        if kind != "warm":
+            # MUMPS's scaling and permutation off: each factorisation of a full day's KKT system ≈25 % cheaper
+            # (measured: 0.36-0.41 s against 0.48-0.54 s per iteration), the iterations unchanged.
+            ipopt.update(mumps_scaling=0, mumps_permuting_scaling=0)
         if kind == "primed":
-            # From the interpolated coarse optimum: a smaller barrier than from the steady state (measured: 24-34
-            # iterations at 1e-4, 22-49 at 1e-3).
-            ipopt.update(mu_init=1e-4)
+            # From the coarse optimum simulated on the collocation grid (`simulated_guess`): a smaller barrier than
+            # from the steady state, lowered adaptively: measured on the hardest default day 14 iterations instead
+            # of 20 with the monotone rule, ending 0.003 lower on the scaled objective.
+            ipopt.update(mu_init=1e-4, mu_strategy="adaptive")
         if kind == "warm":
             # Start from the shifted primal-dual point with the barrier where it ended. MUMPS's own scaling is off:
             # with near-active bounds it made each factorisation ≈8x slower (measured: 15 s vs 1.8 s, 6 iterations).
@@ -175,7 +181,10 @@ class EnmpcProblem(CollocationNlp):
                 coarse = self._coarse().solve(x0, z0, prices, u_prev, None, demand, target_tank_mol, sump_target,
                                               price)
                 if coarse.success:
-                    args["x0"] = self.guess_from_trajectory(coarse.states, coarse.algebraics, coarse.inputs)
+                    # The same problem: its terminal slacks (the end-of-day deviations) carry over as they are.
+                    slacks = coarse.warm_start.w[self._coarse().n * self._coarse().w_block :]
+                    interpolated = self.guess_from_trajectory(coarse.states, coarse.algebraics, coarse.inputs, slacks)
+                    args["x0"] = self.simulated_guess(x0, interpolated, demand)
                     kind, guess = "primed", "coarse"
         else:
             if warm_start.w.size != self.n_w:
@@ -186,8 +195,13 @@ class EnmpcProblem(CollocationNlp):
                 args["lam_x0"], args["lam_g0"], kind = warm_start.lam_x, warm_start.lam_g, "warm"
         solver = self._solver(kind)
         res = solver(**args)
-        elapsed = time.perf_counter() - started
-        sol = self._solution(res, solver.stats(), elapsed, x0, prices, demand, p, weight)
+        sol = self._solution(res, solver.stats(), time.perf_counter() - started, x0, prices, demand, p, weight)
+        if kind == "primed" and not sol.success:
+            # The coarse guess led Ipopt astray: the steady state is the guess that always starts feasible.
+            solver = self._solver("cold")
+            args["x0"], guess = self.initial_guess(x0, z0, u_prev), "steady"
+            res = solver(**args)
+            sol = self._solution(res, solver.stats(), time.perf_counter() - started, x0, prices, demand, p, weight)
         if coarse is None:
             return replace(sol, initial_guess=guess)
         return replace(sol, initial_guess=guess, coarse_iterations=coarse.iterations,
@@ -197,9 +211,11 @@ class EnmpcProblem(CollocationNlp):
         coarse = replace(self.options, degree=1, elements_per_interval=1, initialisation="steady")
         return enmpc_problem(self.params, coarse, self.n)
 
-    def guess_from_trajectory(self, states: np.ndarray, algebraics: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+    def guess_from_trajectory(self, states: np.ndarray, algebraics: np.ndarray, inputs: np.ndarray,
+                              slacks: np.ndarray | None = None) -> np.ndarray:
         """Scaled point from a trajectory at the interval boundaries: states linear in time within each
-        interval, algebraics held at their interval-end value, inputs as given."""
+        interval, algebraics held at their interval-end value, inputs as given; the global variables ``slacks``
+        (zero if None)."""
         o = self.options
         # Normalised time of every collocation point within its interval.
         tau = np.concatenate([(e + np.array(ca.collocation_points(o.degree, "radau"))) / o.elements_per_interval
@@ -210,7 +226,37 @@ class EnmpcProblem(CollocationNlp):
             xs = states[k] + np.outer(tau, states[k + 1] - states[k])
             zs = np.tile(algebraics[k], (self.m, 1))
             blocks.append(np.concatenate([u_s[k], (xs / self.x_scale).ravel(), (zs / self.z_scale).ravel()]))
-        return np.append(np.concatenate(blocks), np.zeros(self.n_global))
+        return np.append(np.concatenate(blocks), np.zeros(self.n_global) if slacks is None else slacks)
+
+    def simulated_guess(self, x0: np.ndarray, w: np.ndarray, demand_mol_s: float) -> np.ndarray:
+        """The point ``w`` with its states and algebraics replaced by the collocation model's own response to its
+        inputs, interval after interval from x0 (Newton from w's values): the collocation equations then hold at the
+        start. Interpolating the implicit-Euler optimum instead left them violated by up to 3e2 (scaled), and Ipopt
+        spent 45 of its 60 iterations on a full day getting feasible in short steps. Where Newton fails, the rest
+        of the day keeps w's values."""
+        w = np.array(w, dtype=float)
+        simulate = self._simulator()
+        x_start = np.asarray(x0, dtype=float) / self.x_scale
+        for k in range(self.n):
+            block = w[k * self.w_block : (k + 1) * self.w_block]
+            y = simulate(block[self.nu :], ca.vertcat(x_start, block[: self.nu], demand_mol_s))
+            if not simulate.stats()["success"]:
+                break
+            block[self.nu :] = np.asarray(y).ravel()
+            x_start = block[self._x_end_offset : self._x_end_offset + self.nx]
+        return w
+
+    def _simulator(self) -> ca.Function:
+        """Newton on one interval's collocation equations: (states and algebraics, [x_start, u, demand]) -> root."""
+        if self._newton is None:
+            n_coll = self.m * (self.nx + self.nz)
+            y = ca.SX.sym("y", n_coll)
+            rest = ca.SX.sym("rest", self.nx + self.nu + 1)
+            xs, u, dem = rest[: self.nx], rest[self.nx : self.nx + self.nu], rest[-1]
+            residual = self._interval(xs, ca.vertcat(u, y), dem)[0][:n_coll]
+            self._newton = ca.rootfinder("enmpc_simulate", "newton", ca.Function("g", [y, rest], [residual]),
+                                         {"abstol": 1e-10, "max_iter": 30, "error_on_fail": False})
+        return self._newton
 
     def _solution(self, res, stats, elapsed, x0, prices, demand, p, weight) -> EnmpcSolution:
         n, nu, nx, nz, m = self.n, self.nu, self.nx, self.nz, self.m
