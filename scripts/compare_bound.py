@@ -14,6 +14,7 @@ whose bound cells (controller "enmpc", default options, perfect forecast) are re
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import resource
 import sqlite3
@@ -32,16 +33,16 @@ VIOLATION_TIME = [k for k in KPIS if k.endswith("_time_s")]
 
 
 def scenarios(which: str):
+    """The days to play, the default ones first: the validation days import torch (agents), so a peak resident
+    memory read after the default days is the bound's own."""
     from benchmark.scenarios import get_set
 
-    days = []
     if which in ("default", "all"):
-        days += [("default", s) for s in get_set("default")]
+        yield from (("default", s) for s in get_set("default"))
     if which in ("validation", "all"):
-        from agents.training import validation_scenarios  # imports torch: only when asked
+        from agents.training import validation_scenarios
 
-        days += [("validation", s) for s in validation_scenarios()]
-    return days
+        yield from (("validation", s) for s in validation_scenarios())
 
 
 def play(out: Path, which: str, options: dict, limit: int | None) -> None:
@@ -51,7 +52,7 @@ def play(out: Path, which: str, options: dict, limit: int | None) -> None:
 
     params = PlantParameters()
     rows = []
-    for group, scenario in scenarios(which)[:limit]:
+    for group, scenario in itertools.islice(scenarios(which), limit):
         controller = make_controller(ControllerConfig("enmpc", params, options))
         drifts = _record_drifts(controller)
         cpu = time.process_time()
