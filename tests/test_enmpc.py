@@ -107,7 +107,8 @@ def test_unknown_option_is_rejected_with_the_valid_names():
 
 
 @pytest.mark.parametrize("bad", [{"terminal": "loose"}, {"degree": 0}, {"horizon": 97}, {"tol": 0.0},
-                                 {"derivatives": "finite"}, {"move_weight": -1.0}, {"terminal_sump": "end"}])
+                                 {"derivatives": "finite"}, {"move_weight": -1.0}, {"terminal_sump": "end"},
+                                 {"replan": "hourly"}, {"drift_tol": 0.0}])
 def test_invalid_option_values_are_rejected(bad):
     with pytest.raises(ValueError):
         EnmpcOptions.from_mapping(bad)
@@ -324,11 +325,12 @@ def volatile_day():
 def test_closed_loop_equals_open_loop_plan_with_a_perfect_forecast(volatile_day):
     horizon = 8  # a cold solve and one warm re-solve of the shrinking horizon
     controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": horizon, "resolve_every": 4,
-                                                                     "terminal": "hard"}))
+                                                                     "terminal": "hard", "replan": "periodic"}))
     episode = run_episode(controller, volatile_day, PARAMS, steps=horizon)
     assert episode.status == "ok", episode.error
     tr = episode.trajectory
     assert [h.step for h in controller.history] == [0, 4]
+    assert [h.reason for h in controller.history] == ["first", "scheduled"]
     assert all(h.status == "Solve_Succeeded" for h in controller.history)
     assert [h.warm for h in controller.history] == [False, True]
     assert list(tr.solver_status) == ["Solve_Succeeded", "plan", "plan", "plan"] * 2
@@ -343,6 +345,76 @@ def test_closed_loop_equals_open_loop_plan_with_a_perfect_forecast(volatile_day)
     # The re-solve at 4 targets the day-start sump (else it would leave the open-loop plan above).
     assert plan.states[-1, SUMP] == pytest.approx(state.x[SUMP], rel=1e-6)
     assert tr.sump_holdup_mol.iloc[-1] == pytest.approx(state.x[SUMP], abs=SUMP_PLANT_TOL_MOL)
+
+
+def test_a_perfect_forecast_is_solved_once_and_its_plan_played_to_the_end(volatile_day):
+    """"auto" (the default) on a perfect forecast: one solve, then the plan is replayed; the plant (IDAS) stays
+    within the drift tolerance of the collocation's prediction, so nothing triggers a re-solve."""
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": SHORT}))
+    drifts = []
+    act = controller.act
+
+    def recording(observation):
+        action = act(observation)
+        drifts.append(action.stats.get("plan_drift"))
+        return action
+
+    controller.act = recording
+    episode = run_episode(controller, volatile_day, PARAMS, steps=SHORT)
+    assert episode.status == "ok", episode.error
+    assert [(h.step, h.reason) for h in controller.history] == [(0, "first")]
+    tr = episode.trajectory
+    assert list(tr.solver_status) == ["Solve_Succeeded"] + ["plan"] * (SHORT - 1)
+    state, inputs = _start(volatile_day)
+    plan = enmpc_problem(PARAMS, controller.options, SHORT).solve(state.x, state.z, volatile_day.prices[:SHORT],
+                                                                  inputs, demand_mol_s=volatile_day.demand_mol_s)
+    np.testing.assert_allclose(tr[list(INPUT_NAMES)].to_numpy(), plan.inputs, atol=1e-6)
+    assert 0.0 < max(drifts[1:]) < 0.1 * controller.options.drift_tol
+
+
+def test_drift_from_the_plan_triggers_a_resolve(volatile_day):
+    """A tolerance below the collocation's own error against IDAS: the plant leaves the plan at once, and every
+    interval re-solves, warm from the shifted plan, from the measured state."""
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": 4, "replan": "once",
+                                                                     "drift_tol": 1e-12}))
+    episode = run_episode(controller, volatile_day, PARAMS, steps=4)
+    assert episode.status == "ok", episode.error
+    assert [h.reason for h in controller.history] == ["first", "drift", "drift", "drift"]
+    assert all(h.success and h.drift > 1e-12 for h in controller.history[1:])
+    assert all(h.warm for h in controller.history[1:])
+
+
+def test_once_ignores_the_forecast_kind_and_auto_replans_an_imperfect_one(volatile_day):
+    noisy = volatile_day.with_forecast("noisy", seed=3)
+    once = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": SHORT, "replan": "once"}))
+    assert run_episode(once, noisy, PARAMS, steps=SHORT).status == "ok"
+    assert [h.reason for h in once.history] == ["first"]
+    auto = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": SHORT}))
+    assert run_episode(auto, noisy, PARAMS, steps=SHORT).status == "ok"
+    assert [(h.step, h.reason) for h in auto.history] == [(0, "first"), (4, "scheduled")]
+
+
+def test_the_cold_start_is_the_coarse_optimum_simulated_on_the_collocation_grid():
+    """The primed guess satisfies the collocation equations (interpolating the coarse optimum violated them), and
+    the solve from it reaches Ipopt's optimum."""
+    state, inputs = _start()
+    problem = enmpc_problem(PARAMS, EnmpcOptions(), SHORT)
+    coarse = problem._coarse().solve(state.x, state.z, SHIFT_PRICES, inputs)
+    interpolated = problem.guess_from_trajectory(coarse.states, coarse.algebraics, coarse.inputs)
+    simulated = problem.simulated_guess(state.x, interpolated, PARAMS.demand_mol_s)
+    n_coll = problem.m * (problem.nx + problem.nz)
+    x_start = state.x / problem.x_scale
+    worst = {"interpolated": 0.0, "simulated": 0.0}
+    for k in range(SHORT):
+        blocks = {name: w[k * problem.w_block : (k + 1) * problem.w_block]
+                  for name, w in (("interpolated", interpolated), ("simulated", simulated))}
+        for name, block in blocks.items():
+            residual = np.asarray(problem._interval(x_start, block, PARAMS.demand_mol_s)[0]).ravel()[:n_coll]
+            worst[name] = max(worst[name], float(np.abs(residual).max()))
+        x_start = blocks["simulated"][problem._x_end_offset : problem._x_end_offset + problem.nx]
+    assert worst["simulated"] < 1e-8 < worst["interpolated"]
+    sol = problem.solve(state.x, state.z, SHIFT_PRICES, inputs)
+    assert sol.status == "Solve_Succeeded" and sol.initial_guess == "coarse"
 
 
 def test_noisy_forecast_is_replanned_on_what_the_controller_sees(volatile_day, monkeypatch):
@@ -391,7 +463,7 @@ def test_a_solver_exception_counts_as_a_failed_solve(volatile_day, monkeypatch):
 
 
 def test_a_failed_resolve_keeps_the_previous_plan(volatile_day, monkeypatch):
-    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": SHORT}))
+    controller = EnmpcController(ControllerConfig("enmpc", PARAMS, {"horizon": SHORT, "replan": "periodic"}))
     solve = EnmpcProblem.solve
     calls = []
 
@@ -466,7 +538,8 @@ def test_full_day_closed_loop_on_real_prices(day_runs, set_name):
     assert steady.status == "ok", steady.error
     tr = enmpc.trajectory
     assert len(tr) == STEPS_PER_DAY
-    assert len(controller.history) == STEPS_PER_DAY // controller.options.resolve_every
+    # A perfect forecast on the plant the plan was built from: one solve, replayed without drift to the end.
+    assert [h.reason for h in controller.history] == ["first"]
     assert all(h.status == "Solve_Succeeded" for h in controller.history), [h.status for h in controller.history]
     assert not tr.solver_failed.any()
     worst = _violations(tr)
@@ -481,12 +554,9 @@ def test_full_day_closed_loop_on_real_prices(day_runs, set_name):
     assert adjusted <= steady_adjusted
     # The first (full-day) solve predicts what the plant then costs.
     assert controller.history[0].predicted_cost == pytest.approx(cost, rel=5e-3)
-    # Warm re-solves are cheap.
-    assert max(h.iterations for h in controller.history[1:]) <= 30
     print(f"\n{scenario.name} [{set_name}]: eNMPC {cost:.2f}, steady state {steady_cost:.2f} {scenario.currency}, "
           f"saving {steady_cost - cost:.2f} ({100 * (steady_cost - cost) / abs(steady_cost):.1f} %); first solve "
-          f"{controller.history[0].iterations} it / {controller.history[0].solve_time_s:.1f} s, re-solves "
-          f"median {np.median([h.solve_time_s for h in controller.history[1:]]):.2f} s; worst violation "
+          f"{controller.history[0].iterations} it / {controller.history[0].solve_time_s:.1f} s; worst violation "
           f"{max(worst.values()):.1e}; sump end - start {sump_dev:+.1f} mol; day {enmpc.wall_time_s:.0f} s")
 
 

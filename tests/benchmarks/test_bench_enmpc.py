@@ -1,4 +1,6 @@
-"""eNMPC timings: NLP build, a cold full-day solve, and a warm hourly re-solve (targets: cold ≤ 30 s, warm ≤ 5 s).
+"""eNMPC timings: NLP build, a bound day (closed loop with the default options: one cold solve on a perfect forecast,
+its plan replayed through the plant; target ≤ 15 s on one core), the cold full-day solve, and a warm hourly re-solve
+of the "periodic" mode (target ≤ 5 s).
 
 Run: .venv/bin/python -m pytest tests/benchmarks/test_bench_enmpc.py --benchmark-only -o addopts="" -q
 Each case runs 1-3 rounds to bound the wall time; the Ipopt iteration counts go into ``extra_info``.
@@ -8,8 +10,9 @@ from __future__ import annotations
 
 import pytest
 
-from baselines.enmpc import EnmpcOptions, EnmpcProblem, enmpc_problem
-from benchmark.episode import STEPS_PER_DAY, initial_state
+from baselines.enmpc import EnmpcController, EnmpcOptions, EnmpcProblem, enmpc_problem
+from benchmark.controller import ControllerConfig
+from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode
 from benchmark.plant import PlantParameters, Stepper
 from benchmark.scenarios import get_set
 
@@ -37,6 +40,25 @@ def test_bench_build_full_day_nlp(benchmark):
                                  iterations=1)
     benchmark.extra_info.update(variables=problem.n_w, build_time_s=problem.build_time_s)
     assert problem.build_time_s < 10.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("set_name", DAYS)
+def test_bench_bound_day(benchmark, set_name):
+    """The whole closed-loop day as the runner plays the bound (problem built outside the timing)."""
+    scenario = get_set(set_name)[0]
+    enmpc_problem(PARAMS, EnmpcOptions(), STEPS_PER_DAY)
+
+    def day():
+        controller = EnmpcController(ControllerConfig("enmpc", PARAMS))
+        return controller, run_episode(controller, scenario, PARAMS)
+
+    controller, episode = benchmark.pedantic(day, rounds=1, iterations=1)
+    first = controller.history[0]
+    benchmark.extra_info.update(solves=len(controller.history), iterations=first.iterations,
+                                coarse_iterations=first.coarse_iterations, solve_time_s=first.solve_time_s)
+    assert episode.status == "ok", episode.error
+    assert all(h.success for h in controller.history)
 
 
 @pytest.mark.slow
