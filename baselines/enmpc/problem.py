@@ -104,9 +104,10 @@ class EnmpcProblem(CollocationNlp):
             ipopt.update(mumps_scaling=0, mumps_permuting_scaling=0)
         if kind == "primed":
             # From the coarse optimum simulated on the collocation grid (`simulated_guess`): a smaller barrier than
-            # from the steady state, lowered adaptively: measured on the hardest default day 14 iterations instead
-            # of 20 with the monotone rule, ending 0.003 lower on the scaled objective.
-            ipopt.update(mu_init=1e-4, mu_strategy="adaptive")
+            # from the steady state (measured: 20 and 29 iterations on two default days, 63 and 60 from the
+            # interpolated optimum). Not Ipopt's adaptive barrier: it ignores mu_init and starts at mu = 1 (measured:
+            # 14 iterations on the first day, but more than 200 s of solving on the second).
+            ipopt.update(mu_init=1e-4)
         if kind == "warm":
             # Start from the shifted primal-dual point with the barrier where it ended. MUMPS's own scaling is off:
             # with near-active bounds it made each factorisation ≈8x slower (measured: 15 s vs 1.8 s, 6 iterations).
