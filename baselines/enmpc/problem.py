@@ -104,7 +104,7 @@ class EnmpcProblem(CollocationNlp):
             ipopt.update(mumps_scaling=0, mumps_permuting_scaling=0)
         if kind == "primed":
             # From the coarse optimum simulated on the collocation grid (`simulated_guess`): a smaller barrier than
-            # from the steady state (measured: 20 and 29 iterations on two default days, 63 and 60 from the
+            # from the steady state (measured: 20 and 29 iterations on two default days; 63 on the first from the
             # interpolated optimum). Not Ipopt's adaptive barrier: it ignores mu_init and starts at mu = 1 (measured:
             # 14 iterations on the first day, but more than 200 s of solving on the second).
             ipopt.update(mu_init=1e-4)
