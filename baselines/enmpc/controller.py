@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from baselines.enmpc.nlp import variable_scales
 from baselines.enmpc.options import EnmpcOptions
 from baselines.enmpc.problem import EnmpcProblem, enmpc_problem
 from baselines.enmpc.solution import EnmpcSolution
@@ -63,7 +62,6 @@ class EnmpcController:
         self._price_statistic = "mean"
         self._inventory_price: float | None = None  # the day's, its end-of-day inventories are valued at
         self._once = self.options.replan == "once"
-        self._x_scale = variable_scales(self.params)[0]
         self._path_checks = _path_checks()
 
     def reset(self, scenario: Scenario) -> None:
@@ -113,11 +111,13 @@ class EnmpcController:
                       stats={"resolved": 0.0, "plan_offset": float(offset), "plan_drift": drift})
 
     def _drift(self, observation: Observation, offset: int) -> float:
-        """Largest deviation of the measured state from the plan's prediction for this interval start, each state in
-        its nominal magnitude (the NLP's scale)."""
+        """Largest deviation of a measured path-constrained output (impurity, ΔT, tank, sump) from the plan's
+        prediction for this interval start, in units of the constraint's range."""
         assert self._plan is not None
-        measured = np.asarray(observation.state.x, dtype=float)
-        return float(np.max(np.abs(measured - self._plan.states[offset]) / self._x_scale))
+        if offset == 0:
+            return 0.0
+        return max(abs(observation.outputs[c.output] - self._plan.output(c.output)[offset - 1]) / (c.upper - c.lower)
+                   for c in PATH_CONSTRAINTS)
 
     def _violated(self, observation: Observation) -> bool:
         """A measured output beyond a path constraint by more than the scorer counts as time in violation."""

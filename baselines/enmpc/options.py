@@ -48,11 +48,11 @@ class EnmpcOptions:
     # cost by 6e-6 relative), while the 23 warm re-solves cost half the day's time and a solver of every horizon
     # length (≈150 MB each) in memory; a forecast that errs needs the feedback.
     replan: str = "auto"
-    # Re-solve in "once" mode when the measured interval-start state is further from the plan's prediction than this,
-    # each state in its nominal steady-state magnitude (the NLP's scale). The plan meets a plant integrated by IDAS,
-    # not by collocation: measured on the hardest default day (epex_da/2024-07-07) the drift stayed below 1e-3 on
-    # most intervals and reached 2e-2 twice, each time re-solved warm (the day's adjusted cost 5e-6 below the hourly
-    # bound's). Tight on purpose: a re-solve costs seconds and can only correct the plan.
+    # Re-solve in "once" mode when a measured path-constrained output (impurity, ΔT_IRC, tank, sump) is further from
+    # the plan's prediction than this share of its constraint's range (1e-2: 15 ppm, 0.03 K, 26 000 mol, 100 mol).
+    # The plan meets a plant integrated by IDAS, not by collocation. Outputs, not states: a state-wise measure
+    # fired on trace O2 holdups of single trays (1-2 % of 0.3-8 mol) that move no constraint and no cost, and
+    # re-solved twice a day for nothing (measured on epex_da/2024-07-07: 7 s of the day's 53).
     drift_tol: float = 1e-2
     # Re-solve every hour in "periodic" mode: day-ahead prices are hourly, and a warm re-solve costs about a second.
     resolve_every: int = 4
