@@ -62,10 +62,10 @@ from agents.sb3 import (
     model_bytes,
 )
 from baselines.lmpc import LmpcOptions
-from benchmark.episode import STOP_REQUESTED
 from benchmark.experiment import TrainingSpec
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import Scenario, get_set, resolve_scenarios
+from benchmark.stop import STOP_REQUESTED
 from benchmark.training import TrainingCell, TrainingOutcome, ValidationReference, write_progress
 from benchmark.units import STEPS_PER_DAY
 

@@ -8,17 +8,12 @@ from dataclasses import dataclass, field
 from functools import cache, cached_property
 from typing import Any
 
-from benchmark.controller import (
-    ControllerConfig,
-    TrainedPolicy,
-    make_controller,
-    target_source_hash,
-)
+from benchmark.controller import ControllerConfig, make_controller, target_source_hash
 from benchmark.episode import empty_trajectory, run_episode, score_episode
 from benchmark.identity import code_version, dumps
 from benchmark.plant import PlantParameters
+from benchmark.records import CellRecord, TrainedPolicy
 from benchmark.scenarios import Scenario
-from benchmark.store import CellRecord
 from benchmark.units import STEPS_PER_DAY
 
 

@@ -15,11 +15,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
-import numpy as np
-
-from benchmark.plant import PlantParameters, PlantState
+from benchmark.records import TrainedPolicy
 
 if TYPE_CHECKING:
+    import numpy as np
+
+    from benchmark.plant import PlantParameters, PlantState
     from benchmark.scenarios import Scenario
 
 
@@ -63,17 +64,6 @@ class Controller(Protocol):
     def reset(self, scenario: Scenario) -> None: ...
 
     def act(self, observation: Observation) -> Action: ...
-
-
-@dataclass(frozen=True)
-class TrainedPolicy:
-    """A policy a training cell produced: its algorithm, the SB3 zip, and the training's record (options it was
-    trained with, checkpoint selection). ``training_hash`` is the training cell's identity."""
-
-    training_hash: str
-    algo: str
-    policy: bytes
-    meta: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)

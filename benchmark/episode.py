@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -26,36 +25,10 @@ from benchmark.plant import (
     plant_functions,
     target_calculator,
 )
+from benchmark.records import TRAJECTORY_COLUMNS
 from benchmark.scenarios import Scenario
+from benchmark.stop import STOP_REQUESTED
 from benchmark.units import J_PER_MWH, STEPS_PER_DAY
-
-# Set by the runner's Ctrl-C / SIGTERM handler. Solvers (CasADi's integrator, Ipopt) catch the KeyboardInterrupt the
-# handler raises and report a failed solve; the episode checks this before every step so the day stops within one
-# step instead of playing on.
-STOP_REQUESTED = threading.Event()
-# Column order of a trajectory; the export contract of the README relies on these names.
-TRAJECTORY_COLUMNS = (
-    "step",
-    "time_s",
-    "price",
-    *INPUT_NAMES,
-    "xi_liq",
-    "impurity_ppm",
-    "dt_irc_k",
-    "n_tank_mol",
-    "f_tank_mol_s",
-    "product_mol_s",
-    "sump_holdup_mol",
-    "p_comp_w",
-    "p_liq_w",
-    "p_tur_w",
-    "p_net_w",
-    "step_cost",
-    "solve_time_s",
-    "solver_status",
-    "solver_failed",
-    "solved",
-)
 
 
 @dataclass(frozen=True)

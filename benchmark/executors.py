@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from benchmark.cells import single_threaded_blas
-from benchmark.episode import STOP_REQUESTED
 from benchmark.sandbox import SandboxPool, failure_reason
+from benchmark.stop import STOP_REQUESTED
 from benchmark.training import TrainingCell
 
 

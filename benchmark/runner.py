@@ -25,7 +25,6 @@ from typing import Any
 from benchmark.cells import Cell, execute_cell, failed_record
 from benchmark.controller import (
     ControllerConfig,
-    TrainedPolicy,
     check_options,
     make_controller,
 )
@@ -35,10 +34,10 @@ from benchmark.identity import code_version, dumps
 from benchmark.plan import RunPlan, ValidationDay, plan_run
 from benchmark.plant import PlantParameters
 from benchmark.progress import RunProgress
-from benchmark.store import CellRecord, Store
+from benchmark.records import CellRecord, TrainedPolicy, TrainingRecord
+from benchmark.store import Store
 from benchmark.training import (
     TrainingCell,
-    TrainingRecord,
     ValidationReference,
     execute_training,
     failed_training,

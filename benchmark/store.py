@@ -15,15 +15,12 @@ import sqlite3
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import closing, contextmanager
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import pandas as pd
 
-from benchmark.controller import TrainedPolicy
-from benchmark.episode import TRAJECTORY_COLUMNS
 from benchmark.identity import dumps
+from benchmark.records import TRAJECTORY_COLUMNS, CellRecord, TrainedPolicy, TrainingRecord
 from benchmark.store_schema import (
     ANY,
     SCHEMA,
@@ -34,26 +31,7 @@ from benchmark.store_schema import (
     sql_value,
 )
 
-if TYPE_CHECKING:
-    from benchmark.training import TrainingRecord
-
 DEFAULT_STORE = Path("results") / "benchmark.db"
-
-@dataclass(frozen=True)
-class CellRecord:
-    """A finished cell as the runner hands it to the store."""
-
-    cell_hash: str
-    controller: str
-    scenario: str
-    scenario_hash: str
-    seed: int
-    config: Mapping[str, object]
-    status: str
-    error: str | None
-    wall_time_s: float
-    kpis: Mapping[str, float]
-    trajectory: pd.DataFrame
 
 
 class StoreError(ValueError):

@@ -26,12 +26,13 @@ from typing import Any, Protocol
 import pandas as pd
 
 from benchmark.cells import single_threaded_blas
-from benchmark.controller import TrainedPolicy, load_factory, target_source_hash
-from benchmark.episode import STOP_REQUESTED
+from benchmark.controller import load_factory, target_source_hash
 from benchmark.experiment import TrainingSpec
 from benchmark.identity import code_version, dumps
 from benchmark.plant import PlantParameters
+from benchmark.records import TrainingRecord
 from benchmark.scenarios import Scenario
+from benchmark.stop import STOP_REQUESTED
 
 
 @dataclass(frozen=True)
@@ -91,25 +92,6 @@ class TrainingCell:
             "trainer_source": target_source_hash(self.trainer),
         }
         return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
-
-
-@dataclass(frozen=True)
-class TrainingRecord:
-    """A finished training as the runner hands it to the store."""
-
-    training_hash: str
-    agent: str
-    seed: int
-    status: str  # "ok" | "failed"
-    error: str | None
-    algo: str
-    policy: bytes  # SB3 zip of the shipped (best) checkpoint; b"" when failed
-    meta: Mapping[str, Any]  # selection, scores, timings, the options it was trained with
-    curve: pd.DataFrame  # one row per evaluation
-    wall_time_s: float
-
-    def trained_policy(self) -> TrainedPolicy:
-        return TrainedPolicy(self.training_hash, self.algo, self.policy, dict(self.meta))
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,8 @@ from collections.abc import Mapping
 
 import pandas as pd
 
+from benchmark.records import TrainingRecord
 from benchmark.store import Store
-from benchmark.training import TrainingRecord
 
 
 def write_training(store: Store, run_id: str, agent: str, seed: int, curve: pd.DataFrame,

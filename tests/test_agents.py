@@ -47,9 +47,9 @@ from benchmark.constraints import TERMINAL_TANK_MOL
 from benchmark.controller import Action, ControllerConfig, Observation, make_controller
 from benchmark.episode import initial_state, run_episode, score_episode, step_cost
 from benchmark.plant import PlantError, economic_steady_state, evaluate_outputs
+from benchmark.records import TrainingRecord
 from benchmark.scenarios import MARKETS, Scenario, get_set, load_market_scenarios
 from benchmark.store import Store
-from benchmark.training import TrainingRecord
 
 TOLERANCE = 34_560.0  # the economic reward's terminal tolerance [mol]
 
@@ -648,7 +648,7 @@ def test_ctrl_c_keeps_the_best_checkpoint(day, references, monkeypatch):
 
 
 def test_a_stop_request_ends_training_even_when_a_solver_swallowed_the_ctrl_c(day, references):
-    from benchmark.episode import STOP_REQUESTED
+    from benchmark.stop import STOP_REQUESTED
 
     STOP_REQUESTED.set()  # what the run's signal handler records before the solver eats the KeyboardInterrupt
     try:
