@@ -16,9 +16,7 @@ the final policy's score is reported beside it. Ctrl-C stops training and return
 ``interrupted=True``.
 
 One torch thread by default: small networks do not gain from more on 2 cores, and one thread makes the same seed
-give the same curve. NumPy's BLAS gets one thread while training too: the LMPC's and the plant's small matrix
-products gain nothing from a second, whose spinning worker took a second core (measured: 34 instead of 44 ms per
-RL-LMPC environment step, 7.5 instead of 11.7 s of CPU per 300 steps, on 2 loaded cores).
+give the same curve. NumPy's BLAS thread count is the worker's (`benchmark.executors.worker_init`: one).
 """
 
 from __future__ import annotations
@@ -38,7 +36,6 @@ import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
-from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from agents import validation
@@ -263,7 +260,6 @@ def train(
 
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(torch_threads)
-    blas = threadpool_limits(limits=1, user_api="blas")
     try:
         set_random_seed(seed)
         env = make_env(agent, params, train_scenarios, reward_fn, lmpc_options, options, weights)
@@ -288,7 +284,6 @@ def train(
         wall = time.perf_counter() - started
     finally:
         torch.set_num_threads(previous_threads)
-        blas.restore_original_limits()
 
     config = {
         "agent": agent,

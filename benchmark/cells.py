@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import time
 from dataclasses import dataclass, field
-from functools import cache, cached_property
+from functools import cached_property
 from typing import Any
 
 from benchmark.controller import ControllerConfig, make_controller, target_source_hash
@@ -51,18 +51,8 @@ class Cell:
         return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
 
 
-@cache
-def single_threaded_blas() -> object:
-    """Cells run in parallel processes; a multithreaded BLAS in each fights over the cores (measured: an LMPC
-    decision takes 16 ms instead of 2.2 ms on 2 loaded cores), so each worker uses one BLAS thread."""
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
-
-
 def execute_cell(cell: Cell) -> CellRecord:
     """Build the controller, play the day, score it. Runs in a worker; never raises for a controller error."""
-    single_threaded_blas()
     config = ControllerConfig(name=cell.controller, params=cell.params, options=cell.options, seed=cell.seed,
                               store_path=cell.store_path, policy=cell.policy)
     started = time.perf_counter()

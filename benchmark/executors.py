@@ -15,7 +15,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
-from benchmark.cells import single_threaded_blas
+from threadpoolctl import threadpool_limits
+
 from benchmark.sandbox import SandboxPool, failure_reason
 from benchmark.stop import STOP_REQUESTED
 from benchmark.training import TrainingCell
@@ -83,12 +84,14 @@ def sandbox_pool(jobs: int, limits: TimeLimits) -> Iterator[SandboxPool]:
 @contextmanager
 def make_executor(spec: str, jobs: int, limits: TimeLimits | None = None) -> Iterator[Any]:
     """'local' (a sandboxed pool of ``jobs`` workers), 'inline' (this process) or 'dask://HOST:PORT' (a
-    distributed.Client; its scheduler reschedules the work of a dead worker, and there is no time limit)."""
+    distributed.Client; its scheduler reschedules the work of a dead worker, and there is no time limit). Every
+    worker, this process for 'inline', starts with `worker_init`."""
     if spec.startswith("dask://"):
         from distributed import Client
 
         client = Client(f"tcp://{spec.removeprefix('dask://')}")
         try:
+            client.register_worker_callbacks(worker_init)  # also runs on workers that join later
             yield client
         finally:
             client.close()
@@ -96,6 +99,7 @@ def make_executor(spec: str, jobs: int, limits: TimeLimits | None = None) -> Ite
         with sandbox_pool(jobs, limits or TimeLimits()) as pool:
             yield pool
     elif spec == "inline":
+        worker_init()
         yield InlineExecutor()
     else:
         raise ValueError(f"unknown executor {spec!r}; use 'local', 'inline' or 'dask://HOST:PORT'")
@@ -149,8 +153,14 @@ def stop_if_requested() -> None:
 
 
 def worker_init() -> None:
-    """Every pool worker: one BLAS thread (see `single_threaded_blas`); the sandbox leaves Ctrl-C to the parent."""
-    single_threaded_blas()
+    """What every worker does first: limit NumPy's BLAS to one thread, for play cells and trainings alike.
+
+    Units run in parallel processes, and a multithreaded BLAS in each fights over the cores while the plant's and
+    the LMPC's small matrix products gain nothing from a second thread (measured: an LMPC decision took 16 instead
+    of 2.2 ms, an RL-LMPC environment step 44 instead of 34 ms, on 2 loaded cores). The sandbox leaves Ctrl-C to
+    the parent.
+    """
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def in_flight_limit(executor: Any) -> int:

@@ -25,7 +25,6 @@ from typing import Any, Protocol
 
 import pandas as pd
 
-from benchmark.cells import single_threaded_blas
 from benchmark.controller import load_factory, target_source_hash
 from benchmark.experiment import TrainingSpec
 from benchmark.identity import code_version, dumps
@@ -121,7 +120,6 @@ def load_trainer(target: str) -> Trainer:
 
 def execute_training(cell: TrainingCell) -> TrainingRecord:
     """Train one policy; runs in a worker. A training error fails this training only; Ctrl-C propagates."""
-    single_threaded_blas()  # as for play cells: on any executor, not only in the local pool's workers
     started = time.perf_counter()
     try:
         outcome = load_trainer(cell.trainer).train(cell)

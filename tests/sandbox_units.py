@@ -20,3 +20,11 @@ def behave(how: str) -> str:
     if how == "hang":
         time.sleep(3600)
     return f"{how} from {os.getpid()}"
+
+
+def blas_threads(_: object) -> set[int]:
+    """The thread counts of NumPy's BLAS libraries in this process."""
+    import numpy  # noqa: F401  (loads the BLAS threadpoolctl then reports)
+    from threadpoolctl import threadpool_info
+
+    return {pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"}

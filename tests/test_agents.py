@@ -659,30 +659,6 @@ def test_a_stop_request_ends_training_even_when_a_solver_swallowed_the_ctrl_c(da
     assert result.interrupted and result.timesteps <= 1
 
 
-def test_training_plays_its_episodes_with_one_blas_thread_and_restores_the_callers(day, references, monkeypatch):
-    from threadpoolctl import threadpool_info, threadpool_limits
-
-    def blas_threads() -> dict[str, int]:
-        return {pool["filepath"]: pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"}
-
-    seen: list[dict[str, int]] = []
-    make = training.make_env
-
-    def recording_make_env(*args, **kwargs):
-        seen.append(blas_threads())
-        return make(*args, **kwargs)
-
-    monkeypatch.setattr(training, "make_env", recording_make_env)
-    with threadpool_limits(limits=2, user_api="blas"):
-        before = blas_threads()
-        train(**_short(steps=2, eval_every=1_000, learning_starts=None), seed=0, train_scenarios=[day],
-              eval_scenarios=[day], references=references)
-        after = blas_threads()
-    threaded = [path for path, n in before.items() if n == 2]  # (a single-threaded build stays at 1)
-    assert threaded and seen and set(seen[0].values()) == {1}
-    assert all(after[path] == 2 for path in threaded)
-
-
 def test_an_agent_registered_under_another_name_trains_its_own_environment(params, day, references):
     from benchmark.experiment import TrainingSpec
     from benchmark.training import TrainingCell

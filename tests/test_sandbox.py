@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from sandbox_units import behave
+from sandbox_units import behave, blas_threads
 
 from benchmark.sandbox import SandboxPool, UnitFailed
 
@@ -49,6 +49,13 @@ def _state(pid: int) -> str:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
     except OSError:
         return "Z"
+
+
+def test_every_pool_worker_plays_with_one_blas_thread():
+    from benchmark.executors import make_executor
+
+    with make_executor("local", 1) as pool:
+        assert pool.submit(blas_threads, None).result(timeout=60) == {1}
 
 
 @pytest.mark.parametrize("jobs", [1, 2])
