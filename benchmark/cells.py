@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -10,7 +9,7 @@ from typing import Any
 
 from benchmark.controller import ControllerConfig, make_controller, target_source_hash
 from benchmark.episode import empty_trajectory, run_episode, score_episode
-from benchmark.identity import code_version, dumps
+from benchmark.identity import content_hash
 from benchmark.plant import PlantParameters
 from benchmark.records import CellRecord, TrainedPolicy
 from benchmark.scenarios import Scenario
@@ -42,13 +41,12 @@ class Cell:
             "seed": self.seed,
             "params": repr(self.params),
             "policy": self.policy_hash,
-            "code": code_version(),
             # What actually runs: a registered name may point anywhere, and a user's module is outside the code
             # version, so its target and source are part of the identity.
             "target": self.target,
             "target_source": target_source_hash(self.target) if self.target else "",
         }
-        return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
+        return content_hash(identity)
 
 
 def execute_cell(cell: Cell) -> CellRecord:

@@ -1,10 +1,11 @@
-"""Identities: the suite's code version (part of every cell's and training's, so cached results are never stale)
-and the canonical JSON that identities are hashed from and the store writes."""
+"""Identities: the suite's code version (part of every cell's and training's, so cached results are never stale),
+the canonical JSON that identities are hashed from and the store writes, and the one hash of a unit of work."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping
 from functools import cache
 from pathlib import Path
 
@@ -36,3 +37,9 @@ def _json_default(obj: object) -> object:
 def dumps(obj: object) -> str:
     """Canonical JSON (sorted keys, NumPy values as plain numbers): equal content, equal text, equal hash."""
     return json.dumps(obj, sort_keys=True, default=_json_default)
+
+
+def content_hash(identity: Mapping[str, object]) -> str:
+    """The hash of a unit of work (a cell, a training): 24 hex of the sha256 of its identity's canonical JSON with
+    the code version, so the store finds a result again exactly when the same code would compute it again."""
+    return hashlib.sha256(dumps({**identity, "code": code_version()}).encode()).hexdigest()[:24]

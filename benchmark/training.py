@@ -14,7 +14,6 @@ runner's progress display can add up steps across workers that share its file sy
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from collections.abc import Mapping
@@ -27,7 +26,7 @@ import pandas as pd
 
 from benchmark.controller import load_factory, target_source_hash
 from benchmark.experiment import TrainingSpec
-from benchmark.identity import code_version, dumps
+from benchmark.identity import content_hash
 from benchmark.plant import PlantParameters
 from benchmark.records import TrainingRecord
 from benchmark.scenarios import Scenario
@@ -86,11 +85,10 @@ class TrainingCell:
             "operating_point": self.operating_point,
             "inventory_price": self.inventory_price,
             "params": repr(self.params),
-            "code": code_version(),
             "trainer": self.trainer,
             "trainer_source": target_source_hash(self.trainer),
         }
-        return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
+        return content_hash(identity)
 
 
 @dataclass(frozen=True)
