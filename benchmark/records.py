@@ -71,9 +71,6 @@ class TrainingRecord:
     curve: pd.DataFrame  # one row per evaluation
     wall_time_s: float
 
-    def trained_policy(self) -> TrainedPolicy:
-        return TrainedPolicy(self.training_hash, self.algo, self.policy, dict(self.meta))
-
 
 @dataclass(frozen=True)
 class TrainedPolicy:

@@ -287,12 +287,6 @@ class Store:
                 params=[run_id],
             ).drop(columns=["cell_hash"])
 
-    def trajectory(self, cell_hash: str) -> pd.DataFrame:
-        with closing(self._connect()) as con:
-            return pd.read_sql_query(
-                "SELECT * FROM trajectories WHERE cell_hash = ? ORDER BY step", con, params=[cell_hash]
-            ).drop(columns=["cell_hash"])
-
     # --- trainings ---
     def write_training(self, record: TrainingRecord, run_id: str | None) -> None:
         """Write one finished training (and link it to the run); like cells, a failure never replaces an ok."""

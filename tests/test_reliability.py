@@ -264,7 +264,7 @@ def test_a_failure_never_replaces_a_finished_cell(tmp_path):
     # Another run on the same store computed the same cell and was interrupted: its failure must not win.
     store.write_cell(replace(finished, status="failed", error="interrupted", kpis={}), "b")
     table = store.cells("b")
-    assert table["status"].tolist() == ["ok"] and len(store.trajectory(cell.cell_hash)) == 96
+    assert table["status"].tolist() == ["ok"] and len(store.trajectories("b")) == 96
 
 
 def test_a_user_price_file_says_its_currency_or_is_not_labelled_eur(tmp_path):
