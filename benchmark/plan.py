@@ -6,8 +6,10 @@
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
+from functools import cache
 from pathlib import Path
 
 from benchmark.cells import Cell
@@ -18,7 +20,7 @@ from benchmark.controller import (
 from benchmark.experiment import ControllerSpec, Experiment
 from benchmark.identity import dumps
 from benchmark.plant import PlantParameters
-from benchmark.scenarios import SCENARIO_SETS, Scenario, load_price_file, resolve_scenarios
+from benchmark.scenarios import SCENARIO_SETS, Scenario, read_price_file, resolve_scenarios
 from benchmark.store import Store
 from benchmark.training import (
     TrainingCell,
@@ -37,11 +39,25 @@ def _csv_labels(specs: Sequence[str]) -> dict[str, str]:
             for f in files}
 
 
+@cache
+def _note(text: str) -> None:
+    """A note on the user's input as one plain line on stderr, once per process (a run reads its files once per
+    seed): the note is about the file, so a Python warning's source line would only mislead."""
+    print(f"note: {text}", file=sys.stderr)
+
+
+def _price_file(spec: str, label: str) -> list[Scenario]:
+    loaded = read_price_file(spec, label)
+    for note in loaded.notes:
+        _note(note)
+    return list(loaded.scenarios)
+
+
 def scenarios_for(experiment: Experiment, seed: int) -> list[Scenario]:
     labels = _csv_labels(experiment.scenarios)
     scenarios: list[Scenario] = []
     for spec in experiment.scenarios:
-        found = load_price_file(spec, labels[spec]) if spec in labels else resolve_scenarios(spec)
+        found = _price_file(spec, labels[spec]) if spec in labels else resolve_scenarios(spec)
         for s in found:
             if experiment.forecast != "perfect" or s.forecast_kind != "perfect":
                 s = s.with_forecast(experiment.forecast, seed)

@@ -93,3 +93,17 @@ def test_run_prints_its_id_last_and_show_export_work(capsys, tmp_path):
     assert (kpis["savings_pct"] == 0.0).all() and np.allclose(kpis["terminal_dev_mol"], 0.0, atol=1e-3)
     assert main(["show", "nope", "--store", store]) == 2
     assert "stored runs: mine" in capsys.readouterr().err
+
+
+def test_a_price_file_with_unused_days_gets_one_plain_note_not_a_python_warning(tmp_path, capsys):
+    from datetime import datetime, timedelta
+
+    start = datetime(2024, 3, 4, 6)  # the first day is partial
+    rows = [f"{(start + timedelta(hours=k)).isoformat()},{50 + k % 7}" for k in range(18 + 48)]
+    (tmp_path / "prices.csv").write_text("\n".join(["timestamp,price", *rows]) + "\n")
+    (tmp_path / "e.toml").write_text(f'name = "pf"\nscenarios = ["{tmp_path / "prices.csv"}"]\nseeds = [0, 1]\n'
+                                     "[controllers.steady_state]\n")
+    assert main(["run", "--experiment", str(tmp_path / "e.toml"), "--dry-run", "--store", str(tmp_path / "s.db")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"note: {tmp_path / 'prices.csv'}: 2 complete day(s) used; not used: 2024-03-04 (partial, first "
+                   "value at 06:00)"]

@@ -3,8 +3,9 @@
 A file is hourly or quarter-hourly, in time order (`load_price_file` documents the columns). Whole days may be
 missing (e.g. two separate weeks in one file); partial days (at the ends or next to missing days) and
 daylight-saving days (one night hour, starting 00:00 .. 03:00, missing or repeated) are not used, and one
-PriceFileWarning lists the unused days with the reason (`read_price_file` returns them instead). A gap or duplicate
-inside a day, a price beyond +-PRICE_LIMIT_PER_MWH, NaN or infinity raise PriceFileError naming file and line.
+PriceFileWarning lists the unused days with the reason (`read_price_file` returns it in ``notes`` instead). A gap
+or duplicate inside a day, a price beyond +-PRICE_LIMIT_PER_MWH, NaN or infinity raise PriceFileError naming file
+and line.
 """
 
 from __future__ import annotations
@@ -286,9 +287,21 @@ class PriceFile:
         unused = "; ".join(str(s) for s in self.skipped) or "none"
         return f"{self.path}: {len(self.scenarios)} complete day(s) used; not used: {unused}"
 
+    @property
+    def notes(self) -> list[str]:
+        """What the user should hear about the file: the unused days (`note`) when there are any, and a hint when
+        every price of some day is so small that the file may be in currency/kWh."""
+        notes = [self.note] if self.skipped else []
+        small = [s.name for s in self.scenarios if np.max(np.abs(s.prices)) <= PER_KWH_HINT]
+        if small:
+            notes.append(f"{self.path}: every price of {len(small)} day(s) (first {small[0]}) is within "
+                         f"±{PER_KWH_HINT:g}: prices are read per MWh; if these are per kWh, multiply them by 1000 "
+                         "(else those days look as if there were nothing to save)")
+        return notes
+
 
 def read_price_file(path: str | Path, market_name: str | None = None, *, currency: str | None = None) -> PriceFile:
-    """`load_price_file` returning the skipped days instead of warning about them."""
+    """`load_price_file` returning the skipped days and its ``notes`` instead of warning about them."""
     path = Path(path)
     rows, file_currency = _read_rows(path)
     currency = file_currency or currency or UNKNOWN_CURRENCY
@@ -338,11 +351,6 @@ def load_price_file(
     any other malformed input raise PriceFileError naming the line.
     """
     loaded = read_price_file(path, market_name, currency=currency)
-    if loaded.skipped:
-        warnings.warn(loaded.note, PriceFileWarning, stacklevel=2)
-    small = [s.name for s in loaded.scenarios if np.max(np.abs(s.prices)) <= PER_KWH_HINT]
-    if small:
-        warnings.warn(f"{path}: every price of {len(small)} day(s) (first {small[0]}) is within "
-                      f"±{PER_KWH_HINT:g}: prices are read per MWh; if these are per kWh, multiply them by 1000 "
-                      "(else those days look as if there were nothing to save)", PriceFileWarning, stacklevel=2)
+    for note in loaded.notes:
+        warnings.warn(note, PriceFileWarning, stacklevel=2)
     return list(loaded.scenarios)
