@@ -32,14 +32,13 @@ import pandas as pd
 
 from benchmark.controller import Controller, ControllerConfig, make_controller
 from benchmark.episode import run_episode, score_episode
+from benchmark.experiment import BOUND_CONTROLLER, REFERENCE_CONTROLLER
 from benchmark.plant import PlantParameters
 from benchmark.scenario_selection import shift_value
 from benchmark.scenarios import Scenario
 from benchmark.training import ValidationReference
 
 VALIDATION_STRATA = (("negative", 3), ("volatile", 4), ("calm", 3))
-REFERENCE_CONTROLLER = "steady_state"
-BOUND_CONTROLLER = "enmpc"
 
 
 def _stratum(days: Sequence[Scenario], name: str) -> list[Scenario]:

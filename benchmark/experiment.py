@@ -21,6 +21,8 @@ from benchmark.options import check_keys, check_types
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
+REFERENCE_CONTROLLER = "steady_state"  # what savings are measured against, unless an experiment names another
+BOUND_CONTROLLER = "enmpc"  # the perfect-information bound, unless an experiment names another
 
 
 @dataclass(frozen=True)
@@ -121,8 +123,8 @@ class Experiment:
     forecast: str = "perfect"
     training: TrainingSpec = field(default_factory=TrainingSpec)
     operating_point: str = "economic"
-    reference: ControllerSpec = field(default_factory=lambda: ControllerSpec("steady_state"))
-    bound: ControllerSpec | None = field(default_factory=lambda: ControllerSpec("enmpc"))
+    reference: ControllerSpec = field(default_factory=lambda: ControllerSpec(REFERENCE_CONTROLLER))
+    bound: ControllerSpec | None = field(default_factory=lambda: ControllerSpec(BOUND_CONTROLLER))
     inventory_price: str = "mean"
 
     def __post_init__(self) -> None:

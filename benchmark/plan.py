@@ -17,7 +17,7 @@ from benchmark.controller import (
     controller_entry,
     controller_target,
 )
-from benchmark.experiment import ControllerSpec, Experiment
+from benchmark.experiment import REFERENCE_CONTROLLER, ControllerSpec, Experiment
 from benchmark.identity import dumps
 from benchmark.plant import PlantParameters
 from benchmark.scenarios import SCENARIO_SETS, Scenario, read_price_file, resolve_scenarios
@@ -26,8 +26,6 @@ from benchmark.training import (
     TrainingCell,
     load_trainer,
 )
-
-REFERENCE_CONTROLLER = "steady_state"
 
 
 def _csv_labels(specs: Sequence[str]) -> dict[str, str]:

@@ -13,9 +13,10 @@ import numpy as np
 import pandas as pd
 
 from benchmark.constraints import PATH_CONSTRAINTS
+from benchmark.experiment import BOUND_CONTROLLER, REFERENCE_CONTROLLER
 from benchmark.metrics import MIN_DAYS_FOR_CI, aggregate, iqm
 from benchmark.scenario_selection import DAY_TYPES
-from reports.data import REFERENCE_CONTROLLER, ReportData, experiment_role
+from reports.data import ReportData, experiment_role
 from reports.display import Item, NamedFigure, md_code
 from reports.fig_capture import capture_strip_figure
 from reports.opportunity import NO_DAY_TYPE, OPPORTUNITY, day_opportunities, ok_cells
@@ -199,8 +200,8 @@ def group_capture(table: pd.DataFrame) -> pd.DataFrame:
 def roles_sentence(manifest: dict, table: pd.DataFrame | None = None) -> str:
     """One line naming the reference and the bound of a run (from its manifest, and whether the bound ran)."""
     exp = manifest.get("experiment", {}) if isinstance(manifest.get("experiment"), dict) else {}
-    reference = experiment_role(exp, "reference", "steady_state") or "steady_state"
-    bound = experiment_role(exp, "bound", REFERENCE_CONTROLLER)
+    reference = experiment_role(exp, "reference", REFERENCE_CONTROLLER) or REFERENCE_CONTROLLER
+    bound = experiment_role(exp, "bound", BOUND_CONTROLLER)
     has_bound = table is None or ("bound_cost" in table and table["bound_cost"].notna().any())
     text = (
         f"Reference (0 %): {md_code(reference)} at the economic steady state, the cheapest constant operation that "

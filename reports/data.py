@@ -13,8 +13,6 @@ import pandas as pd
 from benchmark.store import Store
 from benchmark.tables import kpi_table
 
-REFERENCE_CONTROLLER = "enmpc"  # the perfect-information bound, unless a run's experiment names another
-
 
 @dataclass(frozen=True)
 class ReportData:

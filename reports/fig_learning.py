@@ -13,8 +13,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter
 
+from benchmark.experiment import BOUND_CONTROLLER
 from reports.curves import candidate_flags, curve_band, has_values
-from reports.data import REFERENCE_CONTROLLER, policy_meta_frame, policy_metas
+from reports.data import policy_meta_frame, policy_metas
 from reports.display import md_text
 from reports.style import controller_palette, currency_of, ordered_controllers
 
@@ -79,7 +80,7 @@ def feasibility_panel(curves: pd.DataFrame) -> tuple[str, str] | None:
 
 def enmpc_cost_on(table: pd.DataFrame, scenarios: Sequence[str]) -> float | None:
     """eNMPC's mean daily cost on exactly these scenarios, if the run has an ok eNMPC cell on each of them."""
-    ok = table[(table["controller"] == REFERENCE_CONTROLLER) & (table["status"] == "ok")]
+    ok = table[(table["controller"] == BOUND_CONTROLLER) & (table["status"] == "ok")]
     costs = ok.groupby("scenario")["cost"].mean()
     if not scenarios or any(s not in costs.index for s in scenarios):
         return None

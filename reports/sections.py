@@ -11,7 +11,8 @@ from datetime import UTC, datetime
 
 import pandas as pd
 
-from reports.data import REFERENCE_CONTROLLER, ReportData, experiment_role, price_spreads
+from benchmark.experiment import BOUND_CONTROLLER
+from reports.data import ReportData, experiment_role, price_spreads
 from reports.display import Item, NamedFigure, md_code, md_text
 from reports.fig_compute import compute_figure
 from reports.fig_days import day_constraints_figure, day_power_figure
@@ -53,7 +54,7 @@ def header_section(data: ReportData) -> list[Item]:
         f"{table['scenario'].nunique() if len(table) else 0} days",
         f"- reference: {md_code(experiment_role(exp, 'reference', 'steady_state'))} (operating point "
         f"{md_text(exp.get('operating_point', '?'))}); bound: "
-        f"{md_code(experiment_role(exp, 'bound', REFERENCE_CONTROLLER) or 'none')}",
+        f"{md_code(experiment_role(exp, 'bound', BOUND_CONTROLLER) or 'none')}",
         f"- code version {md_code(m.get('code_version', '?'))}, git revision {md_code(m.get('git') or 'unknown')}",
         f"- machine: {md_text(machine.get('platform', '?'))}, {md_text(machine.get('cpus', '?'))} CPUs, "
         f"Python {md_text(machine.get('python', '?'))}; "
