@@ -1,12 +1,12 @@
-"""Shared fixtures: the default plant parameters and its nominal steady state (built once per session)."""
+"""Shared fixtures, built once per session: the default plant parameters and its nominal steady state; for the RL
+tests, a validation day, training days, the day's references (without the eNMPC bound) and a short direct-RL
+training on them."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
-
 import numpy as np
 import pytest
+from stored import short_training
 
 from benchmark.plant import PlantParameters, PlantState, steady_state
 
@@ -28,18 +28,32 @@ def nominal(params: PlantParameters) -> tuple[PlantState, np.ndarray]:
     return state, inputs
 
 
-@contextmanager
-def controllers_registered(**targets: str | tuple[str, bool]) -> Iterator[None]:
-    """Register name=target (or name=(target, seeded)) for the duration of the block; for module fixtures."""
-    from benchmark.controller import register_controller, unregister_controller
+@pytest.fixture(scope="session")
+def day():
+    from agents.training import validation_scenarios
 
-    for name, target in targets.items():
-        register_controller(name, *(target if isinstance(target, tuple) else (target,)))
-    try:
-        yield
-    finally:
-        for name in targets:
-            unregister_controller(name)
+    return validation_scenarios()[0]
+
+
+@pytest.fixture(scope="session")
+def train_days():
+    from agents.training import training_scenarios
+
+    return training_scenarios()[:30]
+
+
+@pytest.fixture(scope="session")
+def references(params, day):
+    from agents import validation
+
+    return validation.day_references(params, [day], bound=False)
+
+
+@pytest.fixture(scope="session")
+def direct_run(day, train_days, references):
+    from agents.training import train
+
+    return train(**short_training(), seed=0, train_scenarios=train_days, eval_scenarios=[day], references=references)
 
 
 @pytest.fixture

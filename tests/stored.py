@@ -21,6 +21,14 @@ def write_training(store: Store, run_id: str, agent: str, seed: int, curve: pd.D
     return record
 
 
+def short_training(agent: str = "direct_rl", steps: int = 200, eval_every: int = 50,
+                   learning_starts: int | None = 100, **kwargs) -> dict:
+    """Keyword arguments of `agents.training.train` for a short training: one validation day, no eNMPC bound."""
+    algo_kwargs = {"learning_starts": learning_starts} if learning_starts is not None else None
+    return {"agent": agent, "steps": steps, "eval_every": eval_every, "algo_kwargs": algo_kwargs, "bound": False,
+            "progress": False, **kwargs}
+
+
 def short_rl_experiment(name: str, steps: int, eval_every: int, controllers: tuple[str, ...]) -> str:
     """An experiment file's text: one test day, seeds 0 and 1, no bound, a short TD3 training on one 2023 day
     validated on another."""

@@ -10,7 +10,7 @@ import nbformat
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import controllers_registered
+from registering import controllers_registered
 from stored import write_training
 
 from benchmark.constraints import PATH_CONSTRAINTS
