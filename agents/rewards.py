@@ -11,36 +11,33 @@ with P_ref the net power of the economic steady state at the day's demand, h = N
 sump holdup's deviation from the day's start and V the scorer's valuation of end-of-day inventories
 (`benchmark.metrics.inventory_value`: the plant's surplus and shortfall rates at the day's price statistic).
 Without the penalties and the tolerance term the return is the day's saving on adjusted cost, exactly what the
-benchmark scores; the constant shift by P_ref leaves the
-optimal policy unchanged and removes the price variance a steady policy would otherwise see (a per-step spread 5×
-the controllable part on the seed's validation days). The shaping (Ng, Harada & Russell 1999) telescopes: with the
-shaping's γ (``gamma``) the γ-discounted shaped return differs from the unshaped one by −Φ(s_0) alone, so the
-optimal policy is unchanged, while the agent sees the tank's terminal valuation every step instead of 24 h later. Φ
-holds both terminal terms (``shaping = "inventory"``, the default): a step that puts product into the tank is then
-paid what the scorer will credit it at the day's end, so the load-shifting trade — power at this quarter hour's
-price against product valued at the day's mean price — is in each step's reward instead of in a bootstrapped
-day-long return; ``"tolerance"`` shapes the tolerance term alone (the inventory's value then arrives at the last
-step), ``"none"`` turns the shaping off. A plant failure ends the episode with −``failure_penalty`` (and the shaping
-to the end state), bounded whatever the time left.
+benchmark scores; the constant shift by P_ref leaves the optimal policy unchanged and removes the price variance a
+steady policy would otherwise see. The shaping (Ng, Harada & Russell 1999) telescopes: with the shaping's γ
+(``gamma``) the γ-discounted shaped return differs from the unshaped one by −Φ(s_0) alone, so the optimal policy is
+unchanged, while the agent sees the tank's terminal valuation every step instead of 24 h later. Φ holds both
+terminal terms (``shaping = "inventory"``, the default): a step that puts product into the tank is then paid what
+the scorer will credit it at the day's end, so the load-shifting trade — power at this quarter hour's price against
+product valued at the day's mean price — is in each step's reward instead of in a bootstrapped day-long return;
+``"tolerance"`` shapes the tolerance term alone (the inventory's value then arrives at the last step), ``"none"``
+turns the shaping off. A plant failure ends the episode with −``failure_penalty`` (and the shaping to the end
+state), bounded whatever the time left.
 
-Defaults and why (economic steady state: 268.9 kW; a day at 100 EUR/MWh costs ≈ 645 EUR and its load-shifting
-opportunity is 0–60 EUR):
+Defaults and why (sized against the economic steady state's cost of a day and its load-shifting opportunity on the
+validation days; the figures are in docs/findings.md):
 - ``reward_scale`` 0.1 per currency unit: a step's saving is then O(0.1–1).
 - ``path_weight`` 100 currency per constraint range, ``path_cap`` 50 per constraint and step: 0.1 K below the
   ΔT_IRC floor costs 3.3 EUR a step, more than any step's saving, yet an exploratory excursion costs at most 50
   per step instead of the unbounded thousands that swamped the seed reward's critic.
-- ``terminal_tolerance_mol`` 34 560 (2 % of the target) and ``terminal_weight`` 20: a 2 % miss costs 20 EUR on
-  top of its valuation (≈ 34 EUR at 100 EUR/MWh), a 5 % miss 125 EUR, more than a day's opportunity.
+- ``terminal_tolerance_mol`` 34 560 (2 % of the target) and ``terminal_weight`` 20: a 2 % miss costs 20 on top of
+  its valuation, a 5 % miss 125, more than a day's opportunity on the validation days.
 - ``failure_penalty`` 1 000 currency: above any day's possible saving, so failing never pays.
-- ``gamma`` 1, not the algorithm's 0.99: the benchmark scores the undiscounted day, and with γ = 1 the shaped
-  day's return is the unshaped one minus Φ(s_0) exactly, so each step carries the trade at its full value. Shaped
-  with the algorithm's γ instead, the policy-invariance holds for the *discounted* day, whose terminal valuation
-  is worth γ^96 (0.38 at 0.99, 0.007 at 0.95) seen from the morning, and a per-step −(1 − γ)Φ(s') that pays for
-  holding the tank below target: measured with RL-LMPC at γ 0.95 (seed 0, 10 000 steps, validation days), the
-  return rose from 0.5 to 33 per day while capture fell from −10 % to −260 %. The agents do not discount either
-  (`agents.sb3`, γ = 1): an agent discounting a return shaped undiscounted sees the potential's intraday swings
-  uncancelled, and those of a tank filled in the morning and emptied in the evening outweigh the load shift's
-  gain many times over.
+- ``gamma`` 1: the benchmark scores the undiscounted day, and with γ = 1 the shaped day's return is the unshaped one
+  minus Φ(s_0) exactly, so each step carries the trade at its full value. Shaped with a discount below 1, the
+  policy-invariance holds for the *discounted* day, whose terminal valuation is worth γ^96 (0.38 at 0.99, 0.007 at
+  0.95) seen from the morning, and a per-step −(1 − γ)Φ(s') pays for holding the tank below target: validation
+  capture fell when RL-LMPC was shaped at 0.95. An agent discounting a return shaped undiscounted sees the
+  potential's intraday swings uncancelled; the tuned tables (`agents.sb3`) therefore discount at 1, while the
+  bundled profiles train direct RL at 0.99, which measured better for it (docs/findings.md).
 
 **Seed reward** (``kind = "seed"``, `SeedReward`): the seed paper's, unchanged:
 

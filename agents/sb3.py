@@ -19,19 +19,14 @@ protocol: DDPG as it comes, plus σ = 0.1 action noise, which SB3 does not add b
 Why: SB3's DDPG starts learning after 100 steps (one day of random actions), so its critic first fits a single
 day; 1 000 steps is ten days. γ = 1, the undiscounted day (instead of the usual 0.99), because a day is a true
 episode of 96 steps that the benchmark scores undiscounted, and because the economic reward's shaping is exact
-only at the discount it is shaped with (`agents.rewards`, γ = 1): its potential holds the tank's tolerance term, and
-a schedule that fills the tank in the cheap morning and empties it in the dear evening moves that potential by
-150–1 470 EUR a day, step changes summed (the `rule_lmpc` rule's planned schedules on the seven of the ten
-validation days it trades; a day's opportunity is 0–60 EUR).
-Discounted at 0.99 the morning's penalty counts in full and the evening's refund at γ^Δt: on the rule's own
-trajectories the rule is 19.0 reward units ahead of the steady state over the ten days undiscounted but 18.9
-behind in the 0.99-discounted shaped return, so the agent's objective ranked load shifting below doing nothing.
-Measured with RL-LMPC (five seeds, 10 000 steps, best validation capture): 27.8, 24.1, 40.0, 13.6, −6.2 % at
-γ = 1 against 23.9, 23.6, 26.1, 15.2, −30.0 % at 0.99; direct RL −20.6, −14.1, −37.8, −26.0, −60.9 % against
-−12.8, −22.7, −20.6, −27.3, −35.8 %, so the experiment profiles set direct RL back to 0.99. TD3's twin critics
-and delayed actor updates (policy_delay 2, target noise 0.2: SB3's defaults) curb the Q over-estimation that made
-single-critic DDPG chase the immediate saving of under-producing. 200 000 transitions hold every step of a
-100 000-step budget's first two thirds.
+only at the discount it is shaped with (`agents.rewards`, γ = 1): its potential holds the tank's terminal terms, so
+a schedule that fills the tank in the cheap morning and empties it in the dear evening moves the potential by far
+more than a day's opportunity, and discounted at 0.99 the morning's penalty counts in full and the evening's refund
+at γ^Δt, which ranked the rule's load shift below doing nothing. RL-LMPC captured more at γ = 1, direct RL at 0.99,
+so the experiment profiles set direct RL back to 0.99 (the five seeds of each: docs/findings.md). TD3's twin
+critics and delayed actor updates (policy_delay 2, target noise 0.2: SB3's defaults) curb the Q over-estimation
+that made single-critic DDPG chase the immediate saving of under-producing. 200 000 transitions hold every step of
+a 100 000-step budget's first two thirds.
 """
 
 from __future__ import annotations
@@ -52,8 +47,7 @@ NOISY_ALGORITHMS = ("DDPG", "TD3")
 ACTION_NOISE_SIGMA = 0.1
 PRESETS = ("tuned", "sb3")
 
-# Fused Adam: the same update in one kernel per parameter group (measured: 6.8 instead of 7.4 ms per TD3 update of
-# [256, 256] networks on one core; 2.2 instead of 3.1 ms for [64, 64]).
+# Fused Adam: the same update in one kernel per parameter group, faster on CPU (docs/findings.md).
 _OFF_POLICY = {"learning_starts": 1_000, "batch_size": 256, "gamma": 1.0, "buffer_size": 200_000,
                "policy_kwargs": {"net_arch": [256, 256], "optimizer_kwargs": {"fused": True}}}
 TUNED: dict[str, dict[str, Any]] = {

@@ -26,12 +26,10 @@ from benchmark.training import TrainingCell
 class TimeLimits:
     """Wall-time limits of the units of work in the local pool; a unit past its limit is stopped and fails.
 
-    ``cell_s``: 1 800 s for a play or reference cell (None or 0: no limit). The slowest built-in cell is an
-    eNMPC day: ≈60 s on an idle core, up to 384 s measured with two such days and a test suite sharing 2
-    cores; 1 800 s still passes a machine several times slower, and a stuck cell costs at most half an hour.
-    ``training_s_per_step``: a training may take 0.2 s per step of its budget (at least ``cell_s``): a 10 000-step
-    RL-LMPC training, the slowest, took 3.2-3.5 min two at a time on 2 cores with its validation passes, ≈0.02 s
-    a step (8.2 min, 0.05 s a step, on an oversubscribed machine), so this is four to ten times that.
+    ``cell_s``: 1 800 s for a play or reference cell (None or 0: no limit): several times the slowest built-in
+    cell, an eNMPC day, on an oversubscribed machine, and a stuck cell costs at most half an hour.
+    ``training_s_per_step``: a training may take 0.2 s per step of its budget (at least ``cell_s``), four to ten
+    times what the slowest, an RL-LMPC training, takes a step. The timings are in docs/findings.md.
     """
 
     cell_s: float | None = 1800.0
@@ -156,9 +154,8 @@ def worker_init() -> None:
     """What every worker does first: limit NumPy's BLAS to one thread, for play cells and trainings alike.
 
     Units run in parallel processes, and a multithreaded BLAS in each fights over the cores while the plant's and
-    the LMPC's small matrix products gain nothing from a second thread (measured: an LMPC decision took 16 instead
-    of 2.2 ms, an RL-LMPC environment step 44 instead of 34 ms, on 2 loaded cores). The sandbox leaves Ctrl-C to
-    the parent.
+    the LMPC's small matrix products gain nothing from a second thread (an LMPC decision and an RL-LMPC step are
+    slower with it on loaded cores: docs/findings.md). The sandbox leaves Ctrl-C to the parent.
     """
     threadpool_limits(limits=1, user_api="blas")
 
