@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass, field
-from functools import cache, cached_property
+from functools import cached_property
 from typing import Any
 
-from benchmark.controller import (
-    ControllerConfig,
-    TrainedPolicy,
-    make_controller,
-    target_source_hash,
-)
+from benchmark.controller import ControllerConfig, make_controller, target_source_hash
 from benchmark.episode import empty_trajectory, run_episode, score_episode
-from benchmark.identity import code_version, dumps
+from benchmark.identity import content_hash
 from benchmark.plant import PlantParameters
+from benchmark.records import CellRecord, TrainedPolicy
 from benchmark.scenarios import Scenario
-from benchmark.store import CellRecord
 from benchmark.units import STEPS_PER_DAY
 
 
@@ -47,27 +41,16 @@ class Cell:
             "seed": self.seed,
             "params": repr(self.params),
             "policy": self.policy_hash,
-            "code": code_version(),
             # What actually runs: a registered name may point anywhere, and a user's module is outside the code
             # version, so its target and source are part of the identity.
             "target": self.target,
             "target_source": target_source_hash(self.target) if self.target else "",
         }
-        return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
-
-
-@cache
-def single_threaded_blas() -> object:
-    """Cells run in parallel processes; a multithreaded BLAS in each fights over the cores (measured: an LMPC
-    decision takes 16 ms instead of 2.2 ms on 2 loaded cores), so each worker uses one BLAS thread."""
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
+        return content_hash(identity)
 
 
 def execute_cell(cell: Cell) -> CellRecord:
     """Build the controller, play the day, score it. Runs in a worker; never raises for a controller error."""
-    single_threaded_blas()
     config = ControllerConfig(name=cell.controller, params=cell.params, options=cell.options, seed=cell.seed,
                               store_path=cell.store_path, policy=cell.policy)
     started = time.perf_counter()

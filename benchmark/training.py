@@ -14,7 +14,6 @@ runner's progress display can add up steps across workers that share its file sy
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from collections.abc import Mapping
@@ -25,13 +24,13 @@ from typing import Any, Protocol
 
 import pandas as pd
 
-from benchmark.cells import single_threaded_blas
-from benchmark.controller import TrainedPolicy, load_factory, target_source_hash
-from benchmark.episode import STOP_REQUESTED
+from benchmark.controller import load_factory, target_source_hash
 from benchmark.experiment import TrainingSpec
-from benchmark.identity import code_version, dumps
+from benchmark.identity import content_hash
 from benchmark.plant import PlantParameters
+from benchmark.records import TrainingRecord
 from benchmark.scenarios import Scenario
+from benchmark.stop import STOP_REQUESTED
 
 
 @dataclass(frozen=True)
@@ -86,30 +85,10 @@ class TrainingCell:
             "operating_point": self.operating_point,
             "inventory_price": self.inventory_price,
             "params": repr(self.params),
-            "code": code_version(),
             "trainer": self.trainer,
             "trainer_source": target_source_hash(self.trainer),
         }
-        return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]
-
-
-@dataclass(frozen=True)
-class TrainingRecord:
-    """A finished training as the runner hands it to the store."""
-
-    training_hash: str
-    agent: str
-    seed: int
-    status: str  # "ok" | "failed"
-    error: str | None
-    algo: str
-    policy: bytes  # SB3 zip of the shipped (best) checkpoint; b"" when failed
-    meta: Mapping[str, Any]  # selection, scores, timings, the options it was trained with
-    curve: pd.DataFrame  # one row per evaluation
-    wall_time_s: float
-
-    def trained_policy(self) -> TrainedPolicy:
-        return TrainedPolicy(self.training_hash, self.algo, self.policy, dict(self.meta))
+        return content_hash(identity)
 
 
 @dataclass(frozen=True)
@@ -139,7 +118,6 @@ def load_trainer(target: str) -> Trainer:
 
 def execute_training(cell: TrainingCell) -> TrainingRecord:
     """Train one policy; runs in a worker. A training error fails this training only; Ctrl-C propagates."""
-    single_threaded_blas()  # as for play cells: on any executor, not only in the local pool's workers
     started = time.perf_counter()
     try:
         outcome = load_trainer(cell.trainer).train(cell)
