@@ -8,7 +8,10 @@ Actions (`EnvOptions.action`): "centred" (default) maps action 0 to the economic
 (direct: its four inputs; RL-LMPC: the demand, which the LMPC tracks at its economic target), −1 and +1 to the
 bounds (or ``action_scale`` of the way there: a residual policy around the economic point), linearly on each
 side, so exploration noise starts around the best steady operation instead of the box's middle; "seed" maps
-[−1, 1] affinely onto the bounds (the seed paper's).
+[−1, 1] affinely onto the bounds (the seed paper's); "levels" (RL-LMPC only) makes the action one of
+``levels`` discrete choices, the centred actions −1, …, 0, …, +1 evenly spaced: the product range's two ends, the
+demand and evenly between on each side (the optimal schedules are nearly bang-bang between the ends of the range,
+and a discrete choice can hold the demand exactly, where a continuous critic jitters around it).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from gymnasium import spaces
 
 from agents.observations import EnvOptions
 from benchmark.controller import Observation
@@ -59,16 +63,33 @@ class MappedAction:
 
 
 class ActionMap(Protocol):
-    """Turns an agent action in [-1, 1]^n into plant inputs, given what a controller would observe."""
+    """Turns an agent action (in its ``space``) into plant inputs, given what a controller would observe;
+    ``normalised`` is the action as n_actions values in [-1, 1] (what the next observation repeats)."""
 
     n_actions: int
+    space: spaces.Space
 
     def reset(self, scenario: Scenario) -> None: ...
 
-    def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction: ...
+    def normalised(self, action: Any) -> np.ndarray: ...
+
+    def __call__(self, action: Any, observation: Observation) -> MappedAction: ...
 
 
-class DirectActionMap:
+class _BoxActions:
+    """Continuous actions in [-1, 1]^n_actions."""
+
+    n_actions: int
+
+    @property
+    def space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, shape=(self.n_actions,), dtype=np.float32)
+
+    def normalised(self, action: Any) -> np.ndarray:
+        return np.clip(np.asarray(action, dtype=float).ravel(), -1.0, 1.0)
+
+
+class DirectActionMap(_BoxActions):
     """Direct RL: (n_MAC, ξ_tur, ξ_top, F_drain) mapped onto the input box ("centred": 0 is the scenario's
     economic steady state; "seed": affine)."""
 
@@ -93,7 +114,7 @@ class DirectActionMap:
         return MappedAction(inputs=self.inputs(action))
 
 
-class LmpcActionMap:
+class LmpcActionMap(_BoxActions):
     """RL-LMPC: one product-flow setpoint on `product_range(params)` ("centred": 0 is the demand), tracked by an
     LMPC at the scenario's operating point (economic targets from the target calculator, or the nominal point).
 
@@ -149,15 +170,52 @@ class LmpcActionMap:
         return MappedAction(inputs, info, stats, solver_status=str(solution.status), solver_failed=failed)
 
 
+class LevelsActionMap:
+    """A discrete choice among ``levels`` centred actions −1, …, +1 of an inner map with one action (RL-LMPC's
+    setpoint): level i is the centred action −1 + 2i / (levels − 1), so the middle level is the demand."""
+
+    n_actions = 1
+
+    def __init__(self, inner: LmpcActionMap, levels: int) -> None:
+        if inner.n_actions != 1:
+            raise ValueError("discrete levels need a map with one action (RL-LMPC's setpoint)")
+        self.inner, self.levels = inner, int(levels)
+        self.actions = np.linspace(-1.0, 1.0, self.levels)
+
+    @property
+    def space(self) -> spaces.Discrete:
+        return spaces.Discrete(self.levels)
+
+    def reset(self, scenario: Scenario) -> None:
+        self.inner.reset(scenario)
+
+    def normalised(self, action: Any) -> np.ndarray:
+        index = np.asarray(action).ravel()
+        if index.size != 1 or not float(index[0]).is_integer() or not 0 <= int(index[0]) < self.levels:
+            raise ValueError(f"a levels action is one integer in [0, {self.levels}), got {action!r}")
+        return self.actions[int(index[0])].reshape(1)
+
+    def __call__(self, action: Any, observation: Observation) -> MappedAction:
+        return self.inner(self.normalised(action), observation)
+
+
 AGENTS = ("direct_rl", "rl_lmpc")
+
+
+def check_agent_action(agent: str, options: EnvOptions) -> None:
+    if options.action == "levels" and agent != "rl_lmpc":
+        raise ValueError(f"action = 'levels' is RL-LMPC's (one setpoint to choose); {agent} sets four inputs")
 
 
 def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None,
                     options: EnvOptions | Mapping[str, Any] | None = None) -> ActionMap:
     """The action map of ``agent`` ('direct_rl' or 'rl_lmpc') for the action options of ``options``."""
     o = EnvOptions.from_mapping(options)
+    check_agent_action(agent, o)
     if agent == "direct_rl":
         return DirectActionMap(params, o.action, o.action_scale)
     if agent == "rl_lmpc":
+        if o.action == "levels":
+            return LevelsActionMap(LmpcActionMap(params, lmpc_options, "centred", o.action_scale), o.levels)
         return LmpcActionMap(params, lmpc_options, o.action, o.action_scale)
     raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")

@@ -73,7 +73,7 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
         self.options = EnvOptions.from_mapping(options)
         self.encoder = ObservationEncoder(self.options, action_map.n_actions)
         self.stepper = Stepper(self.params, CONTROL_INTERVAL_S)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(action_map.n_actions,), dtype=np.float32)
+        self.action_space = action_map.space
         limit = self.encoder.limit
         self.observation_space = spaces.Box(-limit, limit, shape=(len(self.encoder.names),), dtype=np.float32)
         self.scenario: Scenario | None = None
@@ -109,7 +109,7 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
             raise RuntimeError("the episode has ended (or never started): call reset() first")
         obs, scenario, k = self._observation, self.scenario, self._observation.step
         mapped = self.action_map(action, obs)
-        self._previous_action = np.clip(np.asarray(action, dtype=float).ravel(), -1.0, 1.0)
+        self._previous_action = self.action_map.normalised(action)
         info: dict[str, Any] = {
             "step": k, "inputs": mapped.inputs.copy(), "solver_failed": mapped.solver_failed, **mapped.info
         }

@@ -41,7 +41,7 @@ TANK_DEVIATION_SCALE_MOL = 34_560.0  # 2 % of the terminal target
 QUARTERS_PER_HOUR = 4
 LOOKAHEAD_QUARTERS = OBSERVATION_HOURS * QUARTERS_PER_HOUR  # 48: the prices the seed observation averages
 OBSERVATION_KINDS = ("suite", "seed")
-ACTION_KINDS = ("centred", "seed")
+ACTION_KINDS = ("centred", "seed", "levels")
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,8 @@ class EnvOptions:
     action: str = "centred"
     action_scale: float = 1.0
     price_context: bool = True  # the suite observation's price now and mean price to the day's end
+    # "levels": the number of discrete actions (odd: the two ends of the range, the centre, evenly between).
+    levels: int = 5
 
     def __post_init__(self) -> None:
         if self.observation not in OBSERVATION_KINDS:
@@ -69,6 +71,9 @@ class EnvOptions:
             raise ValueError(f"the seed observation has {OBSERVATION_HOURS} price hours")
         if not isinstance(self.price_context, bool):
             raise ValueError(f"price_context must be true or false, got {self.price_context!r}")
+        if not (isinstance(self.levels, int) and self.levels >= 3 and self.levels % 2 == 1):
+            raise ValueError(f"levels must be an odd integer >= 3 (the range's ends and its centre), got "
+                             f"{self.levels!r}")
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | EnvOptions | None) -> EnvOptions:

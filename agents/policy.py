@@ -49,11 +49,10 @@ class PolicyController:
         self.name = name
         self.model = model
         self.action_map = action_map
-        n = int(np.prod(model.action_space.shape))
-        if n != action_map.n_actions:
+        if model.action_space != action_map.space:
             raise ValueError(
-                f"the loaded policy has {n} action(s) but {name} needs {action_map.n_actions}: "
-                "was it trained for the other agent?"
+                f"the loaded policy acts in {model.action_space} but {name} with these options in "
+                f"{action_map.space}: was it trained for the other agent, or with other action options?"
             )
         self.encoder = ObservationEncoder(EnvOptions.from_mapping(env_options), action_map.n_actions)
         size = int(np.prod(model.observation_space.shape))
@@ -71,7 +70,7 @@ class PolicyController:
         started = time.perf_counter()
         action = deterministic_action(self.model.policy, x)
         inference = time.perf_counter() - started
-        self._previous_action = np.clip(np.asarray(action, dtype=float).ravel(), -1.0, 1.0)
+        self._previous_action = self.action_map.normalised(action)
         mapped = self.action_map(action, observation)
         stats = {"inference_time_s": inference}
         stats.update({k: float(v) for k, v in mapped.info.items() if isinstance(v, int | float)})

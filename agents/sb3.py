@@ -41,14 +41,21 @@ import io
 from typing import Any
 
 import numpy as np
-from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
+from sb3_contrib import QRDQN, TQC, CrossQ
+from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 
-# Continuous-action algorithms (DQN needs discrete actions, so it is not offered).
-ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"A2C": A2C, "DDPG": DDPG, "PPO": PPO, "SAC": SAC, "TD3": TD3}
+ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
+    "A2C": A2C, "DDPG": DDPG, "PPO": PPO, "SAC": SAC, "TD3": TD3, "DQN": DQN,
+    # sb3-contrib: distributional critics (QR-DQN, TQC) and batch-normalised critics without targets (CrossQ).
+    "QRDQN": QRDQN, "TQC": TQC, "CROSSQ": CrossQ,
+}
 DEFAULT_ALGO = "TD3"
 NOISY_ALGORITHMS = ("DDPG", "TD3")
+# Algorithms that act in a finite set only (env option action = "levels"); A2C and PPO take either.
+DISCRETE_ONLY = ("DQN", "QRDQN")
+CONTINUOUS_ONLY = ("DDPG", "SAC", "TD3", "TQC", "CrossQ")
 ACTION_NOISE_SIGMA = 0.1
 PRESETS = ("tuned", "sb3")
 
@@ -56,10 +63,21 @@ PRESETS = ("tuned", "sb3")
 # [256, 256] networks on one core; 2.2 instead of 3.1 ms for [64, 64]).
 _OFF_POLICY = {"learning_starts": 1_000, "batch_size": 256, "gamma": 1.0, "buffer_size": 200_000,
                "policy_kwargs": {"net_arch": [256, 256], "optimizer_kwargs": {"fused": True}}}
+# Discrete Q-learning over the levels: the off-policy table's warm-up, batch, γ and buffer; a target network
+# refreshed every 250 steps (SB3's 10 000 is a whole budget) and ε-greedy exploration decaying over the first
+# 30 % of 10 000 steps to 5 %. A prior, not a tuned setting: the figures and seeds are in docs/findings.md.
+_Q_LEARNING = {**_OFF_POLICY, "learning_rate": 5e-4, "train_freq": 4, "gradient_steps": 1,
+               "target_update_interval": 250, "exploration_fraction": 0.3, "exploration_final_eps": 0.05}
 TUNED: dict[str, dict[str, Any]] = {
     "TD3": {**_OFF_POLICY, "learning_rate": 1e-3},
     "DDPG": {**_OFF_POLICY, "learning_rate": 1e-3},
     "SAC": {**_OFF_POLICY, "learning_rate": 3e-4},
+    "TQC": {**_OFF_POLICY, "learning_rate": 3e-4},
+    # CrossQ's own Adam (β1 = 0.5) and batch-renormalised critics, on the table's [256, 256] (its default critics
+    # are [2048, 2048]).
+    "CrossQ": {**_OFF_POLICY, "learning_rate": 1e-3, "policy_kwargs": {"net_arch": [256, 256]}},
+    "DQN": _Q_LEARNING,
+    "QRDQN": _Q_LEARNING,
     "PPO": {},
     "A2C": {},
 }
@@ -69,7 +87,19 @@ def algorithm_class(name: str) -> type[BaseAlgorithm]:
     try:
         return ALGORITHMS[name.upper()]
     except KeyError:
-        raise ValueError(f"unknown RL algorithm {name!r}; valid names: {', '.join(ALGORITHMS)}") from None
+        names = ", ".join(cls.__name__ for cls in ALGORITHMS.values())
+        raise ValueError(f"unknown RL algorithm {name!r}; valid names: {names}") from None
+
+
+def check_action_kind(algo: str, discrete: bool) -> None:
+    """Refuse an algorithm that cannot act in the environment's action space, saying which option fits."""
+    name = algorithm_class(algo).__name__
+    if discrete and name in CONTINUOUS_ONLY:
+        raise ValueError(f"{name} acts continuously: it cannot choose among discrete levels (env action = "
+                         f"'levels'); use DQN, QRDQN or PPO, or a continuous action")
+    if not discrete and name in DISCRETE_ONLY:
+        raise ValueError(f"{name} chooses among discrete actions: give the RL-LMPC agent env = "
+                         "{ action = 'levels', levels = K }")
 
 
 def hyperparameters(algo: str, preset: str = "tuned", overrides: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -42,7 +42,7 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from agents import validation
-from agents.actions import AGENTS, make_action_map
+from agents.actions import AGENTS, check_agent_action, make_action_map
 from agents.envs import day_context, make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
@@ -57,6 +57,7 @@ from agents.sb3 import (
     DEFAULT_ALGO,
     action_noise,
     algorithm_class,
+    check_action_kind,
     hyperparameters,
     learning_starts,
     model_bytes,
@@ -267,7 +268,8 @@ def train(
     try:
         set_random_seed(seed)
         env = make_env(agent, params, train_scenarios, reward_fn, lmpc_options, options, weights)
-        noise = action_noise(algo, env.action_space.shape[0], action_noise_sigma)
+        check_action_kind(algo, options.action == "levels")
+        noise = action_noise(algo, env.action_map.n_actions, action_noise_sigma)
         if noise is not None and "action_noise" not in kwargs:
             kwargs["action_noise"] = noise
         model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
@@ -379,7 +381,9 @@ class Sb3Trainer:
         if spec.sampling not in SAMPLING:
             raise ValueError(f"unknown sampling {spec.sampling!r}; valid: {', '.join(SAMPLING)}")
         reward_from_options(spec.reward)
-        EnvOptions.from_mapping(spec.env)
+        env_options = EnvOptions.from_mapping(spec.env)
+        check_agent_action(self.agent, env_options)
+        check_action_kind(cls.__name__, env_options.action == "levels")
         if self.agent == "rl_lmpc" and spec.lmpc:
             LmpcOptions.from_mapping(spec.lmpc)
         if spec.train_days:

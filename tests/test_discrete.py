@@ -1,0 +1,108 @@
+"""Discrete production levels for RL-LMPC, the algorithms that act in them, and n-step returns."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.buffers import NStepReplayBuffer
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from agents import sb3, validation
+from agents.actions import LevelsActionMap, make_action_map
+from agents.envs import make_env
+from agents.observations import EnvOptions
+from agents.policy import PolicyController
+from agents.training import Sb3Trainer, train, validation_scenarios
+from baselines.lmpc import product_range
+from benchmark.episode import run_episode
+from benchmark.experiment import TrainingSpec
+
+LEVELS = {"action": "levels", "levels": 5}
+
+
+@pytest.fixture(scope="module")
+def day():
+    return validation_scenarios()[0]
+
+
+def test_levels_are_the_range_ends_the_demand_and_evenly_between(params, day):
+    action_map = make_action_map("rl_lmpc", params, None, LEVELS)
+    assert isinstance(action_map, LevelsActionMap) and action_map.space.n == 5
+    action_map.reset(day)
+    setpoints = [action_map.inner.setpoint(action_map.normalised(i)) for i in range(5)]
+    lo, hi = product_range(params)
+    assert setpoints[0] == pytest.approx(lo) and setpoints[-1] == pytest.approx(hi)
+    assert setpoints[2] == pytest.approx(day.demand_mol_s)
+    assert np.diff(setpoints[:3]) == pytest.approx(np.full(2, (day.demand_mol_s - lo) / 2))
+    assert np.diff(setpoints[2:]) == pytest.approx(np.full(2, (hi - day.demand_mol_s) / 2))
+    for bad in (5, -1, 1.5, [0, 1]):
+        with pytest.raises(ValueError, match="one integer in"):
+            action_map.normalised(bad)
+
+
+def test_levels_options_are_checked():
+    for bad in (2, 4, 1, 3.0):
+        with pytest.raises(ValueError, match="odd integer"):
+            EnvOptions(action="levels", levels=bad)
+    with pytest.raises(ValueError, match="RL-LMPC's"):
+        make_action_map("direct_rl", None, None, LEVELS)
+
+
+def test_levels_env_passes_gymnasium_and_sb3_checks(params, day):
+    env = make_env("rl_lmpc", params, [day], options=LEVELS)
+    gym_check_env(env, skip_render_check=True)
+    sb3_check_env(env)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(4)  # the top level
+    assert info["product_setpoint_mol_s"] == pytest.approx(product_range(params)[1])
+    assert env.encoder(env._observation, env._previous_action)[-1] == pytest.approx(1.0)
+
+
+def test_algorithms_must_fit_the_action_kind(params, day):
+    for algo in ("DQN", "QRDQN"):
+        with pytest.raises(ValueError, match="levels"):
+            sb3.check_action_kind(algo, discrete=False)
+    for algo in ("TD3", "SAC", "DDPG", "TQC", "CrossQ"):
+        with pytest.raises(ValueError, match="continuously"):
+            sb3.check_action_kind(algo, discrete=True)
+    for algo in ("PPO", "A2C"):
+        sb3.check_action_kind(algo, discrete=True)
+        sb3.check_action_kind(algo, discrete=False)
+    trainer = Sb3Trainer("rl_lmpc")
+    with pytest.raises(ValueError, match="levels"):
+        trainer.check(TrainingSpec(algo="DQN", steps=2000))
+    with pytest.raises(ValueError, match="continuously"):
+        trainer.check(TrainingSpec(algo="TD3", steps=2000, env=LEVELS))
+    trainer.check(TrainingSpec(algo="QRDQN", steps=2000, env=LEVELS))
+    with pytest.raises(ValueError, match="RL-LMPC's"):
+        Sb3Trainer("direct_rl").check(TrainingSpec(algo="DQN", steps=2000, env=LEVELS))
+
+
+@pytest.mark.parametrize("algo", ["TD3", "DQN"])
+def test_the_agents_gamma_and_n_steps_reach_the_replay_buffer(params, day, algo):
+    """With no buffer class given, SB3 2.9 builds an n-step buffer with the agent's own γ (SB3 issue 2274)."""
+    options = LEVELS if algo == "DQN" else None
+    kwargs = sb3.hyperparameters(algo, overrides={"n_steps": 3, "gamma": 0.97})
+    model = sb3.algorithm_class(algo)("MlpPolicy", make_env("rl_lmpc", params, [day], options=options),
+                                      device="cpu", **kwargs)
+    buffer = model.replay_buffer
+    assert isinstance(buffer, NStepReplayBuffer)
+    assert (buffer.n_steps, buffer.gamma) == (3, 0.97)
+
+
+def test_a_levels_policy_plays_a_day_as_a_controller(params, day):
+    days = [day]
+    references = validation.day_references(params, days, bound=False)
+    result = train("rl_lmpc", "DQN", steps=200, seed=0, train_scenarios=days, eval_scenarios=days,
+                   eval_every=100, env_options=LEVELS, algo_kwargs={"learning_starts": 50}, bound=False,
+                   references=references, progress=False)
+    model = sb3.load_model(result.best_policy, "DQN")
+    controller = PolicyController("rl_lmpc", model, make_action_map("rl_lmpc", params, None, LEVELS), LEVELS)
+    episode = run_episode(controller, day, params)
+    assert episode.status == "ok", episode.error
+    # The controller replays the validation pass that scored this checkpoint.
+    assert validation.score_days(controller, params, days, references).savings_pct == pytest.approx(
+        result.best_score, rel=1e-9)
+    with pytest.raises(ValueError, match="acts in"):
+        PolicyController("rl_lmpc", model, make_action_map("rl_lmpc", params, None, None), None)
