@@ -1,0 +1,65 @@
+"""One lever of the RL study on the validation days: train a variant for its seeds and print each seed's best and
+final validation capture (against the eNMPC bound stored in a result store), one JSON line per seed.
+
+    python scripts/rl_study.py --store results/benchmark.db --name levels5_qrdqn --algo QRDQN \\
+        --env '{"action": "levels", "levels": 5}' --seeds 0 1 2 --steps 10000 >> study.jsonl
+
+The references (steady state and bound of every validation day) are read from the store's cells of the same
+day content, so a study costs trainings only; a day without both cells there stops the study with its name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from agents.training import train, validation_scenarios
+from benchmark.store import Store
+from benchmark.training import ValidationReference
+
+
+def stored_references(store_path: str, days) -> list[ValidationReference]:
+    table = Store(store_path, read_only=True).cells()
+    table = table[table["status"] == "ok"].sort_values("created_at")
+    references = []
+    for day in days:
+        rows = table[table["scenario_hash"] == day.content_hash]
+        kpis = {c: rows[rows["controller"] == c] for c in ("steady_state", "enmpc")}
+        if any(len(rows) == 0 for rows in kpis.values()):
+            raise SystemExit(f"{store_path} has no steady_state and enmpc cells of {day.name} with this content")
+        reference, bound = (kpis[c].iloc[-1] for c in ("steady_state", "enmpc"))
+        references.append(ValidationReference.from_kpis(day, reference, bound))
+    return references
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", required=True)
+    parser.add_argument("--name", required=True, help="the lever's label in the output")
+    parser.add_argument("--agent", default="rl_lmpc")
+    parser.add_argument("--algo", default="TD3")
+    parser.add_argument("--env", default="{}", help="env options as JSON")
+    parser.add_argument("--algo-kwargs", default="{}", help="SB3 keyword arguments as JSON")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--steps", type=int, default=10_000)
+    args = parser.parse_args()
+    days = validation_scenarios()
+    references = stored_references(args.store, days)
+    for seed in args.seeds:
+        started = time.perf_counter()
+        result = train(args.agent, args.algo, args.steps, seed, eval_scenarios=days, references=references,
+                       env_options=json.loads(args.env), algo_kwargs=json.loads(args.algo_kwargs), progress=False)
+        curve = result.curve
+        print(json.dumps({
+            "lever": args.name, "agent": args.agent, "algo": result.algo, "env": json.loads(args.env),
+            "algo_kwargs": json.loads(args.algo_kwargs), "seed": seed, "steps": args.steps,
+            "best_capture_pct": round(result.best_score, 2), "best_at": result.best_timesteps,
+            "final_capture_pct": round(result.final_score, 2),
+            "curve": [round(v, 1) for v in curve["eval_capture_pct"]],
+            "wall_s": round(time.perf_counter() - started, 1), "eval_s": round(result.eval_time_s, 1),
+        }), flush=True)
+
+
+if __name__ == "__main__":
+    main()
