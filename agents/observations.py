@@ -82,7 +82,12 @@ class EnvOptions:
         return options_from_mapping(cls, options, "observation/action")
 
     def record(self) -> dict[str, Any]:
-        return asdict(self)
+        """The options as a plain dict; ``levels`` only where the action is discrete (so a continuous agent's
+        record is what it was before levels existed)."""
+        record = asdict(self)
+        if self.action != "levels":
+            del record["levels"]
+        return record
 
 
 def _bounds_affine(name: str) -> tuple[float, float]:

@@ -548,13 +548,13 @@ def test_hyperparameter_table_and_presets():
     assert sb3.action_noise("SAC", 4) is None
     with pytest.raises(ValueError, match="unknown hyperparameter preset 'zoo'; valid: tuned, sb3"):
         sb3.hyperparameters("TD3", "zoo")
-    with pytest.raises(ValueError, match="A2C, DDPG, PPO, SAC, TD3"):
-        sb3.hyperparameters("DQN")
+    with pytest.raises(ValueError, match="A2C, DDPG, PPO, SAC, TD3, DQN, QRDQN, TQC, CrossQ"):
+        sb3.hyperparameters("HER")
 
 
 def test_tuned_agents_discount_as_the_economic_reward_is_shaped():
     # The shaping leaves the optimal policy alone only for the return discounted with the shaping's own γ.
-    for algo in ("TD3", "DDPG", "SAC"):
+    for algo in ("TD3", "DDPG", "SAC", "TQC", "CrossQ", "DQN", "QRDQN"):
         assert sb3.hyperparameters(algo)["gamma"] == EconomicReward().gamma == 1.0
 
 
@@ -696,7 +696,7 @@ def test_an_agent_registered_under_another_name_trains_its_own_environment(param
 
 
 def test_unknown_algorithm_agent_or_options_are_rejected():
-    with pytest.raises(ValueError, match="A2C, DDPG, PPO, SAC, TD3"):
+    with pytest.raises(ValueError, match="A2C, DDPG, PPO, SAC, TD3, DQN, QRDQN, TQC, CrossQ"):
         train("direct_rl", algo="DQNX", steps=10)
     with pytest.raises(ValueError, match="valid agents"):
         train("lmpc", steps=10)
