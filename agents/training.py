@@ -43,6 +43,7 @@ from tqdm import tqdm
 
 from agents import validation
 from agents.actions import AGENTS, check_agent_action, make_action_map
+from agents.demonstrations import DemonstrationOptions, add_demonstrations, check_demonstrable
 from agents.envs import day_context, make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
@@ -138,13 +139,13 @@ class _EvalCallback(BaseCallback):
         self._next_eval = 0
         self._started = time.perf_counter()
 
-    def evaluate_now(self) -> None:
+    def evaluate_now(self, candidate: bool = True) -> None:
         t0 = time.perf_counter()
         score = self.evaluate(self.make_controller(self.model))
         self.eval_time_s += time.perf_counter() - t0
         steps = int(self.model.num_timesteps)
         self._next_eval = (steps // self.eval_every + 1) * self.eval_every
-        candidate = steps > learning_starts(self.model)
+        candidate = candidate and steps > learning_starts(self.model)
         row = {"timesteps": steps, **score.row(), "candidate": candidate}
         row["wall_time_s"] = time.perf_counter() - self._started
         row["train_time_s"] = row["wall_time_s"] - self.eval_time_s
@@ -158,7 +159,7 @@ class _EvalCallback(BaseCallback):
     def _on_training_start(self) -> None:
         self._started = time.perf_counter()
         if not self.rows:
-            self.evaluate_now()  # the untrained policy: the start of the curve, never a candidate
+            self.evaluate_now(candidate=False)  # the untrained policy (after any demonstrations): the curve's start
 
     def _on_rollout_start(self) -> None:
         # An evaluation at or before learning_starts could never be shipped (the policy is still its random
@@ -195,6 +196,7 @@ def train(
     reward: Mapping[str, Any] | Reward | None = None,
     env_options: Mapping[str, Any] | EnvOptions | None = None,
     lmpc_options: Any = None,
+    demonstrations: Mapping[str, Any] | None = None,
     algo_kwargs: Mapping[str, Any] | None = None,
     preset: str = "tuned",
     action_noise_sigma: float = ACTION_NOISE_SIGMA,
@@ -218,7 +220,9 @@ def train(
     (``bound`` False: no eNMPC bound, checkpoints ranked by pooled savings); ``preset`` and ``algo_kwargs`` give
     the SB3 hyperparameters (`agents.sb3`); ``reward`` and ``env_options`` the reward and observation/action
     options; ``references`` the validation days' references (computed here, in this process, when None);
-    ``progress`` None shows a bar only on a terminal; ``progress_file`` receives the step count as training goes.
+    ``progress`` None shows a bar only on a terminal; ``progress_file`` receives the step count as training goes;
+    ``demonstrations`` (`agents.demonstrations.DemonstrationOptions`) days the rule plays into the replay buffer
+    first, their steps part of the ``steps`` budget.
     """
     if agent not in AGENTS:
         raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
@@ -232,6 +236,7 @@ def train(
     kwargs = hyperparameters(algo, preset, dict(algo_kwargs or {}))
     reward_fn = reward_from_options(reward)
     options = EnvOptions.from_mapping(env_options)
+    demo = DemonstrationOptions.from_mapping(demonstrations)
     if train_scenarios is None:
         train_scenarios = resolve_scenarios(train_days) if train_days else training_scenarios()
     if eval_scenarios is None:
@@ -273,13 +278,19 @@ def train(
         if noise is not None and "action_noise" not in kwargs:
             kwargs["action_noise"] = noise
         model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
+        demonstrated = add_demonstrations(model, env, demo, seed) if demo.days else 0
+        if demonstrated >= steps:
+            raise ValueError(f"{demo.days} demonstration days take {demonstrated} of the {steps} steps: no "
+                             "budget is left to learn")
+        model.num_timesteps = demonstrated
         show = sys.stderr.isatty() if progress is None else progress
         started = time.perf_counter()
         interrupted = False
         with tqdm(total=steps, desc=f"{agent} {algo} seed {seed}", disable=not show, leave=False) as bar:
             callback = _EvalCallback(policy_controller, evaluate, eval_every, bar, progress_file)
             try:
-                model.learn(total_timesteps=steps, callback=callback)
+                model.learn(total_timesteps=steps - demonstrated, callback=callback,
+                            reset_num_timesteps=not demonstrated)
                 if callback.rows[-1]["timesteps"] != model.num_timesteps:
                     callback.evaluate_now()  # the final policy (after its last gradient step) ends the curve
             except KeyboardInterrupt:
@@ -309,6 +320,7 @@ def train(
         "inventory_price": inventory_price,
         "torch_threads": torch_threads,
         "lmpc_options": _lmpc_options_record(lmpc_options) if agent == "rl_lmpc" else None,
+        "demonstrations": dataclasses.asdict(demo) if demo.days else None,
         "n_train_scenarios": len(train_scenarios),
     }
     curve = pd.DataFrame(callback.rows)
@@ -383,6 +395,8 @@ class Sb3Trainer:
         reward_from_options(spec.reward)
         env_options = EnvOptions.from_mapping(spec.env)
         check_agent_action(self.agent, env_options)
+        if DemonstrationOptions.from_mapping(spec.demonstrations).days:
+            check_demonstrable(make_action_map(self.agent, PlantParameters(), spec.lmpc or None, env_options))
         check_action_kind(cls.__name__, env_options.action == "levels")
         if self.agent == "rl_lmpc" and spec.lmpc:
             LmpcOptions.from_mapping(spec.lmpc)

@@ -38,6 +38,7 @@ class TrainingSpec:
     defaults); ``algo_kwargs`` single SB3 constructor arguments over the preset; ``reward`` the reward's kind and
     weights (`agents.rewards`); ``env`` observation and action options (`agents.observations.EnvOptions`); ``lmpc`` the
     RL-LMPC's LMPC options; ``sampling`` "opportunity" (over-sample days with more to gain) or "uniform";
+    ``demonstrations`` training days the price-rank rule plays into the replay buffer first (`agents.demonstrations`);
     ``bound`` False validates against savings instead of the eNMPC bound; ``train_days`` / ``validation_days``
     scenario sets replacing the default training period and its held-out validation days. A sub-table named after
     an agent (``[training.rl_lmpc]``) overrides any of these for that agent alone (``agents``).
@@ -51,6 +52,7 @@ class TrainingSpec:
     reward: dict[str, Any] = field(default_factory=dict)
     env: dict[str, Any] = field(default_factory=dict)
     lmpc: dict[str, Any] = field(default_factory=dict)
+    demonstrations: dict[str, Any] = field(default_factory=dict)
     sampling: str = "opportunity"
     bound: bool = True
     train_days: str = ""
@@ -63,7 +65,7 @@ class TrainingSpec:
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise ValueError(f"[training] {name} must be an integer >= 1, got {value!r}")
         check_types(TrainingSpec, {f.name: getattr(self, f.name) for f in fields(self)}, "[training]")
-        for name in ("algo_kwargs", "reward", "env", "lmpc"):
+        for name in ("algo_kwargs", "reward", "env", "lmpc", "demonstrations"):
             if not isinstance(getattr(self, name), dict):
                 raise ValueError(f"[training] {name} must be a table, got {getattr(self, name)!r}")
 
@@ -98,7 +100,8 @@ class TrainingSpec:
         """Keyword arguments of `agents.training.train` beyond agent, seed and steps."""
         return {"algo": self.algo, "eval_every": self.eval_every, "preset": self.preset,
                 "algo_kwargs": self.algo_kwargs, "reward": self.reward, "env_options": self.env,
-                "lmpc_options": self.lmpc or None, "sampling": self.sampling, "bound": self.bound,
+                "lmpc_options": self.lmpc or None, "demonstrations": self.demonstrations,
+                "sampling": self.sampling, "bound": self.bound,
                 "train_days": self.train_days, "validation_days": self.validation_days}
 
 

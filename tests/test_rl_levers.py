@@ -1,4 +1,5 @@
-"""Discrete production levels for RL-LMPC, the algorithms that act in them, and n-step returns."""
+"""The RL levers beyond continuous TD3: discrete production levels for RL-LMPC and the algorithms that act in
+them, n-step returns, and the rule's demonstrations in the replay buffer."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from agents import sb3, validation
 from agents.actions import LevelsActionMap, make_action_map
+from agents.demonstrations import DemonstrationOptions, add_demonstrations, setpoint_action
 from agents.envs import make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
@@ -106,3 +108,59 @@ def test_a_levels_policy_plays_a_day_as_a_controller(params, day):
         result.best_score, rel=1e-9)
     with pytest.raises(ValueError, match="acts in"):
         PolicyController("rl_lmpc", model, make_action_map("rl_lmpc", params, None, None), None)
+
+
+def test_setpoint_actions_invert_the_action_maps(params, day):
+    continuous = make_action_map("rl_lmpc", params, None, {"action_scale": 0.5})
+    continuous.reset(day)
+    lo, hi = product_range(params)
+    for setpoint in np.linspace(day.demand_mol_s - (day.demand_mol_s - lo) / 2,
+                                day.demand_mol_s + (hi - day.demand_mol_s) / 2, 7):
+        assert continuous.setpoint(setpoint_action(continuous, setpoint)) == pytest.approx(setpoint)
+    levels = make_action_map("rl_lmpc", params, None, LEVELS)
+    levels.reset(day)
+    assert int(setpoint_action(levels, hi + 5.0)) == 4 and int(setpoint_action(levels, day.demand_mol_s)) == 2
+    assert int(setpoint_action(levels, lo + 0.1)) == 0
+
+
+def test_demonstrations_are_the_rules_setpoints_with_the_envs_rewards(params, day):
+    from baselines.rule import RuleController
+    from benchmark.controller import ControllerConfig
+
+    env = make_env("rl_lmpc", params, [day], options=LEVELS)
+    model = sb3.algorithm_class("DQN")("MlpPolicy", env, device="cpu", **sb3.hyperparameters("DQN"))
+    steps = add_demonstrations(model, env, DemonstrationOptions(days=1, epsilon=0.0), seed=0)
+    assert steps == 96 and model.replay_buffer.size() == 96
+    rule = RuleController(ControllerConfig("rule_lmpc", params, {}))
+    rule.reset(day)
+    expected = [int(setpoint_action(env.action_map, float(sp))) for sp in rule.schedule]
+    assert model.replay_buffer.actions[:96, 0, 0].astype(int).tolist() == expected
+    assert len(set(expected)) > 1  # the rule trades on this day
+    replay = make_env("rl_lmpc", params, [day], options=LEVELS)
+    replay.reset(seed=0)
+    rewards = [replay.step(a)[1] for a in expected]
+    assert model.replay_buffer.rewards[:96, 0] == pytest.approx(rewards, rel=1e-5)
+    assert model.replay_buffer.dones[95, 0] == 1.0 and not model.replay_buffer.dones[:95, 0].any()
+
+
+def test_demonstration_steps_count_towards_the_budget(params, day):
+    references = validation.day_references(params, [day], bound=False)
+    result = train("rl_lmpc", "DQN", steps=300, seed=0, train_scenarios=[day], eval_scenarios=[day], eval_every=100,
+                   env_options=LEVELS, demonstrations={"days": 2}, algo_kwargs={"learning_starts": 50}, bound=False,
+                   references=references, progress=False)
+    assert result.timesteps == 300 and result.config["demonstrations"] == {"days": 2, "epsilon": 0.1}
+    first = result.curve.iloc[0]
+    assert first["timesteps"] == 192 and not first["candidate"]  # the untrained policy is never shipped
+    with pytest.raises(ValueError, match="no budget is left"):
+        train("rl_lmpc", "DQN", steps=150, seed=0, train_scenarios=[day], eval_scenarios=[day], env_options=LEVELS,
+              demonstrations={"days": 2}, bound=False, references=references, progress=False)
+
+
+def test_demonstration_options_are_checked():
+    for bad in ({"days": -1}, {"days": 1.5}, {"epsilon": 2.0}, {"day": 3}):
+        with pytest.raises(ValueError, match="demonstration"):
+            DemonstrationOptions.from_mapping(bad)
+    with pytest.raises(ValueError, match="RL-LMPC agent"):
+        Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000, demonstrations={"days": 3}))
+    with pytest.raises(ValueError, match="centred or levels"):
+        Sb3Trainer("rl_lmpc").check(TrainingSpec(steps=2000, env={"action": "seed"}, demonstrations={"days": 3}))

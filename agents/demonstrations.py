@@ -1,0 +1,89 @@
+"""Demonstrations: training days played by the price-rank rule (`baselines.rule`, the `rule_lmpc` row) through
+the agent's own environment, their transitions written into the replay buffer before learning starts.
+
+The rule's setpoint at each quarter hour becomes the agent action that asks for it (the nearest level for
+discrete levels, the inverse of the centred map for a continuous setpoint); with probability ``epsilon`` a random
+action is played instead, so the buffer also holds the consequences of leaving the rule. The demonstration steps
+are environment steps: they count towards the training's budget (`agents.training.train`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from agents.actions import LevelsActionMap, LmpcActionMap
+from agents.envs import AsuEnv
+from benchmark.controller import ControllerConfig
+from benchmark.options import options_from_mapping
+from benchmark.units import STEPS_PER_DAY
+
+DEMONSTRATOR = "rule_lmpc"
+
+
+@dataclass(frozen=True)
+class DemonstrationOptions:
+    """``days`` demonstration days (0: none), each action replaced by a random one with probability ``epsilon``."""
+
+    days: int = 0
+    epsilon: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.days, int) and self.days >= 0):
+            raise ValueError(f"demonstration days must be an integer >= 0, got {self.days!r}")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f"demonstration epsilon must be in [0, 1], got {self.epsilon!r}")
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any] | None) -> DemonstrationOptions:
+        return options_from_mapping(cls, options, "demonstrations")
+
+
+def check_demonstrable(action_map: object) -> None:
+    if not isinstance(action_map, LmpcActionMap | LevelsActionMap):
+        raise ValueError("demonstrations are the rule's setpoints: they need the RL-LMPC agent")
+    if isinstance(action_map, LmpcActionMap) and action_map.kind != "centred":
+        raise ValueError("demonstrations need centred or levels actions")
+
+
+def setpoint_action(action_map: LmpcActionMap | LevelsActionMap, setpoint: float) -> np.ndarray:
+    """The agent action whose setpoint is (nearest to) ``setpoint``."""
+    if isinstance(action_map, LevelsActionMap):
+        setpoints = [action_map.inner.setpoint(action_map.normalised(i)) for i in range(action_map.levels)]
+        return np.array(int(np.argmin(np.abs(np.array(setpoints) - setpoint))))
+    lo, hi, centre = action_map.lower[0], action_map.upper[0], action_map.centre[0]
+    side = hi - centre if setpoint >= centre else centre - lo
+    action = (setpoint - centre) / side / action_map.scale if side > 0 else 0.0
+    return np.array([np.clip(action, -1.0, 1.0)], dtype=np.float32)
+
+
+def add_demonstrations(model: BaseAlgorithm, env: AsuEnv, options: DemonstrationOptions, seed: int) -> int:
+    """Play ``options.days`` training days (drawn as the env draws them) with the rule and write every transition
+    into ``model.replay_buffer``; the number of steps taken."""
+    from baselines.rule import RuleController
+
+    check_demonstrable(env.action_map)
+    rule = RuleController(ControllerConfig(DEMONSTRATOR, env.params, {}))
+    rng = np.random.default_rng(seed)
+    env.action_space.seed(seed)
+    steps = 0
+    obs, _ = env.reset(seed=seed)
+    for _ in range(options.days):
+        assert env.scenario is not None
+        rule.reset(env.scenario)
+        for k in range(STEPS_PER_DAY):
+            action = (env.action_space.sample() if rng.random() < options.epsilon
+                      else setpoint_action(env.action_map, float(rule.schedule[k])))
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            model.replay_buffer.add(obs[None], next_obs[None], np.asarray(action).reshape(1, -1),
+                                    np.array([reward]), np.array([terminated]), [info])
+            steps += 1
+            obs = next_obs
+            if terminated or truncated:
+                break
+        obs, _ = env.reset()
+    return steps
