@@ -15,9 +15,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
-from benchmark.cells import single_threaded_blas
-from benchmark.episode import STOP_REQUESTED
+from threadpoolctl import threadpool_limits
+
 from benchmark.sandbox import SandboxPool, failure_reason
+from benchmark.stop import STOP_REQUESTED
 from benchmark.training import TrainingCell
 
 
@@ -25,12 +26,10 @@ from benchmark.training import TrainingCell
 class TimeLimits:
     """Wall-time limits of the units of work in the local pool; a unit past its limit is stopped and fails.
 
-    ``cell_s``: 1 800 s for a play or reference cell (None or 0: no limit). The slowest built-in cell is an
-    eNMPC day: ≈60 s on an idle core, up to 384 s measured with two such days and a test suite sharing 2
-    cores; 1 800 s still passes a machine several times slower, and a stuck cell costs at most half an hour.
-    ``training_s_per_step``: a training may take 0.2 s per step of its budget (at least ``cell_s``): a 10 000-step
-    RL-LMPC training, the slowest, took 3.2-3.5 min two at a time on 2 cores with its validation passes, ≈0.02 s
-    a step (8.2 min, 0.05 s a step, on an oversubscribed machine), so this is four to ten times that.
+    ``cell_s``: 1 800 s for a play or reference cell (None or 0: no limit): several times the slowest built-in
+    cell, an eNMPC day, on an oversubscribed machine, and a stuck cell costs at most half an hour.
+    ``training_s_per_step``: a training may take 0.2 s per step of its budget (at least ``cell_s``), four to ten
+    times what the slowest, an RL-LMPC training, takes a step. The timings are in docs/findings.md.
     """
 
     cell_s: float | None = 1800.0
@@ -83,12 +82,14 @@ def sandbox_pool(jobs: int, limits: TimeLimits) -> Iterator[SandboxPool]:
 @contextmanager
 def make_executor(spec: str, jobs: int, limits: TimeLimits | None = None) -> Iterator[Any]:
     """'local' (a sandboxed pool of ``jobs`` workers), 'inline' (this process) or 'dask://HOST:PORT' (a
-    distributed.Client; its scheduler reschedules the work of a dead worker, and there is no time limit)."""
+    distributed.Client; its scheduler reschedules the work of a dead worker, and there is no time limit). Every
+    worker, this process for 'inline', starts with `worker_init`."""
     if spec.startswith("dask://"):
         from distributed import Client
 
         client = Client(f"tcp://{spec.removeprefix('dask://')}")
         try:
+            client.register_worker_callbacks(worker_init)  # also runs on workers that join later
             yield client
         finally:
             client.close()
@@ -96,6 +97,7 @@ def make_executor(spec: str, jobs: int, limits: TimeLimits | None = None) -> Ite
         with sandbox_pool(jobs, limits or TimeLimits()) as pool:
             yield pool
     elif spec == "inline":
+        worker_init()
         yield InlineExecutor()
     else:
         raise ValueError(f"unknown executor {spec!r}; use 'local', 'inline' or 'dask://HOST:PORT'")
@@ -149,8 +151,13 @@ def stop_if_requested() -> None:
 
 
 def worker_init() -> None:
-    """Every pool worker: one BLAS thread (see `single_threaded_blas`); the sandbox leaves Ctrl-C to the parent."""
-    single_threaded_blas()
+    """What every worker does first: limit NumPy's BLAS to one thread, for play cells and trainings alike.
+
+    Units run in parallel processes, and a multithreaded BLAS in each fights over the cores while the plant's and
+    the LMPC's small matrix products gain nothing from a second thread (an LMPC decision and an RL-LMPC step are
+    slower with it on loaded cores: docs/findings.md). The sandbox leaves Ctrl-C to the parent.
+    """
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def in_flight_limit(executor: Any) -> int:

@@ -6,8 +6,8 @@ from collections.abc import Mapping
 
 import pandas as pd
 
+from benchmark.records import TrainingRecord
 from benchmark.store import Store
-from benchmark.training import TrainingRecord
 
 
 def write_training(store: Store, run_id: str, agent: str, seed: int, curve: pd.DataFrame,
@@ -19,6 +19,14 @@ def write_training(store: Store, run_id: str, agent: str, seed: int, curve: pd.D
     store.ensure_run(run_id, {}, replace_manifest=False)
     store.write_training(record, run_id)
     return record
+
+
+def short_training(agent: str = "direct_rl", steps: int = 200, eval_every: int = 50,
+                   learning_starts: int | None = 100, **kwargs) -> dict:
+    """Keyword arguments of `agents.training.train` for a short training: one validation day, no eNMPC bound."""
+    algo_kwargs = {"learning_starts": learning_starts} if learning_starts is not None else None
+    return {"agent": agent, "steps": steps, "eval_every": eval_every, "algo_kwargs": algo_kwargs, "bound": False,
+            "progress": False, **kwargs}
 
 
 def short_rl_experiment(name: str, steps: int, eval_every: int, controllers: tuple[str, ...]) -> str:
