@@ -18,11 +18,9 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from agents.actions import LevelsActionMap, LmpcActionMap
 from agents.envs import AsuEnv
-from benchmark.controller import ControllerConfig
+from agents.observations import EnvOptions
 from benchmark.options import options_from_mapping
 from benchmark.units import STEPS_PER_DAY
-
-DEMONSTRATOR = "rule_lmpc"
 
 
 @dataclass(frozen=True)
@@ -43,10 +41,11 @@ class DemonstrationOptions:
         return options_from_mapping(cls, options, "demonstrations")
 
 
-def check_demonstrable(action_map: object) -> None:
-    if not isinstance(action_map, LmpcActionMap | LevelsActionMap):
+def check_demonstrable(agent: str, options: EnvOptions) -> None:
+    """Demonstrations are the rule's setpoints: RL-LMPC's, with an action that can ask for any of them."""
+    if agent != "rl_lmpc":
         raise ValueError("demonstrations are the rule's setpoints: they need the RL-LMPC agent")
-    if isinstance(action_map, LmpcActionMap) and action_map.kind != "centred":
+    if options.action not in ("centred", "levels"):
         raise ValueError("demonstrations need centred or levels actions")
 
 
@@ -62,22 +61,21 @@ def setpoint_action(action_map: LmpcActionMap | LevelsActionMap, setpoint: float
 
 
 def add_demonstrations(model: BaseAlgorithm, env: AsuEnv, options: DemonstrationOptions, seed: int) -> int:
-    """Play ``options.days`` training days (drawn as the env draws them) with the rule and write every transition
-    into ``model.replay_buffer``; the number of steps taken."""
-    from baselines.rule import RuleController
+    """Play ``options.days`` training days (drawn as the env draws them) with the rule (the RL-LMPC env's, checked
+    by `check_demonstrable`) and write every transition into ``model.replay_buffer``; the number of steps taken."""
+    from baselines.rule import RuleOptions, rule_schedule
 
-    check_demonstrable(env.action_map)
-    rule = RuleController(ControllerConfig(DEMONSTRATOR, env.params, {}))
+    rule = RuleOptions()
     rng = np.random.default_rng(seed)
     env.action_space.seed(seed)
     steps = 0
     obs, _ = env.reset(seed=seed)
     for _ in range(options.days):
         assert env.scenario is not None
-        rule.reset(env.scenario)
+        schedule = rule_schedule(env.params, env.scenario, rule)
         for k in range(STEPS_PER_DAY):
             action = (env.action_space.sample() if rng.random() < options.epsilon
-                      else setpoint_action(env.action_map, float(rule.schedule[k])))
+                      else setpoint_action(env.action_map, float(schedule[k])))
             next_obs, reward, terminated, truncated, info = env.step(action)
             model.replay_buffer.add(obs[None], next_obs[None], np.asarray(action).reshape(1, -1),
                                     np.array([reward]), np.array([terminated]), [info])

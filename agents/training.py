@@ -234,6 +234,7 @@ def train(
     reward_fn = reward_from_options(reward)
     options = EnvOptions.from_mapping(env_options)
     demo = DemonstrationOptions.from_mapping(demonstrations)
+    check_action_options(agent, algo, options, demo, steps)
     if train_scenarios is None:
         train_scenarios = resolve_scenarios(train_days) if train_days else training_scenarios()
     if eval_scenarios is None:
@@ -269,15 +270,11 @@ def train(
     try:
         set_random_seed(seed)
         env = make_env(agent, params, train_scenarios, reward_fn, lmpc_options, options, weights)
-        check_action_kind(algo, options.action == "levels")
         noise = action_noise(algo, env.action_map.n_actions, action_noise_sigma)
         if noise is not None and "action_noise" not in kwargs:
             kwargs["action_noise"] = noise
         model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
         demonstrated = add_demonstrations(model, env, demo, seed) if demo.days else 0
-        if demonstrated >= steps:
-            raise ValueError(f"{demo.days} demonstration days take {demonstrated} of the {steps} steps: no "
-                             "budget is left to learn")
         model.num_timesteps = demonstrated
         show = sys.stderr.isatty() if progress is None else progress
         started = time.perf_counter()
@@ -339,6 +336,19 @@ def train(
     )
 
 
+def check_action_options(agent: str, algo: str, options: EnvOptions, demo: DemonstrationOptions,
+                         steps: int) -> None:
+    """What the action options must agree with, before anything is built: the agent (levels are RL-LMPC's), the
+    algorithm (discrete or continuous), and the demonstrations (the rule's setpoints, within the budget)."""
+    check_agent_action(agent, options)
+    check_action_kind(algo, options.action == "levels")
+    if demo.days:
+        check_demonstrable(agent, options)
+        if demo.days * STEPS_PER_DAY >= steps:
+            raise ValueError(f"{demo.days} demonstration days take {demo.days * STEPS_PER_DAY} of the {steps} "
+                             "steps: no budget is left to learn")
+
+
 def _lmpc_options_record(options: Any) -> dict[str, Any]:
     """LMPC options as a plain dict (what `LmpcOptions.from_mapping` reads back); {} means the defaults."""
     if options is None:
@@ -388,11 +398,8 @@ class Sb3Trainer:
         if spec.sampling not in SAMPLING:
             raise ValueError(f"unknown sampling {spec.sampling!r}; valid: {', '.join(SAMPLING)}")
         reward_from_options(spec.reward)
-        env_options = EnvOptions.from_mapping(spec.env)
-        check_agent_action(self.agent, env_options)
-        if DemonstrationOptions.from_mapping(spec.demonstrations).days:
-            check_demonstrable(make_action_map(self.agent, PlantParameters(), spec.lmpc or None, env_options))
-        check_action_kind(cls.__name__, env_options.action == "levels")
+        check_action_options(self.agent, cls.__name__, EnvOptions.from_mapping(spec.env),
+                             DemonstrationOptions.from_mapping(spec.demonstrations), spec.steps)
         if self.agent == "rl_lmpc" and spec.lmpc:
             LmpcOptions.from_mapping(spec.lmpc)
         if spec.train_days:

@@ -95,6 +95,16 @@ def largest_swing(params: PlantParameters, demand: float) -> float:
     return largest
 
 
+def rule_schedule(params: PlantParameters, scenario: Scenario, options: RuleOptions) -> np.ndarray:
+    """The rule's setpoints for the day, planned on the day's prices as forecast when the day begins (a day-ahead
+    schedule: the forecast the first observation holds)."""
+    demand = float(scenario.demand_mol_s)
+    largest = largest_swing(params, demand)
+    swing = min(options.swing, largest) if options.swing > 0 else largest
+    return rank_schedule(scenario.forecast(0, STEPS_PER_DAY), demand, swing, options.pairs,
+                         *marginal_powers(params, demand, swing), options.settle_steps)
+
+
 class RuleController(LmpcController):
     """The price-rank rule scheduled once a day on the day's forecast (module docstring), played as the LMPC
     controller's setpoint schedule: the LMPC, its keying by demand and operating point and the decision are the
@@ -108,10 +118,4 @@ class RuleController(LmpcController):
 
     def reset(self, scenario: Scenario) -> None:
         super().reset(scenario)
-        o, demand = self.rule_options, float(scenario.demand_mol_s)
-        largest = largest_swing(self.params, demand)
-        swing = min(o.swing, largest) if o.swing > 0 else largest
-        # Planned on the day's prices as forecast when the day begins (a day-ahead schedule): the forecast the
-        # first observation holds.
-        self.schedule = rank_schedule(scenario.forecast(0, STEPS_PER_DAY), demand, swing, o.pairs,
-                                      *marginal_powers(self.params, demand, swing), o.settle_steps)
+        self.schedule = rule_schedule(self.params, scenario, self.rule_options)

@@ -6,9 +6,9 @@ from the working directory):
     cd <checkout> && ASU_BENCH_CACHE=/tmp/kpi-cache-<name> python scripts/lmpc_kpi_comparison.py play out.json
     python scripts/lmpc_kpi_comparison.py compare before.json after.json
 
-``play`` runs each cell as the runner does (`benchmark.cells.execute_cell`'s steps: one BLAS thread, the
-registered controller with default options, `run_episode`, `score_episode`). ``compare`` prints, per KPI, the
-largest relative change over the cells, |after − before| / max(|before|, floor), with the floor of
+``play`` runs each cell as the runner does (in a worker set up by `benchmark.executors.worker_init`: one BLAS
+thread; the registered controller with default options, `run_episode`, `score_episode`). ``compare`` prints,
+per KPI, the largest relative change over the cells, |after − before| / max(|before|, floor), with the floor of
 ``ABSOLUTE_FLOOR`` so that KPIs near zero (violation times, terminal deviations) are not divided by zero, and the
 largest absolute change, per controller and over all cells; wall-clock KPIs (``TIMING_KPIS``) are left out.
 """
@@ -32,13 +32,11 @@ TIMING_KPIS = ("solve_max_s", "solve_p50_s", "solve_p95_s")
 
 
 def play_cell(controller: str, index: int) -> tuple[str, str, dict[str, float], str]:
-    from benchmark.cells import single_threaded_blas
     from benchmark.controller import ControllerConfig, make_controller
     from benchmark.episode import run_episode, score_episode
     from benchmark.plant import PlantParameters
     from benchmark.scenarios import get_set
 
-    single_threaded_blas()
     params = PlantParameters()
     scenario = get_set("default")[index]
     result = run_episode(make_controller(ControllerConfig(controller, params, {})), scenario, params)
@@ -54,7 +52,9 @@ def play(out: str, jobs: int) -> None:
     cells = [(c, i) for c in CONTROLLERS for i in range(len(get_set("default")))]
     started = time.perf_counter()
     results: dict[str, dict] = {}
-    with ProcessPoolExecutor(jobs) as pool:
+    from benchmark.executors import worker_init
+
+    with ProcessPoolExecutor(jobs, initializer=worker_init) as pool:
         for controller, day, kpis, status in pool.map(play_cell, *zip(*cells, strict=True)):
             results[f"{controller}|{day}"] = {"status": status, "kpis": kpis}
             print(f"{controller:10s} {day:30s} {status} cost={kpis.get('cost', math.nan):.6g}", flush=True)

@@ -15,6 +15,7 @@ import json
 import time
 
 from agents.training import train, validation_scenarios
+from benchmark.executors import worker_init
 from benchmark.store import Store
 from benchmark.training import ValidationReference
 
@@ -44,6 +45,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=10_000)
     args = parser.parse_args()
+    worker_init()  # trained as a run's worker trains
     days = validation_scenarios()
     references = stored_references(args.store, days)
     for seed in args.seeds:

@@ -42,12 +42,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=300)
     args = parser.parse_args()
 
-    from threadpoolctl import threadpool_limits
-
     from agents.envs import make_env
     from agents.training import validation_scenarios
     from baselines.lmpc import Lmpc, LmpcOptions, prediction_matrices, product_range
     from baselines.lmpc.model import discrete_output_model, prediction_model
+    from benchmark.executors import worker_init
     from benchmark.plant import (
         PlantParameters,
         Stepper,
@@ -57,7 +56,7 @@ def main() -> None:
         target_calculator,
     )
 
-    threadpool_limits(1, "blas")  # after the imports: it limits the BLAS libraries loaded by then
+    worker_init()  # as a run's worker does; after the imports: it limits the BLAS libraries loaded by then
     params = PlantParameters()
     stepper = Stepper(params)
     state0, _ = steady_state(params)

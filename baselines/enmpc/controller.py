@@ -114,8 +114,6 @@ class EnmpcController:
         """Largest deviation of a measured path-constrained output (impurity, ΔT, tank, sump) from the plan's
         prediction for this interval start, in units of the constraint's range."""
         assert self._plan is not None
-        if offset == 0:
-            return 0.0
         return max(abs(observation.outputs[c.output] - self._plan.output(c.output)[offset - 1]) / (c.upper - c.lower)
                    for c in PATH_CONSTRAINTS)
 

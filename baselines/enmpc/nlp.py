@@ -72,7 +72,7 @@ def valuation_coefficients(rates: InventoryRates, price: float) -> np.ndarray:
 
 
 @cache
-def variable_scales(params: PlantParameters) -> tuple[np.ndarray, np.ndarray]:
+def _scales(params: PlantParameters) -> tuple[np.ndarray, np.ndarray]:
     """Variable scales from the nominal steady state (each holdup in its own magnitude, the tank ≈ 1.7e6 mol)."""
     state, _ = steady_state(params)
     return np.maximum(np.abs(state.x), 1e-3), np.maximum(np.abs(state.z), 1e-3)
@@ -101,7 +101,7 @@ class CollocationNlp:
         self.layout = fn.layout
         self.nx, self.nz, self.nu, self.m = fn.layout.n_x, fn.layout.n_z, len(INPUT_NAMES), options.points
         self.w_block = self.nu + self.m * (self.nx + self.nz)
-        self.x_scale, self.z_scale = variable_scales(params)
+        self.x_scale, self.z_scale = _scales(params)
         self.u_lo, self.u_hi = params.bounds.as_arrays()
         self.path_rows, self.state_bounds = _path_rows()
         # Terminal conditions in the order of their slacks: the tank always, the sump unless it is free.

@@ -179,11 +179,12 @@ class EnmpcProblem(CollocationNlp):
         if warm_start is None:
             args["x0"] = self.initial_guess(x0, z0, u_prev)
             if self.options.initialisation == "coarse" and self.options.points > 1:
-                coarse = self._coarse().solve(x0, z0, prices, u_prev, None, demand, target_tank_mol, sump_target,
+                coarse_problem = self._coarse()
+                coarse = coarse_problem.solve(x0, z0, prices, u_prev, None, demand, target_tank_mol, sump_target,
                                               price)
                 if coarse.success:
                     # The same problem: its terminal slacks (the end-of-day deviations) carry over as they are.
-                    slacks = coarse.warm_start.w[self._coarse().n * self._coarse().w_block :]
+                    slacks = coarse.warm_start.w[coarse_problem.n * coarse_problem.w_block :]
                     interpolated = self.guess_from_trajectory(coarse.states, coarse.algebraics, coarse.inputs, slacks)
                     args["x0"] = self.simulated_guess(x0, interpolated, demand)
                     kind, guess = "primed", "coarse"

@@ -29,11 +29,12 @@ def jit_enabled() -> bool:
     return os.environ.get(JIT_ENV, "1") != "0" and shutil.which("gcc") is not None
 
 
-def compiled(name: str, identity: str, build: Callable[[dict[str, Any]], ca.Function]) -> ca.Function | None:
+def compiled(name: str, identity: str, build: Callable[[dict[str, Any]], ca.Function]) -> ca.Function:
     """``build(options)`` with the JIT options, loaded from the disk cache when this ``identity`` (what the function
-    computes, e.g. its serialised expression graph, and its options) was compiled before; None without JIT."""
+    computes, e.g. its serialised expression graph, and its options) was compiled before; ``build({})`` without
+    JIT or where compiling fails."""
     if not jit_enabled():
-        return None
+        return build({})
     key = hashlib.sha256(f"{ca.__version__}|{_JIT}|{identity}".encode()).hexdigest()[:24]
     path = cache_directory() / f"{name}-{key}.casadi"
     if path.is_file():
@@ -46,6 +47,6 @@ def compiled(name: str, identity: str, build: Callable[[dict[str, Any]], ca.Func
     except RuntimeError as err:  # no headers, no disk space, a broken compiler: the uncompiled function serves
         warnings.warn(f"{name} not compiled ({str(err).splitlines()[-1]}); set {JIT_ENV}=0 to skip compiling",
                       RuntimeWarning, stacklevel=2)
-        return None
+        return build({})
     write_atomically(path, function.serialize())
     return function

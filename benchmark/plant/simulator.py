@@ -167,9 +167,8 @@ def _output_function(params: PlantParameters) -> ca.Function:
     """The plant's outputs, compiled like the integrator (they are evaluated after every step)."""
     outputs = plant_functions(params).outputs
     args = [ca.SX.sym(outputs.name_in(i), outputs.sparsity_in(i)) for i in range(outputs.n_in())]
-    fast = compiled("plant_outputs", outputs.serialize(),
+    return compiled("plant_outputs", outputs.serialize(),
                     lambda jit: ca.Function("plant_outputs", args, outputs.call(args), jit))
-    return fast or outputs
 
 
 class Stepper:
@@ -258,9 +257,8 @@ def _integrator(params: PlantParameters, dt_s: float, rtol: float, atol: float) 
     dae = {"x": x, "z": z, "p": p, "ode": ode, "alg": alg, "quad": quad}
     opts = {"abstol": atol, "reltol": rtol, "calc_ic": True, "max_num_steps": 20000}
     identity = ca.Function("plant_dae", [x, z, p], [ode, alg, quad]).serialize() + f"|{dt_s}|{opts}"
-    fast = compiled("plant_step", identity, lambda jit: ca.integrator("plant_step", "idas", dae, 0.0, dt_s,
-                                                                       {**opts, **jit}))
-    return fast or ca.integrator("plant_step", "idas", dae, 0.0, dt_s, opts)
+    return compiled("plant_step", identity,
+                    lambda jit: ca.integrator("plant_step", "idas", dae, 0.0, dt_s, {**opts, **jit}))
 
 
 @dataclass(frozen=True)
