@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import sqlite3
@@ -21,6 +20,7 @@ from benchmark.controller import (
     available_controller_names,
     check_importable,
     controller_names,
+    load_target,
     trained_controller_names,
 )
 from benchmark.executors import TimeLimits
@@ -35,11 +35,6 @@ _REPORT = "reports.build:build_report"
 _EXECUTOR_HELP = ("'local' (sandboxed worker processes: a cell that crashes, exits or runs out of time fails "
                   "alone), 'inline' (in this process, to debug) or 'dask://HOST:PORT'")
 _README = "reports.readme:update_readme"
-
-
-def _hook(target: str):
-    module, attr = target.split(":")
-    return getattr(importlib.import_module(module), attr)
 
 
 def _int_list(text: str) -> list[int]:
@@ -418,10 +413,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     run_id = _run_or_latest(store, args.run)
     if args.out:
         _writable_dir(args.out)
-    path = _hook(_REPORT)(store_path=str(store.path), run_id=run_id, out_dir=args.out)
+    path = load_target(_REPORT)(store_path=str(store.path), run_id=run_id, out_dir=args.out)
     if args.readme:
         root = Path(__file__).resolve().parent.parent
-        _hook(_README)(str(store.path), run_id, Path(path).parent, root / "README.md", root / "docs")
+        load_target(_README)(str(store.path), run_id, Path(path).parent, root / "README.md", root / "docs")
     print(path)
     return 0
 

@@ -10,7 +10,7 @@ import hashlib
 import importlib
 import importlib.metadata
 import importlib.util
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -77,9 +77,6 @@ class ControllerConfig:
     seed: int = 0
     store_path: str | None = None  # where caches beside the result store go (SBM's identified model)
     policy: TrainedPolicy | None = None
-
-
-ControllerFactory = Callable[[ControllerConfig], Controller]
 
 
 @dataclass(frozen=True)
@@ -210,7 +207,7 @@ def check_importable(name: str) -> None:
         if not target:
             continue
         try:
-            load_factory(target)
+            load_target(target)
         except Exception as err:
             raise ValueError(f"controller {name}: its {role} {target!r} cannot be imported: "
                              f"{type(err).__name__}: {err}") from err
@@ -226,7 +223,7 @@ def check_options(name: str, options: Mapping[str, Any]) -> bool:
     target = controller_entry(name).options
     if not target:
         return False
-    checker = load_factory(target)
+    checker = load_target(target)
     getattr(checker, "from_mapping", checker)(dict(options))
     return True
 
@@ -245,15 +242,13 @@ def target_source_hash(target: str) -> str:
     return hashlib.sha256(Path(origin).read_bytes()).hexdigest()[:16]
 
 
-def load_factory(target: str) -> ControllerFactory:
+def load_target(target: str) -> Any:
+    """What a "module:attribute" string names (a factory, an options class, a trainer, a command's hook),
+    its module imported on first use."""
     module_name, attr = target.split(":")
     return getattr(importlib.import_module(module_name), attr)
 
 
-def controller_factory(name: str) -> ControllerFactory:
-    return load_factory(controller_target(name))
-
-
 def make_controller(config: ControllerConfig, target: str | None = None) -> Controller:
     """Build a controller by registered name, or from an explicit 'module:attribute' target."""
-    return load_factory(target or controller_target(config.name))(config)
+    return load_target(target or controller_target(config.name))(config)

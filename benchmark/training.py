@@ -24,7 +24,7 @@ from typing import Any, Protocol
 
 import pandas as pd
 
-from benchmark.controller import load_factory, target_source_hash
+from benchmark.controller import load_target, target_source_hash
 from benchmark.experiment import TrainingSpec
 from benchmark.identity import content_hash
 from benchmark.plant import PlantParameters
@@ -113,7 +113,7 @@ class Trainer(Protocol):
 
 
 def load_trainer(target: str) -> Trainer:
-    return load_factory(target)
+    return load_target(target)
 
 
 def execute_training(cell: TrainingCell) -> TrainingRecord:
