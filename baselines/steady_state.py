@@ -46,6 +46,4 @@ class SteadyStateController:
                                        tank_mol=scenario.initial_tank_mol)
 
     def act(self, observation: Observation) -> Action:
-        if self._inputs is None:
-            raise RuntimeError("SteadyStateController.act called before reset")
         return Action(inputs=self._inputs.copy())

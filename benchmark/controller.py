@@ -59,6 +59,10 @@ class Action:
 
 @runtime_checkable
 class Controller(Protocol):
+    """``reset`` starts a day, ``act`` decides each interval of it. The episode resets a controller before its
+    first ``act`` and checks the order and the answer (`benchmark.episode.PlayedController`), so a controller
+    need not guard against being asked to act before its day has begun."""
+
     name: str
 
     def reset(self, scenario: Scenario) -> None: ...

@@ -49,13 +49,32 @@ def step_cost(price_per_mwh: float, p_net_w: float, dt_s: float) -> float:
     return price_per_mwh * p_net_w * dt_s / J_PER_MWH
 
 
-def _validated_action(action: object) -> Action:
-    if not isinstance(action, Action):
-        raise TypeError(f"controller must return an Action, got {type(action).__name__}")
-    inputs = np.asarray(action.inputs, dtype=float)
-    if inputs.shape != (len(INPUT_NAMES),) or not np.all(np.isfinite(inputs)):
-        raise ValueError(f"controller returned invalid plant inputs {inputs!r} (need 4 finite values)")
-    return action
+class PlayedController:
+    """A controller as the episode plays it: the protocol's order and answers checked here, once for every
+    controller, so none checks them itself. ``act`` before a ``reset`` that succeeded is refused; ``act`` must
+    answer an `Action` of four finite plant inputs. `run_episode` plays every controller through it; a caller
+    that drives a controller interval by interval (a test, a notebook) can wrap it the same way."""
+
+    def __init__(self, controller: Controller) -> None:
+        self.controller = controller
+        self.name = getattr(controller, "name", type(controller).__name__)
+        self._started = False
+
+    def reset(self, scenario: Scenario) -> None:
+        self._started = False  # a reset that raises leaves no day to act in
+        self.controller.reset(scenario)
+        self._started = True
+
+    def act(self, observation: Observation) -> Action:
+        if not self._started:
+            raise RuntimeError(f"{self.name}: act called before reset (reset(scenario) starts the day)")
+        action = self.controller.act(observation)
+        if not isinstance(action, Action):
+            raise TypeError(f"controller must return an Action, got {type(action).__name__}")
+        inputs = np.asarray(action.inputs, dtype=float)
+        if inputs.shape != (len(INPUT_NAMES),) or not np.all(np.isfinite(inputs)):
+            raise ValueError(f"controller returned invalid plant inputs {inputs!r} (need 4 finite values)")
+        return action
 
 
 def run_episode(
@@ -70,9 +89,10 @@ def run_episode(
     state, inputs = initial_state(params, scenario)
     outputs = evaluate_outputs(params, state, inputs, scenario.demand_mol_s)
     rows: list[dict] = []
+    played = PlayedController(controller)
     started = time.perf_counter()
     try:
-        controller.reset(scenario)
+        played.reset(scenario)
         for k in range(steps):
             if STOP_REQUESTED.is_set():
                 raise KeyboardInterrupt
@@ -85,7 +105,7 @@ def run_episode(
                 forecast=scenario.forecast(k, STEPS_PER_DAY + 48 - k),
             )
             t0 = time.perf_counter()
-            action = _validated_action(controller.act(observation))
+            action = played.act(observation)
             solve_time = time.perf_counter() - t0
             inputs = check_inputs(action.inputs, params)
             result = stepper.step(state, inputs, scenario.demand_mol_s)

@@ -504,8 +504,6 @@ def test_actions_carry_solver_statistics(volatile_day):
     assert action.stats["ipopt_iterations"] >= 1
     assert 0.0 < action.stats["ipopt_time_s"] < 60.0
     assert np.isfinite(action.stats["predicted_cost"])
-    with pytest.raises(RuntimeError, match="before reset"):
-        EnmpcController(ControllerConfig("enmpc", PARAMS)).act(obs)
 
 
 # ------------------------------------------------------------------------------------- real days (slow)

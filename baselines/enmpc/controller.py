@@ -83,8 +83,6 @@ class EnmpcController:
         return enmpc_problem(self.params, self.options, n_intervals)
 
     def act(self, observation: Observation) -> Action:
-        if self._fallback is None:
-            raise RuntimeError("EnmpcController.act called before reset")
         k = observation.step
         if self._sump_start is None:
             self._sump_start = float(np.asarray(observation.state.x, dtype=float)[self._sump_index])

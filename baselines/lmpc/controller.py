@@ -67,8 +67,6 @@ class LmpcController:
         return float(self._demand if self.setpoint is None else self.setpoint)
 
     def act(self, observation: Observation) -> Action:
-        if self._lmpc is None:
-            raise RuntimeError("LmpcController.act called before reset")
         setpoint = self.setpoint_at(observation.step)
         sol = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
         return Action(inputs=sol.inputs, solver_status=sol.status, solver_failed=sol.failed,

@@ -68,8 +68,6 @@ class SbmController:
         return p_hist, s_hist
 
     def act(self, observation: Observation) -> Action:
-        if self._lmpc is None or self.model is None:
-            raise RuntimeError("SbmController.act called before reset")
         step = observation.step
         measured = float(observation.outputs["product_mol_s"])  # production of the interval just finished
         if step > 0:
