@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +36,26 @@ from agents.actions import ActionMap, make_action_map
 from agents.observations import EnvOptions, ObservationEncoder
 from agents.sb3 import DEFAULT_ALGO, load_model
 from benchmark.controller import Action, ControllerConfig, Observation
-from benchmark.options import check_keys
+from benchmark.options import options_from_mapping
 from benchmark.scenarios import Scenario
 
-POLICY_OPTIONS = ("policy_path", "algo", "lmpc", "env")
+
+@dataclass(frozen=True)
+class PolicyOptions:
+    """Options of both agents' controllers (the module docstring says what each does); each None unless given."""
+
+    policy_path: str | None = None
+    algo: str | None = None
+    lmpc: Mapping[str, Any] | None = None
+    env: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if self.env is not None:
+            EnvOptions.from_mapping(self.env)
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any] | None) -> PolicyOptions:
+        return options_from_mapping(cls, options, "policy")
 
 
 class PolicyController:
@@ -95,37 +112,29 @@ def deterministic_action(policy: BasePolicy, observation: np.ndarray) -> np.ndar
     return np.clip(action, policy.action_space.low, policy.action_space.high)
 
 
-def check_options(options: Mapping[str, Any]) -> None:
-    """The registry's options check of both agents."""
-    check_keys(options, POLICY_OPTIONS, "policy")
-    if "env" in options:
-        EnvOptions.from_mapping(options["env"])
-
-
-def load_trained(config: ControllerConfig, agent: str) -> tuple[bytes, str, dict[str, Any]]:
+def load_trained(config: ControllerConfig, options: PolicyOptions, agent: str) -> tuple[bytes, str, dict[str, Any]]:
     """(policy bytes, algorithm name, metadata) for ``agent``; see the module docstring."""
-    path = config.options.get("policy_path")
-    if path is not None:
-        path = Path(path)
+    if options.policy_path is not None:
+        path = Path(options.policy_path)
         if not path.is_file():
             raise FileNotFoundError(f"{agent} policy_path {str(path)!r} does not exist (expected an SB3 .zip)")
-        return path.read_bytes(), str(config.options.get("algo", DEFAULT_ALGO)), {}
+        return path.read_bytes(), options.algo if options.algo is not None else DEFAULT_ALGO, {}
     if config.policy is None:
         raise ValueError(f"{agent} needs a trained policy: play it through `python -m benchmark run`, which trains "
                          "it first, or give options.policy_path (an SB3 .zip)")
     policy = config.policy
-    return policy.policy, str(config.options.get("algo", policy.algo)), dict(policy.meta)
+    return policy.policy, options.algo if options.algo is not None else str(policy.algo), dict(policy.meta)
 
 
 def _make(config: ControllerConfig, agent: str) -> PolicyController:
     try:
-        check_options(config.options)
+        options = PolicyOptions.from_mapping(config.options)
     except ValueError as err:
         raise ValueError(f"{agent}: {err}") from err
-    policy, algo, meta = load_trained(config, agent)
+    policy, algo, meta = load_trained(config, options, agent)
     trained = meta.get("config", {})
-    lmpc = config.options.get("lmpc", trained.get("lmpc_options"))
-    env_options = EnvOptions.from_mapping(config.options.get("env", trained.get("env_options")))
+    lmpc = options.lmpc if options.lmpc is not None else trained.get("lmpc_options")
+    env_options = EnvOptions.from_mapping(options.env if options.env is not None else trained.get("env_options"))
     torch.set_num_threads(1)
     model = load_model(policy, algo)
     action_map = make_action_map(agent, config.params, lmpc, env_options)

@@ -7,33 +7,48 @@ paper's nominal point instead.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 
 from benchmark.controller import Action, ControllerConfig, Observation
 from benchmark.episode import initial_state
-from benchmark.options import check_keys
+from benchmark.options import options_from_mapping
 from benchmark.plant import steady_state
 from benchmark.scenarios import Scenario
 
-OPTIONS = ("n_mac_mol_s", "xi_tur")
+
+@dataclass(frozen=True)
+class SteadyStateOptions:
+    """``n_mac_mol_s`` and ``xi_tur``, both or neither: hold the steady state at that air flow and turbine split
+    instead of the scenario's operating point (``xi_top`` chosen so that the product equals the demand)."""
+
+    n_mac_mol_s: float | None = None
+    xi_tur: float | None = None
+
+    def __post_init__(self) -> None:
+        if (self.n_mac_mol_s is None) != (self.xi_tur is None):
+            given = "n_mac_mol_s" if self.xi_tur is None else "xi_tur"
+            raise ValueError(f"n_mac_mol_s and xi_tur go together; got only {given}")
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any] | None) -> SteadyStateOptions:
+        return options_from_mapping(cls, options, "steady_state")
 
 
 class SteadyStateController:
-    """Holds the steady state the episode starts from, producing exactly the demand.
-
-    Options ``n_mac_mol_s`` and ``xi_tur`` (both or neither) instead hold the steady state at that air flow and
-    turbine split, with ``xi_top`` chosen so that the product equals the demand (sump at M_S0).
-    """
+    """Holds the steady state the episode starts from, producing exactly the demand, or the steady state its
+    options name (`SteadyStateOptions`, sump at M_S0)."""
 
     name = "steady_state"
 
     def __init__(self, config: ControllerConfig) -> None:
-        check_keys(config.options, OPTIONS, "steady_state")
-        given = [name for name in OPTIONS if name in config.options]
-        if given and len(given) != len(OPTIONS):
-            raise ValueError(f"steady_state options {', '.join(OPTIONS)} go together; got only {given[0]}")
+        options = SteadyStateOptions.from_mapping(config.options)
         self.params = config.params
-        self.column_inputs = tuple(float(config.options[n]) for n in OPTIONS) if given else None
+        self.column_inputs = (None if options.n_mac_mol_s is None
+                              else (float(options.n_mac_mol_s), float(options.xi_tur)))
         self._inputs: np.ndarray | None = None
 
     def reset(self, scenario: Scenario) -> None:

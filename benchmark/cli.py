@@ -248,12 +248,12 @@ def _print_plan(experiment: Experiment, store_path: str, run_id: str, jobs: int)
     """The plan against the store as it is (read-only; an empty store where there is none yet; a directory or
     anything else that is not a store is named)."""
     from benchmark.plan import describe_plan, plan_run
-    from benchmark.runner import check_trainings
+    from benchmark.runner import check_plan
 
     with tempfile.TemporaryDirectory() as empty:
         store = Store(store_path, read_only=True) if Path(store_path).exists() else Store(Path(empty) / "empty.db")
         plan = plan_run(experiment, store, run_id)
-        check_trainings(list(plan.trainings.values()))  # a training that cannot run is no plan
+        check_plan(plan, build=False)  # a bad option or a training that cannot run is no plan
         print(describe_plan(plan, store, jobs))
 
 

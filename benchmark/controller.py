@@ -88,21 +88,24 @@ class ControllerEntry:
     """What the suite knows of a controller: the registry's one place for it.
 
     ``target``: "module:attribute" of its factory (a class or function taking a `ControllerConfig`).
-    ``options``: "module:attribute" of its options class (``from_mapping(options)``) or check function
-    (``check(options)``), raising ValueError for an unknown key or a bad value; "" when only building the
-    controller checks its options. ``seeded``: its behaviour depends on the seed, so it runs once per experiment
-    seed (the others once per day). ``trainer``: for a trained controller, "module:attribute" of its `Trainer`
-    (`benchmark.training`); the runner trains a policy per seed as a cell and plays it.
+    ``options_class``: "module:attribute" of the one owner of its options, a frozen dataclass whose
+    ``from_mapping(options)`` raises ValueError for an unknown key or a bad value (built with
+    `benchmark.options.options_from_mapping`); the factory reads its options with it, and the runner checks every
+    controller's options with it before any cell runs. "" leaves the options to the factory (the short
+    registration ``name = "module:attribute"``): building the controller is then their check. ``seeded``: its
+    behaviour depends on the seed, so it runs once per experiment seed (the others once per day). ``trainer``: for
+    a trained controller, "module:attribute" of its `Trainer` (`benchmark.training`); the runner trains a policy
+    per seed as a cell and plays it.
     Targets are imported on first use, so `benchmark` never imports the packages that implement controllers.
     """
 
     target: str
-    options: str = ""
+    options_class: str = ""
     seeded: bool = False
     trainer: str = ""
 
     def __post_init__(self) -> None:
-        for name in ("target", "options", "trainer"):
+        for name in ("target", "options_class", "trainer"):
             value = getattr(self, name)
             if not isinstance(value, str):
                 raise ValueError(f"controller {name} must be a 'module:attribute' string, got {value!r}")
@@ -111,6 +114,9 @@ class ControllerEntry:
                 raise ValueError(f"controller {name} must look like 'module:attribute' (one colon), got {value!r}")
         if self.trainer and not self.seeded:
             raise ValueError("a trained controller is seeded (one policy per seed)")
+        if self.trainer and not self.options_class:
+            raise ValueError("a trained controller names its options_class: it cannot be built to check its "
+                             "options before its policy is trained")
 
     @property
     def trained(self) -> bool:
@@ -118,14 +124,15 @@ class ControllerEntry:
 
 
 _BUILT_IN: dict[str, ControllerEntry] = {
-    "steady_state": ControllerEntry("baselines.steady_state:SteadyStateController"),
-    "lmpc": ControllerEntry("baselines.lmpc:LmpcController"),
-    "sbm": ControllerEntry("baselines.sbm:SbmController", options="baselines.sbm:SbmOptions"),
-    "rule_lmpc": ControllerEntry("baselines.rule:RuleController", options="baselines.rule:RuleOptions"),
-    "enmpc": ControllerEntry("baselines.enmpc:EnmpcController", options="baselines.enmpc:EnmpcOptions"),
-    "direct_rl": ControllerEntry("agents.policy:direct_rl_controller", options="agents.policy:check_options",
+    "steady_state": ControllerEntry("baselines.steady_state:SteadyStateController",
+                                    "baselines.steady_state:SteadyStateOptions"),
+    "lmpc": ControllerEntry("baselines.lmpc:LmpcController", "baselines.lmpc:LmpcControllerOptions"),
+    "sbm": ControllerEntry("baselines.sbm:SbmController", "baselines.sbm:SbmOptions"),
+    "rule_lmpc": ControllerEntry("baselines.rule:RuleController", "baselines.rule:RuleOptions"),
+    "enmpc": ControllerEntry("baselines.enmpc:EnmpcController", "baselines.enmpc:EnmpcOptions"),
+    "direct_rl": ControllerEntry("agents.policy:direct_rl_controller", "agents.policy:PolicyOptions",
                                  seeded=True, trainer="agents.training:DIRECT_RL_TRAINER"),
-    "rl_lmpc": ControllerEntry("agents.policy:rl_lmpc_controller", options="agents.policy:check_options",
+    "rl_lmpc": ControllerEntry("agents.policy:rl_lmpc_controller", "agents.policy:PolicyOptions",
                                seeded=True, trainer="agents.training:RL_LMPC_TRAINER"),
 }
 BUILT_IN_CONTROLLERS = frozenset(_BUILT_IN)
@@ -204,10 +211,11 @@ def available_controller_names() -> list[str]:
 
 
 def check_importable(name: str) -> None:
-    """Import what the registry entry of ``name`` names (factory, options check, trainer); ValueError naming the
+    """Import what the registry entry of ``name`` names (factory, options class, trainer); ValueError naming the
     controller, the target and the error when one does not import (whatever the module raises)."""
     entry = controller_entry(name)
-    for role, target in (("target", entry.target), ("options", entry.options), ("trainer", entry.trainer)):
+    for role, target in (("target", entry.target), ("options_class", entry.options_class),
+                         ("trainer", entry.trainer)):
         if not target:
             continue
         try:
@@ -222,13 +230,12 @@ def controller_target(name: str) -> str:
 
 
 def check_options(name: str, options: Mapping[str, Any]) -> bool:
-    """Check ``options`` with the controller's options class or function (ValueError names the problem); False
-    when the entry names none (then only building the controller checks them)."""
-    target = controller_entry(name).options
+    """Read ``options`` with the controller's options class (ValueError names the problem); False when its entry
+    names none (then only building the controller checks them)."""
+    target = controller_entry(name).options_class
     if not target:
         return False
-    checker = load_target(target)
-    getattr(checker, "from_mapping", checker)(dict(options))
+    load_target(target).from_mapping(dict(options))
     return True
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -17,7 +17,7 @@ from benchmark.controller import (
     trained_controller_names,
 )
 from benchmark.metrics import INVENTORY_PRICES
-from benchmark.options import check_keys, check_types
+from benchmark.options import check_keys, check_types, options_from_mapping
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
@@ -265,22 +265,22 @@ def _scoring(table: object, source: str) -> dict[str, str]:
     return dict(table)
 
 
+# [register.NAME] keys as an experiment file spells them: a ControllerEntry's options_class is "options" there.
+_REGISTER_KEYS = {"target": "target", "options": "options_class", "seeded": "seeded", "trainer": "trainer"}
+
+
 def _registry_entry(table: dict[str, Any], source: str, name: str) -> ControllerEntry:
     """``[register.NAME]``: a whole entry (``target`` and optionally ``options``, ``seeded``, ``trainer``), or
     ``like = "OTHER"``, a copy of another controller's entry under a new name (e.g. an RL agent with another
     ``[training.NAME]`` budget, which starts from ``[training.OTHER]``), with any of those keys changed."""
-    valid = [f.name for f in fields(ControllerEntry)]
-    fields_given = {k: v for k, v in table.items() if k != "like"}
-    unknown = sorted(set(fields_given) - set(valid))
-    if unknown or ("target" not in table and "like" not in table):
-        raise ValueError(f"{source}: [register.{name}] needs target = \"module:attribute\" or like = \"NAME\"; "
-                         f"valid keys: like, {', '.join(valid)}" + (f"; unknown: {unknown}" if unknown else ""))
-    try:
-        if "like" in table:
-            return replace(controller_entry(table["like"]), **fields_given)
-        return ControllerEntry(**fields_given)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{source}: [register.{name}]: {err}") from err
+    label = f"{source}: [register.{name}]"
+    check_keys(table, ("like", *_REGISTER_KEYS), label)
+    if "target" not in table and "like" not in table:
+        raise ValueError(f"{label} needs target = \"module:attribute\" or like = \"NAME\"")
+    values = {_REGISTER_KEYS[k]: v for k, v in table.items() if k != "like"}
+    if "like" in table:
+        values = {**asdict(controller_entry(table["like"])), **values}
+    return options_from_mapping(ControllerEntry, values, label)
 
 
 def _role_spec(table: object, source: str, role: str) -> ControllerSpec | None:

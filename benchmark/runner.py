@@ -192,10 +192,12 @@ def _training_line(record: TrainingRecord, done: int, total: int) -> str:
             f"{meta.get('best_capture_pct', float('nan')):.1f} % at step {meta.get('best_timesteps')}")
 
 
-def check_controllers(cells: Sequence[Cell]) -> None:
+def check_controllers(cells: Sequence[Cell], build: bool = True) -> None:
     """Check every distinct controller of the plan once, here, before any cell runs: an unknown option, a bad value
-    or a target that does not import is a configuration error of the whole run, not N failed cells. A trained
-    controller (no policy yet) has its options checked by its entry's options check; the others are built."""
+    or a target that does not import is a configuration error of the whole run, not N failed cells. Every
+    controller's options are read with its entry's options class; then (``build``) each that needs no policy is
+    built, which also judges what only the plant can (an LMPC setpoint outside the product range) and checks a
+    controller registered without an options class."""
     seen: set[str] = set()
     for cell in cells:
         key = dumps([cell.controller, cell.target, cell.options])
@@ -203,9 +205,12 @@ def check_controllers(cells: Sequence[Cell]) -> None:
             continue
         seen.add(key)
         try:
-            if cell.policy_hash is not None:
-                check_options(cell.controller, cell.options)
-                continue
+            check_options(cell.controller, cell.options)
+        except Exception as err:
+            raise ValueError(f"controller {cell.controller}: {err}") from err
+        if not build or cell.policy_hash is not None:
+            continue
+        try:
             config = ControllerConfig(name=cell.controller, params=cell.params, options=cell.options,
                                       seed=cell.seed, store_path=cell.store_path)
             make_controller(config, cell.target or None)
@@ -231,6 +236,14 @@ def check_trainings(trainings: Sequence[TrainingCell]) -> None:
             check(t.spec)
         except Exception as err:
             raise ValueError(f"[training] of {t.agent}: {err}") from err
+
+
+def check_plan(plan: RunPlan, build: bool = True) -> None:
+    """Every controller of the plan (`check_controllers`; the roles of one day stand for every day's) and every
+    training (`check_trainings`), before anything runs."""
+    first_roles = list(next(iter(plan.roles.values())).values()) if plan.roles else []
+    check_controllers([*first_roles, *plan.play], build)
+    check_trainings(list(plan.trainings.values()))
 
 
 def run_roles(plan: RunPlan, store: Store, run_id: str, executor: Any, progress: RunProgress) -> None:
@@ -290,9 +303,7 @@ def run_experiment(
     "local" plays every unit in a sandboxed worker process (``limits``: their time limits), "inline" in this
     process."""
     plan = plan_run(experiment, store, run_id, params)
-    first_roles = list(next(iter(plan.roles.values())).values()) if plan.roles else []
-    check_controllers([*first_roles, *plan.play])
-    check_trainings(list(plan.trainings.values()))
+    check_plan(plan)
     store.ensure_run(run_id, manifest(experiment, plan.params, jobs, executor_spec))
     hashes = {c.cell_hash for c in plan.play} if play else set()
     before = store.ok_cell_hashes(hashes)

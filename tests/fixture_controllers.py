@@ -5,12 +5,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from benchmark.controller import Action, ControllerConfig, ControllerEntry, Observation
 from benchmark.experiment import TrainingSpec
+from benchmark.options import options_from_mapping
 from benchmark.scenarios import Scenario, resolve_scenarios
 from benchmark.training import TrainingCell, TrainingOutcome
 
@@ -149,10 +152,14 @@ class ToyPolicy(OverProducer):
         return Action(inputs=inputs)
 
 
-def check_toy_options(options: dict) -> None:
-    if set(options) - {"delay_s"}:
-        raise ValueError(f"unknown toy_rl option(s) {sorted(set(options) - {'delay_s'})}; valid options: delay_s")
+@dataclasses.dataclass(frozen=True)
+class ToyOptions:
+    delay_s: float = 0.0
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any] | None) -> ToyOptions:
+        return options_from_mapping(cls, options, "toy_rl")
 
 
-TOY_ENTRY = ControllerEntry("fixture_controllers:ToyPolicy", options="fixture_controllers:check_toy_options",
+TOY_ENTRY = ControllerEntry("fixture_controllers:ToyPolicy", options_class="fixture_controllers:ToyOptions",
                             seeded=True, trainer="fixture_controllers:TOY_TRAINER")

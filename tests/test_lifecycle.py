@@ -202,7 +202,7 @@ def test_an_experiment_file_registers_a_whole_entry_trained_controllers_included
     (tmp_path / "mine.toml").write_text(
         'scenarios = ["epex_da/2024-03-10"]\n[bound]\ncontroller = "none"\n[training]\nsteps = 100\nbound = false\n'
         '[register.my_rl]\ntarget = "fixture_controllers:ToyPolicy"\nseeded = true\n'
-        'trainer = "fixture_controllers:TOY_TRAINER"\noptions = "fixture_controllers:check_toy_options"\n'
+        'trainer = "fixture_controllers:TOY_TRAINER"\noptions = "fixture_controllers:ToyOptions"\n'
         '[controllers.my_rl]\n')
     try:
         experiment = load_experiment(tmp_path / "mine.toml")

@@ -193,16 +193,23 @@ def test_a_read_only_store_is_named(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
-        (ControllerSpec("steady_state", {"setpont": 3}), "cannot be built: ValueError: unknown"),
-        (ControllerSpec("lmpc", {"horizon": -2}), "cannot be built"),
+        (ControllerSpec("steady_state", {"setpont": 3}), r"controller steady_state: unknown .*\['setpont'\]"),
+        (ControllerSpec("steady_state", {"xi_tur": 0.1}), "controller steady_state: .*go together"),
+        (ControllerSpec("lmpc", {"horizon": -2}), "controller lmpc: .*horizon must be an integer >= 1"),
+        (ControllerSpec("lmpc", {"preview": "yes"}), "controller lmpc: .*preview = 'yes': expected bool"),
+        (ControllerSpec("rule_lmpc", {"pair": 3}), r"controller rule_lmpc: unknown .*\['pair'\]"),
+        (ControllerSpec("sbm", {"lmpc": {"horizn": 3}}), r"controller sbm: unknown LMPC option\(s\) \['horizn'\]"),
+        (ControllerSpec("enmpc", {"replan": "often"}), "controller enmpc: .*replan"),
+        (ControllerSpec("direct_rl", {"policy": "x"}), r"controller direct_rl: unknown policy option.*\[.policy.\]"),
+        (ControllerSpec("lmpc", {"setpoint_mol_s": 30.0}), "cannot be built: .*outside the feasible range"),
     ],
 )
-def test_a_controller_that_cannot_be_built_stops_the_run_before_any_cell(spec, message, tmp_path):
+def test_a_bad_controller_option_stops_the_run_before_any_cell(spec, message, tmp_path):
     store = Store(tmp_path / "s.db")
     experiment = Experiment("t", (spec,), scenarios=("epex3",), bound=None)
     with pytest.raises(ValueError, match=message):
         run_experiment(experiment, store, "t", executor_spec="inline", progress=False)
-    assert store.runs().empty  # no cell ran, no empty run was left behind
+    assert store.runs().empty and store.cells().empty  # no cell ran, no empty run was left behind
 
 
 def test_a_register_target_that_does_not_import_stops_the_run(tmp_path, registered):

@@ -17,7 +17,7 @@ of each interval, where the episode scores them. Solved by PIQP directly (dense,
 DPP-parametrised cvxpy problem with PIQP.
 """
 
-from baselines.lmpc.controller import CONTROLLER_OPTIONS, LmpcController
+from baselines.lmpc.controller import LmpcController, LmpcControllerOptions
 from baselines.lmpc.model import (
     CONTROLLED_OUTPUTS,
     IMPURITY_FLOOR_PPM,
@@ -38,7 +38,6 @@ from baselines.lmpc.setpoint_range import RANGE_IMPURITY_FRACTION, check_setpoin
 __all__ = [
     "BACKENDS",
     "CONTROLLED_OUTPUTS",
-    "CONTROLLER_OPTIONS",
     "IMPURITY_FLOOR_PPM",
     "LINEARISATIONS",
     "OUTPUT_SCALES",
@@ -46,6 +45,7 @@ __all__ = [
     "SOFT_OUTPUTS",
     "Lmpc",
     "LmpcController",
+    "LmpcControllerOptions",
     "LmpcOptions",
     "LmpcSolution",
     "PredictionModel",

@@ -2,50 +2,71 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any
+
 import numpy as np
 
 from baselines.lmpc.mpc import Lmpc
 from baselines.lmpc.options import LmpcOptions, option_names
 from baselines.lmpc.setpoint_range import check_setpoint
 from benchmark.controller import Action, ControllerConfig, Observation
-from benchmark.options import check_keys
+from benchmark.options import check_keys, options_from_mapping
 from benchmark.scenarios import Scenario
 from benchmark.units import STEPS_PER_DAY
 
-CONTROLLER_OPTIONS = ("setpoint_mol_s", "setpoint_schedule", "preview")
+
+@dataclass(frozen=True)
+class LmpcControllerOptions:
+    """The ``lmpc`` controller's options: ``setpoint_mol_s`` (a constant product setpoint; default the scenario's
+    demand, i.e. "steady state with LMPC") or ``setpoint_schedule`` (96 values, one per interval); ``preview``
+    (default False: the LMPC holds the current interval's setpoint over its horizon; True shows it the schedule
+    ahead, so it moves early). Every other key of its table is an LmpcOptions field (e.g. ``backend = "cvxpy"``),
+    gathered in ``lmpc``."""
+
+    setpoint_mol_s: float | None = None
+    setpoint_schedule: tuple[float, ...] | None = None
+    preview: bool = False
+    lmpc: LmpcOptions = field(default_factory=LmpcOptions)
+
+    def __post_init__(self) -> None:
+        if self.setpoint_mol_s is not None and self.setpoint_schedule is not None:
+            raise ValueError("give either setpoint_mol_s or setpoint_schedule, not both")
+        schedule = None if self.setpoint_schedule is None else np.asarray(self.setpoint_schedule, dtype=float)
+        if schedule is not None and (schedule.shape != (STEPS_PER_DAY,) or not np.isfinite(schedule).all()):
+            raise ValueError(f"setpoint_schedule must hold {STEPS_PER_DAY} finite values, got shape {schedule.shape}")
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any] | None) -> LmpcControllerOptions:
+        """The table's own keys, and the rest as LmpcOptions: one flat table, so the unknown-key check lists
+        both."""
+        values = dict(options or {})
+        own = [f.name for f in fields(cls) if f.name != "lmpc"]
+        check_keys(values, (*own, *option_names()), "lmpc controller")
+        if isinstance(values.get("setpoint_schedule"), list):  # a TOML array; the frozen options hold a tuple
+            values["setpoint_schedule"] = tuple(values["setpoint_schedule"])
+        lmpc = LmpcOptions.from_mapping({k: v for k, v in values.items() if k not in own})
+        return options_from_mapping(cls, {**{k: values[k] for k in own if k in values}, "lmpc": lmpc},
+                                    "lmpc controller")
 
 
 class LmpcController:
-    """The LMPC as a suite controller (registered name "lmpc").
-
-    Options: ``setpoint_mol_s`` (a constant product setpoint; default the scenario's demand, i.e. "steady
-    state with LMPC") or ``setpoint_schedule`` (96 values, one per interval); ``preview`` (default False: the
-    LMPC holds the current interval's setpoint over its horizon; True shows it the schedule ahead, so it moves
-    early); plus every LmpcOptions field (e.g. ``backend = "cvxpy"``).
-    """
+    """The LMPC as a suite controller (registered name "lmpc"), options `LmpcControllerOptions`."""
 
     name = "lmpc"
 
     def __init__(self, config: ControllerConfig) -> None:
-        opts = dict(config.options)
-        check_keys(opts, (*CONTROLLER_OPTIONS, *option_names()), "lmpc controller")
+        options = LmpcControllerOptions.from_mapping(config.options)
         self.params = config.params
-        setpoint = opts.pop("setpoint_mol_s", None)
-        schedule = opts.pop("setpoint_schedule", None)
-        self.preview = opts.pop("preview", False)
-        if not isinstance(self.preview, bool):  # "false" is a true string, not a False
-            raise ValueError(f"lmpc controller option preview = {self.preview!r}: expected true or false")
-        if setpoint is not None and schedule is not None:
-            raise ValueError("give either setpoint_mol_s or setpoint_schedule, not both")
-        self.setpoint = None if setpoint is None else float(setpoint)
-        self.schedule = None if schedule is None else np.asarray(schedule, dtype=float)
-        sched = self.schedule
-        if sched is not None and (sched.shape != (STEPS_PER_DAY,) or not np.isfinite(sched).all()):
-            raise ValueError(f"setpoint_schedule must hold {STEPS_PER_DAY} finite values, got shape {sched.shape}")
+        self.preview = options.preview
+        self.setpoint = None if options.setpoint_mol_s is None else float(options.setpoint_mol_s)
+        self.schedule = (None if options.setpoint_schedule is None
+                         else np.asarray(options.setpoint_schedule, dtype=float))
         for sp in [self.setpoint] if self.schedule is None else self.schedule:
             if sp is not None:
                 check_setpoint(sp, self.params)
-        self.options = LmpcOptions.from_mapping(opts)
+        self.options = options.lmpc
         self._lmpc: Lmpc | None = None
         self._key: tuple[float, str] | None = None
         self._demand: float | None = None
