@@ -60,6 +60,7 @@ from agents.sb3 import (
     learning_starts,
     model_bytes,
 )
+from agents.training_options import SAMPLING, Sb3TrainingOptions
 from baselines.lmpc import LmpcOptions
 from benchmark.experiment import TrainingSpec
 from benchmark.plant import PlantParameters
@@ -70,7 +71,6 @@ from benchmark.units import STEPS_PER_DAY
 
 PROGRESS_EVERY = 200  # steps between progress-file updates
 CURVE_KEYS = ("timesteps", "eval_capture_pct")  # the rest of a curve's columns are extras; wall times vary by run
-SAMPLING = ("opportunity", "uniform")
 TRAINING_PERIOD = "train"
 
 
@@ -376,32 +376,37 @@ def outcome_meta(result: TrainingResult) -> dict[str, Any]:
 class Sb3Trainer:
     """The `benchmark.training.Trainer` of one RL agent (registry entries ``direct_rl`` and ``rl_lmpc``, and any
     entry registered ``like`` them, e.g. the same agent under another budget: the cell's name is then the alias,
-    the environment still this agent's)."""
+    the environment still this agent's). Its keys of the ``[training]`` table: `Sb3TrainingOptions`."""
+
+    options_class = Sb3TrainingOptions
 
     def __init__(self, agent: str) -> None:
         if agent not in AGENTS:
             raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
         self.agent = agent
 
+    def algo(self, options: Sb3TrainingOptions) -> str:
+        return options.algo
+
     def validation_scenarios(self, spec: TrainingSpec) -> list[Scenario]:
         return resolve_scenarios(spec.validation_days) if spec.validation_days else validation_scenarios()
 
-    def check(self, spec: TrainingSpec) -> None:
+    def check(self, spec: TrainingSpec, options: Sb3TrainingOptions) -> None:
         """Everything `train` would refuse, before any cell runs: the algorithm, its arguments, the reward, env
         and LMPC options, the training days, and a budget that would store an untrained policy."""
-        cls = algorithm_class(spec.algo)
-        kwargs = hyperparameters(cls.__name__, spec.preset, dict(spec.algo_kwargs))
+        cls = algorithm_class(options.algo)
+        kwargs = hyperparameters(cls.__name__, options.preset, dict(options.algo_kwargs))
         accepted = inspect.signature(cls.__init__).parameters
         unknown = sorted(set(kwargs) - set(accepted))
         if unknown:
             raise ValueError(f"{cls.__name__} takes no argument(s) {unknown} (algo_kwargs)")
-        if spec.sampling not in SAMPLING:
-            raise ValueError(f"unknown sampling {spec.sampling!r}; valid: {', '.join(SAMPLING)}")
-        reward_from_options(spec.reward)
-        check_action_options(self.agent, cls.__name__, EnvOptions.from_mapping(spec.env),
-                             DemonstrationOptions.from_mapping(spec.demonstrations), spec.steps)
-        if self.agent == "rl_lmpc" and spec.lmpc:
-            LmpcOptions.from_mapping(spec.lmpc)
+        if options.sampling not in SAMPLING:
+            raise ValueError(f"unknown sampling {options.sampling!r}; valid: {', '.join(SAMPLING)}")
+        reward_from_options(options.reward)
+        check_action_options(self.agent, cls.__name__, EnvOptions.from_mapping(options.env),
+                             DemonstrationOptions.from_mapping(options.demonstrations), spec.steps)
+        if self.agent == "rl_lmpc" and options.lmpc:
+            LmpcOptions.from_mapping(options.lmpc)
         if spec.train_days:
             resolve_scenarios(spec.train_days)
 
@@ -419,11 +424,15 @@ class Sb3Trainer:
                              "algo_kwargs.n_steps")
 
     def train(self, cell: TrainingCell) -> TrainingOutcome:
-        kwargs = cell.spec.train_kwargs()
-        result = train(self.agent, kwargs.pop("algo"), cell.spec.steps, cell.seed, params=cell.params,
+        spec, options = cell.spec, cell.options
+        result = train(self.agent, options.algo, spec.steps, cell.seed, eval_every=spec.eval_every,
+                       params=cell.params, reward=options.reward, env_options=options.env,
+                       lmpc_options=options.lmpc or None, demonstrations=options.demonstrations,
+                       algo_kwargs=options.algo_kwargs, preset=options.preset, sampling=options.sampling,
+                       bound=spec.bound, train_days=spec.train_days, validation_days=spec.validation_days,
                        operating_point=cell.operating_point, inventory_price=cell.inventory_price,
-                       references=list(cell.references) or None,
-                       progress=False, progress_file=cell.progress_file or None, **kwargs)
+                       references=list(cell.references) or None, progress=False,
+                       progress_file=cell.progress_file or None)
         return TrainingOutcome(result.algo, result.best_policy, outcome_meta(result), result.curve,
                                result.interrupted)
 

@@ -385,7 +385,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     experiment = load_experiment(args.experiment)
     overrides = {"algo": args.algo, "steps": args.steps, "eval_every": args.eval_every}
-    training = replace(experiment.training, **{k: v for k, v in overrides.items() if v is not None})
+    training = experiment.training.overridden({k: v for k, v in overrides.items() if v is not None})
     spec = next((s for s in experiment.controllers if s.name == args.agent), ControllerSpec(args.agent))
     experiment = replace(experiment, controllers=(replace(spec, seeds=tuple(range(args.seeds))),), training=training)
     summary = _run_in_store(args.store, lambda store: run_experiment(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -17,7 +18,7 @@ from benchmark.controller import (
     trained_controller_names,
 )
 from benchmark.metrics import INVENTORY_PRICES
-from benchmark.options import check_keys, check_types, options_from_mapping
+from benchmark.options import check_keys, options_from_mapping
 from benchmark.scenarios import FORECAST_KINDS, OPERATING_POINTS
 
 EXPERIMENT_DIR = "experiments"
@@ -34,77 +35,88 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class TrainingSpec:
-    """How `run` (and `train --experiment`) trains RL agents: the ``[training]`` table of an experiment file.
+    """What the suite itself reads of a trained controller's training; every other key of the ``[training]`` table
+    is its trainer's (`benchmark.training.Trainer`: the RL agents' are in `agents.training_options`).
 
-    ``algo`` any SB3 algorithm (TD3 default); ``preset`` "tuned" (the table of `agents.sb3`) or "sb3" (SB3's
-    defaults); ``algo_kwargs`` single SB3 constructor arguments over the preset; ``reward`` the reward's kind and
-    weights (`agents.rewards`); ``env`` observation and action options (`agents.observations.EnvOptions`); ``lmpc`` the
-    RL-LMPC's LMPC options; ``sampling`` "opportunity" (over-sample days with more to gain) or "uniform";
-    ``demonstrations`` training days the price-rank rule plays into the replay buffer first (`agents.demonstrations`);
-    ``bound`` False validates against savings instead of the eNMPC bound; ``train_days`` / ``validation_days``
-    scenario sets replacing the default training period and its held-out validation days. A sub-table named after
-    an agent (``[training.rl_lmpc]``) overrides any of these for that agent alone (``agents``).
+    ``steps``: the budget, which the runner's progress, time limit and estimate count in. ``eval_every``: steps
+    between two evaluations of the learning curve the store keeps. ``bound``: False validates against savings
+    instead of the bound, so the runner computes no bound cells for the validation days. ``train_days`` /
+    ``validation_days``: scenario sets replacing the trainer's default training period and its held-out
+    validation days ("": the trainer's own), whose references the runner computes as cells.
     """
 
     steps: int = 10_000
-    algo: str = "TD3"
     eval_every: int = 1_000
-    preset: str = "tuned"
-    algo_kwargs: dict[str, Any] = field(default_factory=dict)
-    reward: dict[str, Any] = field(default_factory=dict)
-    env: dict[str, Any] = field(default_factory=dict)
-    lmpc: dict[str, Any] = field(default_factory=dict)
-    demonstrations: dict[str, Any] = field(default_factory=dict)
-    sampling: str = "opportunity"
     bound: bool = True
     train_days: str = ""
     validation_days: str = ""
-    agents: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("steps", "eval_every"):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
                 raise ValueError(f"[training] {name} must be an integer >= 1, got {value!r}")
-        check_types(TrainingSpec, {f.name: getattr(self, f.name) for f in fields(self)}, "[training]")
-        for name in ("algo_kwargs", "reward", "env", "lmpc", "demonstrations"):
-            if not isinstance(getattr(self, name), dict):
-                raise ValueError(f"[training] {name} must be a table, got {getattr(self, name)!r}")
+
+
+# The suite's keys that hold for the whole run: its trainings share the validation days' references.
+_RUN_WIDE_TRAINING_KEYS = ("bound", "train_days", "validation_days")
+_SPEC_KEYS = tuple(f.name for f in fields(TrainingSpec))
+
+
+@dataclass(frozen=True)
+class TrainingTable:
+    """The ``[training]`` table of an experiment file: how `run` (and `train --experiment`) trains the trained
+    controllers. ``spec``: the suite's keys (`TrainingSpec`), checked when the file is read; ``options``: every
+    other key, as the file gives them, for each trained controller's trainer to read with its options class when
+    the run is planned (so a bad key stops the run before anything runs, and a file whose trained controllers are
+    not installed here still loads); ``agents``: a sub-table per trained controller (``[training.rl_lmpc]``) that
+    overrides, for it alone, ``steps``, ``eval_every`` and any trainer key."""
+
+    spec: TrainingSpec = field(default_factory=TrainingSpec)
+    options: dict[str, Any] = field(default_factory=dict)
+    agents: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @classmethod
-    def from_mapping(cls, data: object, source: str) -> TrainingSpec:
+    def from_mapping(cls, data: object, source: str) -> TrainingTable:
         if not isinstance(data, dict):
             raise ValueError(f"{source}: [training] must be a table")
-        valid = [f.name for f in fields(cls) if f.name != "agents"]
-        per_agent = [k for k in valid if k not in ("train_days", "validation_days", "bound")]
         trained = trained_controller_names()
-        values = {k: v for k, v in data.items() if k not in trained}
         agents = {k: v for k, v in data.items() if k in trained}
-        unknown = sorted(set(values) - set(valid))
-        if unknown:
-            raise ValueError(f"{source}: unknown [training] key(s) {unknown}; valid: {', '.join(valid)}, or a "
-                             f"sub-table per agent ({', '.join(trained)})")
         for agent, table in agents.items():
-            bad = sorted(set(table) - set(per_agent)) if isinstance(table, dict) else ["(not a table)"]
-            if bad:
-                raise ValueError(f"{source}: [training.{agent}] key(s) {bad} cannot be set per agent; valid: "
-                                 f"{', '.join(per_agent)}")
-        spec = cls(**values, agents=agents)
+            if not isinstance(table, dict):
+                raise ValueError(f"{source}: [training.{agent}] must be a table, got {table!r}")
+            fixed = sorted(set(table) & set(_RUN_WIDE_TRAINING_KEYS))
+            if fixed:
+                raise ValueError(f"{source}: [training.{agent}] key(s) {fixed} cannot be set per agent: they hold "
+                                 "for the whole run")
+        ours, theirs = _split({k: v for k, v in data.items() if k not in trained})
+        table = cls(options_from_mapping(TrainingSpec, ours, f"{source}: [training]"), theirs, agents)
         for agent in agents:
-            spec.for_agent(agent)  # a bad override is an error now, not when that agent trains
-        return spec
+            table.for_agent(agent)  # a bad override of the suite's keys is an error now, not when that agent trains
+        return table
 
-    def for_agent(self, agent: str) -> TrainingSpec:
-        """This spec with ``agent``'s overrides applied."""
-        return replace(self, **self.agents.get(agent, {}), agents={}) if agent in self.agents else self
+    def for_agent(self, agent: str) -> tuple[TrainingSpec, dict[str, Any]]:
+        """``agent``'s spec and trainer keys: the table's, with its sub-table (if any) laid over them key by key."""
+        laid = self.overridden(self.agents.get(agent, {}), f"[training.{agent}]")
+        return laid.spec, laid.options
 
-    def train_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of `agents.training.train` beyond agent, seed and steps."""
-        return {"algo": self.algo, "eval_every": self.eval_every, "preset": self.preset,
-                "algo_kwargs": self.algo_kwargs, "reward": self.reward, "env_options": self.env,
-                "lmpc_options": self.lmpc or None, "demonstrations": self.demonstrations,
-                "sampling": self.sampling, "bound": self.bound,
-                "train_days": self.train_days, "validation_days": self.validation_days}
+    def unapplied(self, agent: str) -> dict[str, dict[str, Any]]:
+        """The sub-tables ``agent``'s training leaves unapplied, as a training's identity has always held them:
+        none when it has its own (laid over the table, then dropped), every one when it has none."""
+        return {} if agent in self.agents else self.agents
+
+    def overridden(self, values: Mapping[str, Any], label: str = "[training]") -> TrainingTable:
+        """The table with ``values`` laid over its top-level keys (the suite's over the spec, the others over the
+        trainer's); a sub-table's own keys still win for its agent."""
+        ours, theirs = _split(values)
+        return replace(self, spec=options_from_mapping(TrainingSpec, {**asdict(self.spec), **ours}, label),
+                       options={**self.options, **theirs})
+
+
+def _split(values: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(the suite's keys, the trainer's) of a ``[training]`` table."""
+    return ({k: v for k, v in values.items() if k in _SPEC_KEYS},
+            {k: v for k, v in values.items() if k not in _SPEC_KEYS})
 
 
 @dataclass(frozen=True)
@@ -124,7 +136,7 @@ class Experiment:
     scenarios: tuple[str, ...] = ("default",)
     seeds: tuple[int, ...] = (0,)
     forecast: str = "perfect"
-    training: TrainingSpec = field(default_factory=TrainingSpec)
+    training: TrainingTable = field(default_factory=TrainingTable)
     operating_point: str = "economic"
     reference: ControllerSpec = field(default_factory=lambda: ControllerSpec(REFERENCE_CONTROLLER))
     bound: ControllerSpec | None = field(default_factory=lambda: ControllerSpec(BOUND_CONTROLLER))
@@ -209,7 +221,7 @@ def _inherit_training(training: object, register: dict[str, Any]) -> object:
     """``[training]`` with each ``like`` alias's sub-table laid over the sub-table of the controller it copies, so
     ``[training.direct_rl_50k]`` need only say what differs from ``[training.direct_rl]`` (key by key)."""
     if not isinstance(training, dict):
-        return training  # TrainingSpec.from_mapping says what is wrong with it
+        return training  # TrainingTable.from_mapping says what is wrong with it
     merged = dict(training)
     for name, entry in register.items():  # in file order: an alias of an alias sees its base's table merged
         base = entry.get("like") if isinstance(entry, dict) else None
@@ -219,11 +231,9 @@ def _inherit_training(training: object, register: dict[str, Any]) -> object:
 
 
 def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
-    known = {"name", "scenarios", "seeds", "forecast", "controllers", "training", "register", "operating_point",
-             "reference", "bound", "scoring"}
-    unknown = set(data) - known
-    if unknown:
-        raise ValueError(f"{source}: unknown keys {sorted(unknown)}; valid: {sorted(known)}")
+    known = ("name", "scenarios", "seeds", "forecast", "controllers", "training", "register", "operating_point",
+             "reference", "bound", "scoring")
+    check_keys(data, known, f"{source} top-level")
     # [register] name = "module:attribute" adds a user's own controller (treated as seeded, so that the
     # experiment's seeds reach it); a table [register.NAME] gives a whole registry entry (target, options, seeded,
     # trainer: see `benchmark.controller.ControllerEntry`).
@@ -240,7 +250,7 @@ def parse_experiment(data: dict[str, Any], source: str) -> Experiment:
         if seeds is not None:
             check_seeds(seeds)
         specs.append(ControllerSpec(name, options, tuple(seeds) if seeds is not None else None))
-    training = TrainingSpec.from_mapping(_inherit_training(data.get("training", {}), register), source)
+    training = TrainingTable.from_mapping(_inherit_training(data.get("training", {}), register), source)
     roles = {role: _role_spec(data[role], source, role) for role in ("reference", "bound") if role in data}
     scoring = _scoring(data.get("scoring", {}), source)
     return Experiment(

@@ -25,6 +25,7 @@ from benchmark.store import Store
 from benchmark.training import (
     TrainingCell,
     load_trainer,
+    read_training,
 )
 
 
@@ -89,17 +90,19 @@ def expand(experiment: Experiment, params: PlantParameters, store: Store, run_id
 
 def plan_trainings(experiment: Experiment, params: PlantParameters, store: Store
                    ) -> dict[tuple[str, int], TrainingCell]:
-    """One training cell per trained controller of the experiment and seed (its `[training]` spec, with the
-    controller's own sub-table applied)."""
+    """One training cell per trained controller of the experiment and seed (its `[training]` table, with the
+    controller's own sub-table applied, read by its trainer: a key the trainer refuses stops the plan)."""
     progress_dir = Path(store.path).resolve().parent / "cache" / "progress"
     trainings = {}
     for spec in experiment.controllers:
         entry = controller_entry(spec.name)
         if not entry.trained:
             continue
+        training, options = read_training(experiment.training, spec.name, entry.trainer)
         for seed in experiment.seeds_for(spec):
-            cell = TrainingCell(spec.name, seed, experiment.training.for_agent(spec.name), experiment.operating_point,
-                                params, entry.trainer, inventory_price=experiment.inventory_price)
+            cell = TrainingCell(spec.name, seed, training, options, experiment.operating_point, params, entry.trainer,
+                                inventory_price=experiment.inventory_price,
+                                unapplied=experiment.training.unapplied(spec.name))
             trainings[(spec.name, seed)] = replace(cell, progress_file=str(progress_dir / cell.training_hash))
     return trainings
 
@@ -227,7 +230,8 @@ def describe_plan(plan: RunPlan, store: Store, jobs: int) -> str:
         steps = sum(t.spec.steps for t in todo)
         if todo and name not in per_step:
             unknown.add(f"{name} training")
-        rows.append(("training", f"{name} ({mine[0].spec.algo}, {mine[0].spec.steps} steps)", len(mine), len(todo),
+        algo = load_trainer(mine[0].trainer).algo(mine[0].options)
+        rows.append(("training", f"{name} ({algo}, {mine[0].spec.steps} steps)", len(mine), len(todo),
                      steps * per_step[name] if name in per_step else None))
     shared = {h for roles in plan.roles.values() for h in (c.cell_hash for c in roles.values())}
     add("play", [c for c in plan.play if c.cell_hash not in shared])  # a play cell that is a role cell runs once

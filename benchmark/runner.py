@@ -220,12 +220,12 @@ def check_controllers(cells: Sequence[Cell], build: bool = True) -> None:
 
 
 def check_trainings(trainings: Sequence[TrainingCell]) -> None:
-    """Check every distinct training spec once, before any cell runs, with its trainer's ``check`` (if it has one):
-    an unknown algorithm, a key it does not take or a budget that cannot train must not surface only after the
-    reference and validation cells."""
+    """Check every distinct training once, before any cell runs, with its trainer's ``check`` (if it has one): an
+    unknown algorithm or a budget that cannot train must not surface only after the reference and validation
+    cells (the trainer's options class has read its keys already, when the run was planned)."""
     seen: set[str] = set()
     for t in trainings:
-        key = dumps([t.trainer, asdict(t.spec)])
+        key = dumps([t.trainer, asdict(t.spec), asdict(t.options)])
         if key in seen:
             continue
         seen.add(key)
@@ -233,7 +233,7 @@ def check_trainings(trainings: Sequence[TrainingCell]) -> None:
         if check is None:
             continue
         try:
-            check(t.spec)
+            check(t.spec, t.options)
         except Exception as err:
             raise ValueError(f"[training] of {t.agent}: {err}") from err
 

@@ -1,12 +1,13 @@
 """Training as cells: a trained controller's policy per seed is a content-addressed unit of work like a play cell.
 
-A `TrainingCell` names the agent, its `TrainingSpec` (algorithm and options, budget, training and validation
-days), the seed, the operating point, the plant and the code version; its hash is the policy's identity, so a
-policy is trained once and found again by every later run (and a play cell's identity holds that hash). The runner
-computes the validation days' references first (the steady state and the eNMPC bound on each day, ordinary cells
-in the store), hands them to the cell, and runs the cell on its executor (local pool or Dask) with
-`execute_training`, which returns a `TrainingRecord`: the shipped checkpoint, the learning curve and the record
-of the run. A controller's `Trainer` (named by its registry entry) does the training itself.
+A `TrainingCell` names the agent, its `TrainingSpec` (budget, evaluations, training and validation days) and its
+trainer's options (what else its ``[training]`` table says, read by the trainer's options class), the seed, the
+operating point, the plant and the code version; its hash is the policy's identity, so a policy is trained once
+and found again by every later run (and a play cell's identity holds that hash). The runner computes the validation
+days' references first (the steady state and the eNMPC bound on each day, ordinary cells in the store), hands them
+to the cell, and runs the cell on its executor (local pool or Dask) with `execute_training`, which returns a
+`TrainingRecord`: the shipped checkpoint, the learning curve and the record of the run. A controller's `Trainer`
+(named by its registry entry) does the training itself.
 
 A running training writes its step count to ``progress_file`` (when given) every few hundred steps, so the
 runner's progress display can add up steps across workers that share its file system.
@@ -17,7 +18,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, fields
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Protocol
@@ -25,7 +26,7 @@ from typing import Any, Protocol
 import pandas as pd
 
 from benchmark.controller import load_target, target_source_hash
-from benchmark.experiment import TrainingSpec
+from benchmark.experiment import TrainingSpec, TrainingTable
 from benchmark.identity import content_hash
 from benchmark.plant import PlantParameters
 from benchmark.records import TrainingRecord
@@ -62,26 +63,31 @@ class ValidationReference:
 
 @dataclass(frozen=True)
 class TrainingCell:
-    """One (agent, seed) training; picklable for any executor. ``references`` and ``progress_file`` are inputs
-    of the run, not of the identity (the references are themselves a function of the validation days and the
-    code)."""
+    """One (agent, seed) training; picklable for any executor. ``options``: the trainer's options (an instance of
+    its options class). ``references`` and ``progress_file`` are inputs of the run, not of the identity (the
+    references are themselves a function of the validation days and the code)."""
 
     agent: str
     seed: int
     spec: TrainingSpec
+    options: Any
     operating_point: str
     params: PlantParameters
     trainer: str
     references: tuple[ValidationReference, ...] = ()
     progress_file: str = ""
     inventory_price: str = "mean"  # the scoring's price statistic for end-of-day inventories
+    # Identity only: the [training] sub-tables the agent's spec did not apply (`TrainingTable.unapplied`).
+    unapplied: Mapping[str, Any] = field(default_factory=dict)
 
     @cached_property
     def training_hash(self) -> str:
         identity = {
             "agent": self.agent,
             "seed": self.seed,
-            "spec": asdict(self.spec),
+            # The suite's keys and the trainer's side by side, with the sub-tables left over: the identity as it
+            # was when one table held every key, so a training is found again under the hash it had.
+            "spec": {**asdict(self.spec), **asdict(self.options), "agents": dict(self.unapplied)},
             "operating_point": self.operating_point,
             "inventory_price": self.inventory_price,
             "params": repr(self.params),
@@ -103,7 +109,20 @@ class TrainingOutcome:
 
 
 class Trainer(Protocol):
-    """What a trained controller's registry entry names (``trainer``)."""
+    """What a trained controller's registry entry names (``trainer``).
+
+    ``options_class`` reads the trainer's keys of the ``[training]`` table (every key but `TrainingSpec`'s): a
+    frozen dataclass with ``from_mapping``, as a controller's options class, whose fields are none of
+    `TrainingSpec`'s. A trainer may also have ``check(spec, options)`` for what its options class cannot judge
+    alone (a budget too small for its algorithm, say); the runner calls it before any cell runs.
+    """
+
+    options_class: type
+
+    def algo(self, options: Any) -> str:
+        """The name of the algorithm ``options`` train with (the plan shows it; a failed training's record keeps
+        it)."""
+        ...
 
     def validation_scenarios(self, spec: TrainingSpec) -> list[Scenario]:
         """The days a training validates on (the runner computes their references as cells)."""
@@ -114,6 +133,20 @@ class Trainer(Protocol):
 
 def load_trainer(target: str) -> Trainer:
     return load_target(target)
+
+
+def read_training(table: TrainingTable, agent: str, trainer: str) -> tuple[TrainingSpec, Any]:
+    """``agent``'s spec and its trainer's options from the ``[training]`` table; ValueError naming the agent for a
+    key or value its trainer's options class refuses."""
+    spec, keys = table.for_agent(agent)
+    options_class = load_trainer(trainer).options_class
+    clash = sorted({f.name for f in fields(options_class)} & {f.name for f in fields(TrainingSpec)})
+    if clash:
+        raise ValueError(f"the options class of trainer {trainer!r} redefines the suite's [training] key(s) {clash}")
+    try:
+        return spec, options_class.from_mapping(keys)
+    except ValueError as err:
+        raise ValueError(f"[training] of {agent}: {err}") from err
 
 
 def execute_training(cell: TrainingCell) -> TrainingRecord:
@@ -131,8 +164,8 @@ def execute_training(cell: TrainingCell) -> TrainingRecord:
 
 def failed_training(cell: TrainingCell, error: str, wall_time_s: float = 0.0) -> TrainingRecord:
     """A training that failed (its error, or what its sandbox saw: an exit, a crash, its time limit)."""
-    return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "failed", error, cell.spec.algo, b"", {},
-                          pd.DataFrame(), wall_time_s)
+    return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "failed", error,
+                          load_trainer(cell.trainer).algo(cell.options), b"", {}, pd.DataFrame(), wall_time_s)
 
 
 def read_progress(path: str | Path) -> int:

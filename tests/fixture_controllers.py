@@ -110,9 +110,25 @@ STOP_NEXT_TRAINING = False  # a test sets it (in-process runs): the next trainin
 FAIL_NEXT_TRAINING = False  # ... or fails with an error
 
 
+@dataclasses.dataclass(frozen=True)
+class ToyTrainingOptions:
+    """The toy trainer's key of a [training] table: the air flow of seed 0's policy."""
+
+    air_flow_mol_s: float = 43.0
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any] | None) -> ToyTrainingOptions:
+        return options_from_mapping(cls, options, "toy [training]")
+
+
 class ToyTrainer:
     """Trains in no time: the 'policy' is an air flow picked by the seed, the curve one evaluation per 100 steps.
     Validates on one 2023 day (or the spec's set), so the runner computes that day's references first."""
+
+    options_class = ToyTrainingOptions
+
+    def algo(self, options: ToyTrainingOptions) -> str:
+        return "toy"
 
     def validation_scenarios(self, spec: TrainingSpec) -> list[Scenario]:
         return resolve_scenarios(spec.validation_days or "epex_da/2023-03-02")
@@ -120,7 +136,7 @@ class ToyTrainer:
     def train(self, cell: TrainingCell) -> TrainingOutcome:
         if not cell.references:
             raise ValueError("the runner hands every training its validation references")
-        policy = json.dumps({"n_mac_mol_s": 43.0 + 0.5 * cell.seed}).encode()
+        policy = json.dumps({"n_mac_mol_s": cell.options.air_flow_mol_s + 0.5 * cell.seed}).encode()
         steps = np.arange(0, cell.spec.steps + 1, 100)
         curve = pd.DataFrame({"timesteps": steps, "eval_return": -1.0 / (1.0 + steps),
                               "eval_capture_pct": np.linspace(-50.0, 10.0 + cell.seed, steps.size)})

@@ -14,7 +14,7 @@ import pytest
 from stored import short_rl_experiment
 
 from benchmark import cli
-from benchmark.experiment import ControllerSpec, Experiment, TrainingSpec
+from benchmark.experiment import ControllerSpec, Experiment, TrainingSpec, TrainingTable
 from benchmark.plan import plan_run
 from benchmark.progress import RunProgress
 from benchmark.runner import run_experiment
@@ -36,7 +36,7 @@ def toy(registered):
 
 def _experiment(*controllers: str, seeds=(0, 1), steps: int = 300) -> Experiment:
     return Experiment("life", tuple(ControllerSpec(c) for c in controllers), scenarios=DAYS, seeds=seeds,
-                      training=TrainingSpec(steps=steps, bound=False), bound=None)
+                      training=TrainingTable(TrainingSpec(steps=steps, bound=False)), bound=None)
 
 
 def test_a_trained_toy_controller_is_one_registry_entry_through_run_show_export_and_report(toy, tmp_path, capsys):
@@ -79,7 +79,7 @@ def test_a_second_run_trains_and_plays_nothing_and_keeps_every_timestamp(toy, tm
 
 def test_trainings_get_their_validation_references_from_cells_of_the_experiments_reference_and_bound(toy, tmp_path):
     store = Store(tmp_path / "s.db")
-    experiment = replace(_experiment(toy, seeds=(0,)), training=TrainingSpec(steps=100),
+    experiment = replace(_experiment(toy, seeds=(0,)), training=TrainingTable(TrainingSpec(steps=100)),
                          bound=ControllerSpec("lmpc"))  # any controller can be the bound; the LMPC is quick
     run_experiment(experiment, store, "life", **INLINE)
     (reference,) = json.loads(store.policies("life")["meta"].iloc[0])["references"]
@@ -145,7 +145,7 @@ def test_dry_run_prints_the_plan_with_cached_work_and_an_estimate_from_stored_ti
     assert cli.main([*args, "--dry-run"]) == 0
     before = capsys.readouterr().out
     assert not (tmp_path / "s.db").exists()  # a dry run computes and stores nothing
-    assert re.search(r"training\s+toy_rl \(TD3, 200 steps\)\s+2\s+0\s+2", before)
+    assert re.search(r"training\s+toy_rl \(toy, 200 steps\)\s+2\s+0\s+2", before)
     assert re.search(r"play\s+lmpc\s+1\s+0\s+1", before) and "estimate: none" in before
     assert cli.main(args) == 0
     capsys.readouterr()
@@ -292,12 +292,13 @@ def test_an_alias_training_table_starts_from_the_table_of_the_agent_it_is_like(t
     from benchmark.experiment import load_experiment
 
     (tmp_path / "sweep.toml").write_text(
-        '[training]\nsteps = 200\n[training.toy_rl]\neval_every = 50\nreward = { path_cap = 5.0 }\n'
+        '[training]\nsteps = 200\n[training.toy_rl]\neval_every = 50\nair_flow_mol_s = 44.0\n'
         '[training.toy_600]\nsteps = 600\n[register.toy_600]\nlike = "toy_rl"\n[controllers.toy_600]\n')
     try:
         training = load_experiment(tmp_path / "sweep.toml").training
-        assert (training.for_agent("toy_rl").steps, training.for_agent("toy_rl").eval_every) == (200, 50)
-        alias = training.for_agent("toy_600")
-        assert (alias.steps, alias.eval_every, alias.reward) == (600, 50, {"path_cap": 5.0})
+        spec, _ = training.for_agent("toy_rl")
+        assert (spec.steps, spec.eval_every) == (200, 50)
+        alias, options = training.for_agent("toy_600")
+        assert (alias.steps, alias.eval_every, options) == (600, 50, {"air_flow_mol_s": 44.0})
     finally:
         unregister_controller("toy_600")

@@ -16,6 +16,7 @@ from agents.envs import make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
 from agents.training import Sb3Trainer, train, validation_scenarios
+from agents.training_options import Sb3TrainingOptions
 from baselines.lmpc import product_range
 from benchmark.episode import run_episode
 from benchmark.experiment import TrainingSpec
@@ -73,12 +74,12 @@ def test_algorithms_must_fit_the_action_kind(params, day):
         sb3.check_action_kind(algo, discrete=False)
     trainer = Sb3Trainer("rl_lmpc")
     with pytest.raises(ValueError, match="levels"):
-        trainer.check(TrainingSpec(algo="DQN", steps=2000))
+        trainer.check(TrainingSpec(steps=2000), Sb3TrainingOptions(algo="DQN"))
     with pytest.raises(ValueError, match="continuously"):
-        trainer.check(TrainingSpec(algo="TD3", steps=2000, env=LEVELS))
-    trainer.check(TrainingSpec(algo="QRDQN", steps=2000, env=LEVELS))
+        trainer.check(TrainingSpec(steps=2000), Sb3TrainingOptions(algo="TD3", env=LEVELS))
+    trainer.check(TrainingSpec(steps=2000), Sb3TrainingOptions(algo="QRDQN", env=LEVELS))
     with pytest.raises(ValueError, match="RL-LMPC's"):
-        Sb3Trainer("direct_rl").check(TrainingSpec(algo="DQN", steps=2000, env=LEVELS))
+        Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000), Sb3TrainingOptions(algo="DQN", env=LEVELS))
 
 
 @pytest.mark.parametrize("algo", ["TD3", "DQN"])
@@ -161,6 +162,7 @@ def test_demonstration_options_are_checked():
         with pytest.raises(ValueError, match="demonstration"):
             DemonstrationOptions.from_mapping(bad)
     with pytest.raises(ValueError, match="RL-LMPC agent"):
-        Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000, demonstrations={"days": 3}))
+        Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000), Sb3TrainingOptions(demonstrations={"days": 3}))
     with pytest.raises(ValueError, match="centred or levels"):
-        Sb3Trainer("rl_lmpc").check(TrainingSpec(steps=2000, env={"action": "seed"}, demonstrations={"days": 3}))
+        Sb3Trainer("rl_lmpc").check(TrainingSpec(steps=2000),
+                                    Sb3TrainingOptions(env={"action": "seed"}, demonstrations={"days": 3}))

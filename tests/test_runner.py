@@ -22,6 +22,7 @@ from benchmark.controller import ControllerConfig
 from benchmark.episode import STEPS_PER_DAY, initial_state, run_episode, score_episode
 from benchmark.experiment import ControllerSpec, Experiment, parse_experiment
 from benchmark.metrics import KPI_COLUMNS
+from benchmark.plan import plan_run
 from benchmark.plant import PlantParameters, Stepper
 from benchmark.runner import run_experiment
 from benchmark.scenarios import get_set
@@ -226,27 +227,30 @@ def test_killed_run_resumes_without_recomputing(tmp_path):
     assert all(after[h] == t for h, t in before), "finished cells must not be recomputed"
 
 
-def test_experiment_file_errors_are_clear():
-    with pytest.raises(ValueError, match="unknown keys"):
+def test_experiment_file_errors_are_clear(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown x.toml top-level option\(s\) \['controlers'\]"):
         parse_experiment({"controlers": {}}, "x.toml")
     with pytest.raises(ValueError, match="unknown forecast kind"):
         parse_experiment({"forecast": "psychic", "controllers": {"steady_state": {}}}, "x.toml")
     rl = {"controllers": {"rl_lmpc": {}}}
-    with pytest.raises(ValueError, match=r"unknown \[training\] key\(s\) \['stepz'\]"):
-        parse_experiment({**rl, "training": {"stepz": 5}}, "x.toml")
-    with pytest.raises(ValueError, match="steps must be an integer >= 1"):
+    with pytest.raises(ValueError, match=r"x.toml: \[training\] option steps = '10': expected int"):
         parse_experiment({**rl, "training": {"steps": "10"}}, "x.toml")
     with pytest.raises(ValueError, match=r"\[training.rl_lmpc\] key\(s\) \['bound'\] cannot be set per agent"):
         parse_experiment({**rl, "training": {"rl_lmpc": {"bound": False}}}, "x.toml")
+    # A key that is not the suite's is the trainer's: its options class refuses it when the run is planned.
+    typo = parse_experiment({**rl, "training": {"stepz": 5}}, "x.toml")
+    with pytest.raises(ValueError, match=r"\[training\] of rl_lmpc: unknown \[training\] option\(s\) \['stepz'\]"):
+        plan_run(typo, Store(tmp_path / "s.db"), "x")
 
 
-def test_training_overrides_per_agent():
+def test_training_overrides_per_agent(tmp_path):
     experiment = parse_experiment({"controllers": {"rl_lmpc": {}, "direct_rl": {}},
                                    "training": {"steps": 500, "env": {"price_hours": 12},
                                                 "rl_lmpc": {"env": {"price_hours": 24}, "algo": "SAC"}}}, "x.toml")
-    lmpc, direct = experiment.training.for_agent("rl_lmpc"), experiment.training.for_agent("direct_rl")
-    assert (lmpc.steps, lmpc.algo, lmpc.env) == (500, "SAC", {"price_hours": 24})
-    assert (direct.steps, direct.algo, direct.env) == (500, "TD3", {"price_hours": 12})
+    trainings = plan_run(experiment, Store(tmp_path / "s.db"), "x").trainings
+    lmpc, direct = trainings[("rl_lmpc", 0)], trainings[("direct_rl", 0)]
+    assert (lmpc.spec.steps, lmpc.options.algo, lmpc.options.env) == (500, "SAC", {"price_hours": 24})
+    assert (direct.spec.steps, direct.options.algo, direct.options.env) == (500, "TD3", {"price_hours": 12})
 
 
 def test_terminal_target_is_the_seeds_day_of_product_and_the_scorer_measures_from_it(params, days):

@@ -167,12 +167,13 @@ def test_a_stop_request_ends_training_even_when_a_solver_swallowed_the_ctrl_c(da
 
 
 def test_an_agent_registered_under_another_name_trains_its_own_environment(params, day, references):
+    from agents.training_options import Sb3TrainingOptions
     from benchmark.experiment import TrainingSpec
     from benchmark.training import TrainingCell
 
     spec = TrainingSpec(steps=2, eval_every=1_000, bound=False, train_days=day.name, validation_days=day.name)
-    cell = TrainingCell("rl_lmpc_50k", 0, spec, "economic", params, "agents.training:RL_LMPC_TRAINER",
-                        references=tuple(references))
+    cell = TrainingCell("rl_lmpc_50k", 0, spec, Sb3TrainingOptions(), "economic", params,
+                        "agents.training:RL_LMPC_TRAINER", references=tuple(references))
     outcome = training.RL_LMPC_TRAINER.train(cell)
     assert outcome.meta["config"]["agent"] == "rl_lmpc"
     assert sb3.load_model(outcome.policy, outcome.algo).action_space.shape == (1,)  # the setpoint, not 4 inputs
