@@ -19,7 +19,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
-import scipy.stats
 
 MIN_DAYS_FOR_CI = 10
 DEFAULT_AGGREGATE_KPIS = ("cost", "adjusted_cost", "savings_pct", "gap_pct", "capture_pct")
@@ -35,11 +34,19 @@ def iqm(values: Sequence[float]) -> float:
     """Interquartile mean: the mean of the middle 50 % (robust, yet uses more data than the median)."""
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
-    return float(scipy.stats.trim_mean(v, 0.25)) if v.size else float("nan")
+    return float(_iqm_along(v)) if v.size else float("nan")
 
 
 def _iqm_along(values: np.ndarray, axis: int = -1) -> np.ndarray:
-    return scipy.stats.trim_mean(values, 0.25, axis=axis)
+    """The mean of the middle 50 % along ``axis``: ``scipy.stats.trim_mean(values, 0.25, axis)`` by the same NumPy
+    operations (a partition at the cuts, then the mean between them), so to the bit, without importing
+    scipy.stats, which is most of a second of `show` (tests/test_metrics.py compares the two)."""
+    n = values.shape[axis]
+    low = int(0.25 * n)
+    parted = np.partition(values, (low, n - low - 1), axis)
+    middle = [slice(None)] * parted.ndim
+    middle[axis] = slice(low, n - low)
+    return np.mean(parted[tuple(middle)], axis=axis)
 
 
 def iqm_interval(
@@ -57,6 +64,8 @@ def iqm_interval(
         return point, float("nan"), float("nan")
     if np.ptp(v) == 0.0:
         return point, point, point
+    import scipy.stats  # here, not at the top: the KPI tables need none of its second of import
+
     res = scipy.stats.bootstrap((v,), _iqm_along, n_resamples=n_resamples, confidence_level=confidence,
                                 method="percentile", random_state=np.random.default_rng(seed), vectorized=True)
     return point, float(res.confidence_interval.low), float(res.confidence_interval.high)

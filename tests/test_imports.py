@@ -1,5 +1,5 @@
 """What imports what: the project's modules import one another without a circle, and the read path (the store,
-`show`, `list runs`, `export`, every report module) loads no solver and no torch."""
+`show`, `list runs`, `export`, every report module) loads no solver and no torch (the commands no scipy.stats)."""
 
 from __future__ import annotations
 
@@ -102,7 +102,8 @@ def test_the_graph_finds_a_circle_when_there_is_one():
 
 
 def test_the_read_path_loads_no_solver_and_no_torch(tmp_path):
-    # In a fresh interpreter: this test session has long imported all of them.
+    # In a fresh interpreter: this test session has long imported all of them. The commands run first, to see that
+    # they need no scipy.stats either (a second of `show`'s start-up); the report modules may.
     script = textwrap.dedent(f"""
         import importlib, pkgutil, sys
         import pandas as pd
@@ -111,8 +112,6 @@ def test_the_read_path_loads_no_solver_and_no_torch(tmp_path):
         from benchmark.records import TRAJECTORY_COLUMNS, CellRecord
         from benchmark.store import Store
 
-        for info in pkgutil.iter_modules(reports.__path__):
-            importlib.import_module(f"reports.{{info.name}}")
         path = {str(tmp_path / "store.db")!r}
         store = Store(path)
         store.ensure_run("r", {{}})
@@ -121,8 +120,11 @@ def test_the_read_path_loads_no_solver_and_no_torch(tmp_path):
                                     None, 1.0, {{"adjusted_cost": 1.0}}, pd.DataFrame([row])), "r")
         for command in (["show", "r"], ["list", "runs"], ["export", "r", "--csv", {str(tmp_path / "out")!r}]):
             assert main([*command, "--store", path]) == 0
+        print("commands loaded scipy.stats:", "scipy.stats" in sys.modules)
+        for info in pkgutil.iter_modules(reports.__path__):
+            importlib.import_module(f"reports.{{info.name}}")
         print("loaded:", sorted(m for m in {SOLVERS!r} if m in sys.modules))
     """)
     done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.splitlines()[-1] == "loaded: []"
+    assert done.stdout.splitlines()[-2:] == ["commands loaded scipy.stats: False", "loaded: []"]

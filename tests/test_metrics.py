@@ -329,6 +329,19 @@ def test_iqm_ignores_the_tails():
     assert iqm([0, 1, 2, 3, 4, 5, 6, 1000]) == pytest.approx(3.5)
 
 
+def test_the_iqm_is_scipys_trimmed_mean_to_the_bit():
+    import scipy.stats
+
+    from benchmark.statistics import _iqm_along
+
+    rng = np.random.default_rng(0)
+    for n in range(1, 40):
+        values = rng.normal(0.0, 10.0 ** rng.uniform(-3, 4), (257, n))
+        values[::3] = np.round(values[::3], 1)  # ties
+        assert _iqm_along(values).tobytes() == scipy.stats.trim_mean(values, 0.25, axis=-1).tobytes()
+        assert iqm(values[0]) == float(scipy.stats.trim_mean(values[0], 0.25))
+
+
 def test_iqm_interval_brackets_the_iqm_and_degenerates_honestly():
     # sorted −50, 1, 2, 2.5, 3, 3.5, 4, 100: the middle half is 2, 2.5, 3, 3.5
     point, lo, hi = iqm_interval([1.0, 2.0, 3.0, 4.0, 100.0, -50.0, 2.5, 3.5])
