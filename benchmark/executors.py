@@ -155,8 +155,13 @@ def worker_init() -> None:
 
     Units run in parallel processes, and a multithreaded BLAS in each fights over the cores while the plant's and
     the LMPC's small matrix products gain nothing from a second thread (an LMPC decision and an RL-LMPC step are
-    slower with it on loaded cores: docs/findings.md). The sandbox leaves Ctrl-C to the parent.
+    slower with it on loaded cores: docs/findings.md). threadpoolctl limits the libraries loaded when it is called,
+    so SciPy's own BLAS (scipy.linalg's, which the plant's and the LMPC's matrix exponentials use) is loaded first:
+    the worker's imports do not load it, and loaded later it would run two threads and round otherwise. The sandbox
+    leaves Ctrl-C to the parent.
     """
+    import scipy.linalg  # noqa: F401
+
     threadpool_limits(limits=1, user_api="blas")
 
 

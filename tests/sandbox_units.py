@@ -23,8 +23,9 @@ def behave(how: str) -> str:
 
 
 def blas_threads(_: object) -> set[int]:
-    """The thread counts of NumPy's BLAS libraries in this process."""
+    """The thread counts of the BLAS libraries of NumPy and SciPy (the plant's and the LMPC's) in this process."""
     import numpy  # noqa: F401  (loads the BLAS threadpoolctl then reports)
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_info
 
     return {pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"}
