@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from benchmark.controller import Action, ControllerConfig, Observation
+from benchmark.controller import Action, ControllerConfig, ControllerEntry, Observation
 from benchmark.experiment import TrainingSpec
 from benchmark.options import options_from_mapping
 from benchmark.scenarios import Scenario, resolve_scenarios
@@ -98,3 +98,7 @@ class Learner:
 
 
 LEARNER = Learner()
+
+
+# What a package declares under the entry-point group asu_dr_bench.controllers (tests/test_recipe.py).
+HOLD_ENTRY = ControllerEntry("recipe_toy:HoldController", options_class="recipe_toy:HoldOptions")

@@ -1,16 +1,20 @@
 """docs/architecture.md's recipe for a new controller, followed literally with the toys of `tests/recipe_toy.py`:
 registered by an experiment file with their options classes (and, for the trained one, its trainer), a bad option
-or a bad [training] key stops the run before anything is computed, and a good file runs, shows and exports."""
+or a bad [training] key stops the run before anything is computed, and a good file runs, shows and exports; a
+package's entry point registers the same entry."""
 
 from __future__ import annotations
 
+import importlib.metadata
 import re
 
 import pandas as pd
 import pytest
+import recipe_toy
 
+import benchmark.controller
 from benchmark import cli
-from benchmark.controller import unregister_controller
+from benchmark.controller import ENTRY_POINT_GROUP, check_options, controller_entry, unregister_controller
 from benchmark.store import Store
 
 REGISTER = """
@@ -89,3 +93,16 @@ def test_a_good_file_runs_its_registered_controllers_and_shows_them(experiment, 
     # Each seed's policy (43.5 + 0.5 seed mol/s of air, plus the 0.25 offset): more air, more energy.
     energy = kpis.set_index(["controller", "seed"])["energy_mwh"]
     assert energy[("learned", 0)] < energy[("learned", 1)] < energy[("hold", 0)]
+
+
+def test_a_package_registers_the_same_entry_under_the_entry_point_group(monkeypatch):
+    point = importlib.metadata.EntryPoint("packaged_hold", "recipe_toy:HOLD_ENTRY", ENTRY_POINT_GROUP)
+    monkeypatch.setattr(importlib.metadata, "entry_points", lambda group: [point] if group == ENTRY_POINT_GROUP else [])
+    monkeypatch.setattr(benchmark.controller, "_ENTRY_POINTS_LOADED", False)
+    try:
+        assert controller_entry("packaged_hold") == recipe_toy.HOLD_ENTRY
+        assert check_options("packaged_hold", {"air_flow_mol_s": 45.0})
+        with pytest.raises(ValueError, match=r"unknown hold option\(s\) \['air_flow'\]"):
+            check_options("packaged_hold", {"air_flow": 45.0})
+    finally:
+        unregister_controller("packaged_hold")
