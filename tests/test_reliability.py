@@ -387,7 +387,8 @@ def _toml(tmp_path, text: str) -> str:
 @pytest.mark.parametrize(
     ("toml", "argv", "message"),
     [
-        ('[controllers.lmpc]\npreview = "false"\n', [], "preview = 'false': expected true or false"),
+        ('[controllers.lmpc]\npreview = "false"\n', [],
+         "controller lmpc: lmpc controller option preview = 'false': expected bool"),
         ('name = ""\n[controllers.steady_state]\n', [], "name (its run id by default) must be a non-empty string"),
         ('name = ["a", "b"]\n[controllers.steady_state]\n', [], "must be a non-empty string, got ['a', 'b']"),
         ("[controllers.steady_state]\n", ["--controller", "lmpc,lmpc,lmpc"], "['lmpc'] named more than once"),
