@@ -42,6 +42,7 @@ def main() -> None:
     parser.add_argument("--algo", default="TD3")
     parser.add_argument("--env", default="{}", help="env options as JSON")
     parser.add_argument("--algo-kwargs", default="{}", help="SB3 keyword arguments as JSON")
+    parser.add_argument("--demonstrations", default="{}", help="demonstration options as JSON (days, epsilon)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=10_000)
     args = parser.parse_args()
@@ -51,11 +52,13 @@ def main() -> None:
     for seed in args.seeds:
         started = time.perf_counter()
         result = train(args.agent, args.algo, args.steps, seed, eval_scenarios=days, references=references,
-                       env_options=json.loads(args.env), algo_kwargs=json.loads(args.algo_kwargs), progress=False)
+                       env_options=json.loads(args.env), algo_kwargs=json.loads(args.algo_kwargs),
+                       demonstrations=json.loads(args.demonstrations), progress=False)
         curve = result.curve
         print(json.dumps({
             "lever": args.name, "agent": args.agent, "algo": result.algo, "env": json.loads(args.env),
-            "algo_kwargs": json.loads(args.algo_kwargs), "seed": seed, "steps": args.steps,
+            "algo_kwargs": json.loads(args.algo_kwargs), "demonstrations": json.loads(args.demonstrations),
+            "seed": seed, "steps": args.steps,
             "best_capture_pct": round(result.best_score, 2), "best_at": result.best_timesteps,
             "final_capture_pct": round(result.final_score, 2),
             "curve": [round(v, 1) for v in curve["eval_capture_pct"]],
