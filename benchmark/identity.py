@@ -40,6 +40,12 @@ def dumps(obj: object) -> str:
 
 
 def content_hash(identity: Mapping[str, object]) -> str:
-    """The hash of a unit of work (a cell, a training): 24 hex of the sha256 of its identity's canonical JSON with
-    the code version, so the store finds a result again exactly when the same code would compute it again."""
-    return hashlib.sha256(dumps({**identity, "code": code_version()}).encode()).hexdigest()[:24]
+    """The hash of a unit of work (a cell, a training): that of its identity with the code version, so the store
+    finds a result again exactly when the same code would compute it again."""
+    return identity_hash({**identity, "code": code_version()})
+
+
+def identity_hash(identity: Mapping[str, object]) -> str:
+    """24 hex of the sha256 of an identity's canonical JSON (its code version included): what an imported policy's
+    hash is checked against."""
+    return hashlib.sha256(dumps(identity).encode()).hexdigest()[:24]

@@ -1,4 +1,5 @@
-"""What the store keeps: a finished cell, a finished training, a trained policy, and a trajectory's columns.
+"""What the store keeps: a finished cell, a finished training (as a worker hands it and as the store keeps it), a
+trained policy, and a trajectory's columns.
 
 Workers produce these records and the store writes and reads them; nothing here runs a plant or a solver, so the
 read path (store, `show`, `list`, `export`, reports) imports no CasADi, Pyomo or torch.
@@ -70,6 +71,27 @@ class TrainingRecord:
     meta: Mapping[str, Any]  # selection, scores, timings, the options it was trained with
     curve: pd.DataFrame  # one row per evaluation
     wall_time_s: float
+    identity: Mapping[str, Any] = field(default_factory=dict)  # what training_hash is the hash of
+
+
+@dataclass(frozen=True)
+class StoredTraining:
+    """A finished training exactly as the store keeps it, what `export --policies` writes and `import` reads back:
+    the curve as its stored rows (not a frame, so nothing is re-typed on the way), when it was stored, its
+    identity (None: stored before the store kept identities) and, for one imported from another store, where it
+    came from (``origin``: the machine and code that trained it, when it was imported; None: trained here)."""
+
+    training_hash: str
+    controller: str
+    seed: int
+    algo: str
+    policy: bytes
+    meta: Mapping[str, Any]
+    curve: list[dict[str, Any]]
+    wall_time_s: float | None
+    created_at: float
+    identity: Mapping[str, Any] | None
+    origin: Mapping[str, Any] | None
 
 
 @dataclass(frozen=True)

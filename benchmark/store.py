@@ -3,27 +3,30 @@
 Results are content-addressed: a cell's hash covers the controller and its options, the scenario, the seed, the
 plant parameters and the code, so a finished cell is never computed twice, in any run. A run is a named set of
 cells, trainings and a manifest. Trainings are content-addressed the same way (`benchmark.training`): a run links
-(controller, seed) to the training whose policy it plays. Every finished cell or training is written in its own
-transaction: an interrupted run loses at most the work in flight.
+(controller, seed) to the training whose policy it plays. A training keeps the identity its hash is the hash of, so
+one brought from another store (`benchmark.policies`: export and import) can be checked. Every finished cell or
+training is written in its own transaction: an interrupted run loses at most the work in flight.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import sqlite3
 import time
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import closing, contextmanager
 from pathlib import Path
 
 import pandas as pd
 
 from benchmark.identity import dumps
-from benchmark.records import TRAJECTORY_COLUMNS, CellRecord, TrainedPolicy, TrainingRecord
+from benchmark.records import TRAJECTORY_COLUMNS, CellRecord, StoredTraining, TrainedPolicy, TrainingRecord
 from benchmark.store_schema import (
     ANY,
     SCHEMA,
+    TRAINING_COLUMNS_ADDED,
     column_type,
     curve_frame,
     finite_or_none,
@@ -32,6 +35,12 @@ from benchmark.store_schema import (
 )
 
 DEFAULT_STORE = Path("results") / "benchmark.db"
+
+# A `trainings` row with its columns named: a store made by an older version has its added columns elsewhere.
+_TRAINING_COLUMNS = ("training_hash", "controller", "seed", "status", "error", "algo", "policy", "meta", "curve",
+                     "wall_time_s", "created_at", *TRAINING_COLUMNS_ADDED)
+_INSERT_TRAINING = (f"INSERT OR REPLACE INTO trainings ({', '.join(_TRAINING_COLUMNS)}) "
+                    f"VALUES ({', '.join('?' * len(_TRAINING_COLUMNS))})")
 
 
 class StoreError(ValueError):
@@ -68,6 +77,10 @@ class Store:
                 for name in TRAJECTORY_COLUMNS:
                     if name not in present:
                         con.execute(f"ALTER TABLE trajectories ADD COLUMN {column_type(name)}")
+                present = self._training_columns(con)
+                for name in TRAINING_COLUMNS_ADDED:
+                    if name not in present:
+                        con.execute(f"ALTER TABLE trainings ADD COLUMN {name} TEXT")
 
     def remove_if_unused(self) -> None:
         """Delete the store's files if it holds no run (a run that stopped at a configuration error leaves no
@@ -95,6 +108,10 @@ class Store:
                              "--store PATH") from err
         except PermissionError as err:
             raise StoreError(f"result store {self.path}: {err.strerror}") from err
+
+    @staticmethod
+    def _training_columns(con: sqlite3.Connection) -> set[str]:
+        return {row[1] for row in con.execute("PRAGMA table_info(trainings)")}
 
     def _connect(self) -> sqlite3.Connection:
         if self.read_only:
@@ -297,11 +314,10 @@ class Store:
             existing = con.execute("SELECT status FROM trainings WHERE training_hash = ?",
                                    (record.training_hash,)).fetchone()
             if not (existing is not None and existing[0] == "ok" and record.status != "ok"):
-                con.execute(
-                    "INSERT OR REPLACE INTO trainings VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (record.training_hash, record.agent, record.seed, record.status, record.error, record.algo,
-                     record.policy, dumps(record.meta), dumps(curve), record.wall_time_s, time.time()),
-                )
+                con.execute(_INSERT_TRAINING, (
+                    record.training_hash, record.agent, record.seed, record.status, record.error, record.algo,
+                    record.policy, dumps(record.meta), dumps(curve), record.wall_time_s, time.time(),
+                    dumps(record.identity) if record.identity else None, None))
             if run_id is not None:
                 self._link_training(con, run_id, record.agent, record.seed, record.training_hash)
 
@@ -336,6 +352,48 @@ class Store:
             row = con.execute("SELECT algo, policy, meta FROM trainings WHERE training_hash = ? AND status = 'ok'",
                               (training_hash,)).fetchone()
         return TrainedPolicy(training_hash, row[0], bytes(row[1]), json.loads(row[2])) if row else None
+
+    def stored_trainings(self, run_id: str) -> list[StoredTraining]:
+        """The run's finished trainings as the store keeps them, policy bytes included (what `export --policies`
+        writes). A store written before trainings kept their identity, read without writing, has no such columns:
+        its trainings have none."""
+        self.require_run(run_id)
+        with closing(self._connect()) as con:
+            present = self._training_columns(con)
+            added = ", ".join(f"t.{c}" if c in present else f"NULL AS {c}" for c in TRAINING_COLUMNS_ADDED)
+            rows = con.execute(
+                "SELECT t.training_hash, t.controller, t.seed, t.algo, t.policy, t.meta, t.curve, t.wall_time_s, "
+                f"t.created_at, {added} FROM run_trainings r JOIN trainings t ON t.training_hash = r.training_hash "
+                "WHERE r.run_id = ? AND t.status = 'ok' ORDER BY r.controller, r.seed", (run_id,)).fetchall()
+        return [StoredTraining(h, controller, seed, algo, bytes(policy), json.loads(meta), json.loads(curve), wall,
+                               created, json.loads(identity) if identity else None,
+                               json.loads(origin) if origin else None)
+                for h, controller, seed, algo, policy, meta, curve, wall, created, identity, origin in rows]
+
+    def add_trainings(self, trainings: Sequence[StoredTraining]) -> list[str]:
+        """Add finished trainings made elsewhere (`import`), all or none in one transaction: one already finished here
+        with the same policy bytes is left as it is, one finished here with other bytes stops the whole addition
+        (nothing is written), one stored here as failed is replaced. Returns the hashes added."""
+        added = []
+        with closing(self._connect()) as con, con:
+            con.execute("BEGIN IMMEDIATE")  # the checks and the writes are one step for concurrent writers
+            for t in trainings:
+                row = con.execute("SELECT status, policy FROM trainings WHERE training_hash = ?",
+                                  (t.training_hash,)).fetchone()
+                if row is not None and row[0] == "ok":
+                    if bytes(row[1]) != t.policy:
+                        here, there = (hashlib.sha256(b).hexdigest()[:16] for b in (bytes(row[1]), t.policy))
+                        raise ValueError(
+                            f"training {t.training_hash} ({t.controller} seed {t.seed}) is already in {self.path} "
+                            f"with a different policy (sha256 {here} here, {there} imported): the same training "
+                            "trained twice gave two policies; nothing was imported")
+                    continue
+                con.execute(_INSERT_TRAINING, (
+                    t.training_hash, t.controller, t.seed, "ok", None, t.algo, t.policy, dumps(t.meta),
+                    dumps(t.curve), t.wall_time_s, t.created_at, dumps(t.identity) if t.identity else None,
+                    dumps(t.origin) if t.origin else None))
+                added.append(t.training_hash)
+        return added
 
     def cell_wall_times(self) -> pd.DataFrame:
         """controller, wall_time_s of every finished cell (for time estimates)."""

@@ -64,7 +64,9 @@ CREATE TABLE IF NOT EXISTS trainings (
     meta TEXT NOT NULL,
     curve TEXT NOT NULL,
     wall_time_s REAL,
-    created_at REAL NOT NULL
+    created_at REAL NOT NULL,
+    identity TEXT,
+    origin TEXT
 );
 CREATE TABLE IF NOT EXISTS run_trainings (
     run_id TEXT NOT NULL REFERENCES runs(run_id),
@@ -75,6 +77,11 @@ CREATE TABLE IF NOT EXISTS run_trainings (
     PRIMARY KEY (run_id, controller, seed)
 );
 """
+
+
+# Columns of `trainings` that stores made by older versions lack (added to those on opening them for writing, NULL
+# for their rows): what the training hash is the hash of, and where an imported training was trained.
+TRAINING_COLUMNS_ADDED = ("identity", "origin")
 
 
 def column_type(name: str) -> str:

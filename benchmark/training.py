@@ -26,7 +26,7 @@ import pandas as pd
 
 from benchmark.controller import load_factory, target_source_hash
 from benchmark.experiment import TrainingSpec
-from benchmark.identity import content_hash
+from benchmark.identity import code_version, identity_hash
 from benchmark.plant import PlantParameters
 from benchmark.records import TrainingRecord
 from benchmark.scenarios import Scenario
@@ -77,18 +77,30 @@ class TrainingCell:
     inventory_price: str = "mean"  # the scoring's price statistic for end-of-day inventories
 
     @cached_property
+    def identity(self) -> dict[str, Any]:
+        return training_identity(self.agent, self.seed, self.spec, self.operating_point, self.inventory_price,
+                                 repr(self.params), self.trainer, code_version())
+
+    @cached_property
     def training_hash(self) -> str:
-        identity = {
-            "agent": self.agent,
-            "seed": self.seed,
-            "spec": asdict(self.spec),
-            "operating_point": self.operating_point,
-            "inventory_price": self.inventory_price,
-            "params": repr(self.params),
-            "trainer": self.trainer,
-            "trainer_source": target_source_hash(self.trainer),
-        }
-        return content_hash(identity)
+        return identity_hash(self.identity)
+
+
+def training_identity(agent: str, seed: int, spec: TrainingSpec, operating_point: str, inventory_price: str,
+                      params: str, trainer: str, code: str) -> dict[str, Any]:
+    """What a training's hash is the hash of: ``params`` the plant parameters' repr, ``code`` the code version. The
+    store keeps it beside the policy, so an imported policy's hash can be checked against what it claims to be."""
+    return {
+        "agent": agent,
+        "seed": seed,
+        "spec": asdict(spec),
+        "operating_point": operating_point,
+        "inventory_price": inventory_price,
+        "params": params,
+        "trainer": trainer,
+        "trainer_source": target_source_hash(trainer),
+        "code": code,
+    }
 
 
 @dataclass(frozen=True)
@@ -126,13 +138,13 @@ def execute_training(cell: TrainingCell) -> TrainingRecord:
     if outcome.interrupted or STOP_REQUESTED.is_set():  # a policy cut short is never stored as trained
         raise KeyboardInterrupt
     return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "ok", None, outcome.algo, outcome.policy,
-                          dict(outcome.meta), outcome.curve, time.perf_counter() - started)
+                          dict(outcome.meta), outcome.curve, time.perf_counter() - started, cell.identity)
 
 
 def failed_training(cell: TrainingCell, error: str, wall_time_s: float = 0.0) -> TrainingRecord:
     """A training that failed (its error, or what its sandbox saw: an exit, a crash, its time limit)."""
     return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "failed", error, cell.spec.algo, b"", {},
-                          pd.DataFrame(), wall_time_s)
+                          pd.DataFrame(), wall_time_s, cell.identity)
 
 
 def read_progress(path: str | Path) -> int:
