@@ -1,4 +1,4 @@
-"""Command line: run, list, show, export, plant, train, report."""
+"""Command line: run, list, show, export, import, plant, train, report."""
 
 from __future__ import annotations
 
@@ -146,13 +146,22 @@ def build_parser() -> argparse.ArgumentParser:
     wide_arg(show)
     store_arg(show)
 
-    export = command("export", "write kpis, trajectories and learning curves of a run",
-                     "export default --csv out/", "export default --parquet out/")
+    export = command("export", "write kpis, trajectories and learning curves of a run, or its trained policies",
+                     "export default --csv out/", "export default --parquet out/",
+                     "export default --policies policies/")
     export.add_argument("run", help="run id")
     group = export.add_mutually_exclusive_group(required=True)
     group.add_argument("--csv", metavar="DIR", help="write CSV files into DIR")
     group.add_argument("--parquet", metavar="DIR", help="write Parquet files into DIR")
+    group.add_argument("--policies", metavar="DIR",
+                       help="write the run's trained policies into DIR, one .zip per training, for `import` elsewhere")
     store_arg(export)
+
+    imports = command("import", "add exported policies to a store, so that `run` there plays them instead of "
+                                "training them", "import policies/", "import policies/ --store other.db")
+    imports.add_argument("paths", nargs="+", metavar="PATH",
+                         help="a directory of policy exports (its *.zip files) or an export file")
+    store_arg(imports)
 
     plant = command("plant", "nominal and economic steady states and the input-box corners", "plant",
                     "plant --json")
@@ -369,10 +378,34 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     store = Store(args.store, read_only=True)
     store.require_run(args.run)
+    if args.policies:
+        from benchmark.policies import export_policies
+
+        _writable_dir(args.policies)
+        for path in export_policies(store, args.run, args.policies):
+            print(path)
+        return 0
     fmt, directory = ("csv", args.csv) if args.csv else ("parquet", args.parquet)
     _writable_dir(directory)
     for path in export_run(store, args.run, directory, fmt):
         print(path)
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from benchmark.identity import code_version
+    from benchmark.policies import import_policies, other_code, policy_files, read_exports, trained_on_text
+
+    trainings = read_exports(policy_files(args.paths))  # every file checked before the store is opened or made
+    store = Store(args.store)
+    added = set(import_policies(store, trainings))
+    for t in trainings:
+        state = "imported" if t.training_hash in added else "already there (the same policy):"
+        print(f"{state} {t.controller} seed {t.seed} (training {t.training_hash}), {trained_on_text(t)}")
+    print(f"{len(added)} imported into {store.path}, {len(trainings) - len(added)} there already")
+    for code, git in other_code(trainings, code_version()).items():
+        print(f"note: some were trained by code version {code} (git {git}), not this checkout's {code_version()}: "
+              f"`run` here trains anew instead of playing them; check out {git} to replay them", file=sys.stderr)
     return 0
 
 
@@ -426,8 +459,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "list": cmd_list, "show": cmd_show, "export": cmd_export, "plant": cmd_plant,
-            "train": cmd_train, "report": cmd_report}
+COMMANDS = {"run": cmd_run, "list": cmd_list, "show": cmd_show, "export": cmd_export, "import": cmd_import,
+            "plant": cmd_plant, "train": cmd_train, "report": cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
