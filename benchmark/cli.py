@@ -404,8 +404,8 @@ def cmd_import(args: argparse.Namespace) -> int:
         print(f"{state} {t.controller} seed {t.seed} (training {t.training_hash}), {trained_on_text(t)}")
     print(f"{len(added)} imported into {store.path}, {len(trainings) - len(added)} there already")
     for code, git in other_code(trainings, code_version()).items():
-        print(f"note: some were trained by code version {code} (git {git}), not this checkout's {code_version()}: "
-              f"`run` here trains anew instead of playing them; check out {git} to replay them", file=sys.stderr)
+        print(f"note: the policies of code version {code} (git {git}) are not of this checkout's ({code_version()}):"
+              f" `run` here trains anew instead of playing them; check out {git} to replay them", file=sys.stderr)
     return 0
 
 

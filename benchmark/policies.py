@@ -241,5 +241,5 @@ def trained_on_text(training: StoredTraining) -> str:
 def other_code(trainings: Sequence[StoredTraining], code: str) -> dict[str, str]:
     """Code version -> git commit of the trainings made by code other than ``code`` (a run of this checkout would
     not find them: a training's identity holds its code version)."""
-    return {str(t.identity["code"]): str(((t.origin or {}).get("trained_on") or {}).get("git") or "?")
+    return {str(t.identity.get("code")): str(((t.origin or {}).get("trained_on") or {}).get("git") or "?")
             for t in trainings if t.identity and t.identity.get("code") != code}

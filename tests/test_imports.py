@@ -1,5 +1,5 @@
 """What imports what: the project's modules import one another without a circle, and the read path (the store,
-`show`, `list runs`, `export`, every report module) loads no solver and no torch."""
+`show`, `list runs`, `export`, `import`, every report module) loads no solver and no torch."""
 
 from __future__ import annotations
 
@@ -108,7 +108,8 @@ def test_the_read_path_loads_no_solver_and_no_torch(tmp_path):
         import pandas as pd
         import benchmark.store, reports
         from benchmark.cli import main
-        from benchmark.records import TRAJECTORY_COLUMNS, CellRecord
+        from benchmark.identity import identity_hash
+        from benchmark.records import TRAJECTORY_COLUMNS, CellRecord, TrainingRecord
         from benchmark.store import Store
 
         for info in pkgutil.iter_modules(reports.__path__):
@@ -119,8 +120,14 @@ def test_the_read_path_loads_no_solver_and_no_torch(tmp_path):
         row = {{c: 0.0 for c in TRAJECTORY_COLUMNS}}
         store.write_cell(CellRecord("c", "steady_state", "epex_da/2024-03-10", "s", 0, {{"options": {{}}}}, "ok",
                                     None, 1.0, {{"adjusted_cost": 1.0}}, pd.DataFrame([row])), "r")
-        for command in (["show", "r"], ["list", "runs"], ["export", "r", "--csv", {str(tmp_path / "out")!r}]):
+        identity = {{"agent": "direct_rl", "seed": 0, "code": "0"}}
+        store.write_training(TrainingRecord(identity_hash(identity), "direct_rl", 0, "ok", None, "TD3", b"policy", {{}},
+                                            pd.DataFrame(), 1.0, identity), "r")
+        policies = {str(tmp_path / "policies")!r}
+        for command in (["show", "r"], ["list", "runs"], ["export", "r", "--csv", {str(tmp_path / "out")!r}],
+                        ["export", "r", "--policies", policies]):
             assert main([*command, "--store", path]) == 0
+        assert main(["import", policies, "--store", {str(tmp_path / "other.db")!r}]) == 0
         print("loaded:", sorted(m for m in {SOLVERS!r} if m in sys.modules))
     """)
     done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)

@@ -238,4 +238,4 @@ def test_a_policy_trained_by_other_code_is_imported_with_a_note_that_run_here_wi
     capsys.readouterr()
     assert cli.main(["import", str(other), "--store", str(tmp_path / "target.db")]) == 0
     err = capsys.readouterr().err
-    assert "trained by code version 0123456789abcdef" in err and "`run` here trains anew" in err
+    assert "the policies of code version 0123456789abcdef" in err and "`run` here trains anew" in err
