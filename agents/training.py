@@ -26,7 +26,7 @@ import inspect
 import math
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -120,14 +120,17 @@ class _EvalCallback(BaseCallback):
 
     Evaluations run at the start of a rollout, after the gradient steps of the steps collected so far, so the
     policy evaluated at T steps is the one a stop at T would return. (On-policy algorithms evaluate at the first
-    rollout boundary at or after each multiple of ``eval_every``.)
+    rollout boundary at or after each multiple of ``eval_every``.) ``should_stop(T, score)``, asked after each
+    candidate's evaluation, ends training at the next step when it says so.
     """
 
-    def __init__(self, make_controller, evaluate, eval_every: int, bar: tqdm, progress_file: str | None = None
-                 ) -> None:
+    def __init__(self, make_controller, evaluate, eval_every: int, bar: tqdm, progress_file: str | None = None,
+                 should_stop: Callable[[int, float], bool] | None = None) -> None:
         super().__init__()
         self.make_controller, self.evaluate, self.eval_every, self.bar = make_controller, evaluate, eval_every, bar
         self.progress_file = progress_file
+        self.should_stop = should_stop
+        self.stopped = False
         self.rows: list[dict[str, float]] = []
         self.best_policy: bytes | None = None
         self.best_score = -np.inf
@@ -151,6 +154,8 @@ class _EvalCallback(BaseCallback):
         if candidate and value > self.best_score:  # strict: the earliest of equal checkpoints is kept
             self.best_score, self.best_timesteps = value, steps
             self.best_policy = model_bytes(self.model)
+        if candidate and self.should_stop is not None and self.should_stop(steps, value):
+            self.stopped = True
         self.bar.set_postfix(best=f"{self.best_score:.1f}", last=f"{value:.1f}")
 
     def _on_training_start(self) -> None:
@@ -177,7 +182,7 @@ class _EvalCallback(BaseCallback):
         self.bar.update(1)
         if self.progress_file and self.model.num_timesteps % PROGRESS_EVERY == 0:
             write_progress(self.progress_file, self.model.num_timesteps)
-        return True
+        return not self.stopped
 
 
 def train(
@@ -207,6 +212,7 @@ def train(
     torch_threads: int = 1,
     progress: bool | None = None,
     progress_file: str | None = None,
+    should_stop: Callable[[int, float], bool] | None = None,
 ) -> TrainingResult:
     """Train ``agent`` ('direct_rl' | 'rl_lmpc') with SB3 ``algo`` for ``steps`` environment steps.
 
@@ -219,7 +225,9 @@ def train(
     options; ``references`` the validation days' references (computed here, in this process, when None);
     ``progress`` None shows a bar only on a terminal; ``progress_file`` receives the step count as training goes;
     ``demonstrations`` (`agents.demonstrations.DemonstrationOptions`) days the rule plays into the replay buffer
-    first, their steps part of the ``steps`` budget.
+    first, their steps part of the ``steps`` budget; ``should_stop(timesteps, score)`` is asked after every
+    candidate evaluation (its validation score, `selection_score`) and True ends training there, without a final
+    evaluation (a tuner's pruning).
     """
     if agent not in AGENTS:
         raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
@@ -280,11 +288,11 @@ def train(
         started = time.perf_counter()
         interrupted = False
         with tqdm(total=steps, desc=f"{agent} {algo} seed {seed}", disable=not show, leave=False) as bar:
-            callback = _EvalCallback(policy_controller, evaluate, eval_every, bar, progress_file)
+            callback = _EvalCallback(policy_controller, evaluate, eval_every, bar, progress_file, should_stop)
             try:
                 model.learn(total_timesteps=steps - demonstrated, callback=callback,
                             reset_num_timesteps=not demonstrated)
-                if callback.rows[-1]["timesteps"] != model.num_timesteps:
+                if not callback.stopped and callback.rows[-1]["timesteps"] != model.num_timesteps:
                     callback.evaluate_now()  # the final policy (after its last gradient step) ends the curve
             except KeyboardInterrupt:
                 interrupted = True
