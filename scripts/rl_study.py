@@ -15,23 +15,8 @@ import json
 import time
 
 from agents.training import train, validation_scenarios
+from agents.validation import MissingReferences, stored_references
 from benchmark.executors import worker_init
-from benchmark.store import Store
-from benchmark.training import ValidationReference
-
-
-def stored_references(store_path: str, days) -> list[ValidationReference]:
-    table = Store(store_path, read_only=True).cells()
-    table = table[table["status"] == "ok"].sort_values("created_at")
-    references = []
-    for day in days:
-        rows = table[table["scenario_hash"] == day.content_hash]
-        kpis = {c: rows[rows["controller"] == c] for c in ("steady_state", "enmpc")}
-        if any(len(rows) == 0 for rows in kpis.values()):
-            raise SystemExit(f"{store_path} has no steady_state and enmpc cells of {day.name} with this content")
-        reference, bound = (kpis[c].iloc[-1] for c in ("steady_state", "enmpc"))
-        references.append(ValidationReference.from_kpis(day, reference, bound))
-    return references
 
 
 def main() -> None:
@@ -47,7 +32,10 @@ def main() -> None:
     args = parser.parse_args()
     worker_init()  # trained as a run's worker trains
     days = validation_scenarios()
-    references = stored_references(args.store, days)
+    try:
+        references = stored_references(args.store, days)
+    except MissingReferences as err:
+        raise SystemExit(str(err)) from None
     for seed in args.seeds:
         started = time.perf_counter()
         result = train(args.agent, args.algo, args.steps, seed, eval_scenarios=days, references=references,
