@@ -1,4 +1,4 @@
-"""Command line: run, list, show, export, plant, train, report."""
+"""Command line: run, list, show, export, plant, train, tune, report."""
 
 from __future__ import annotations
 
@@ -35,6 +35,7 @@ _REPORT = "reports.build:build_report"
 _EXECUTOR_HELP = ("'local' (sandboxed worker processes: a cell that crashes, exits or runs out of time fails "
                   "alone), 'inline' (in this process, to debug) or 'dask://HOST:PORT'")
 _README = "reports.readme:update_readme"
+_TUNING = "agents.tuning"
 
 
 def _hook(target: str):
@@ -89,6 +90,16 @@ def _jobs(requested: int) -> int:
         print(f"--jobs {requested}: using {cores}, the number of cores here", file=sys.stderr)
         return cores
     return requested
+
+
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}: {err}") from err
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object such as '{{\"action\": \"levels\"}}', got {text!r}")
+    return value
 
 
 def _names(values: Sequence[str] | None) -> list[str]:
@@ -173,6 +184,24 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--jobs", type=_positive_int, default=2, help="seeds trained in parallel processes")
     train.add_argument("--executor", default="local", help=_EXECUTOR_HELP)
     store_arg(train)
+
+    tune = command("tune", "tune an RL agent's hyperparameters on the validation days (Optuna: TPE, median pruning)",
+                   "tune --agent rl_lmpc --trials 50 --steps 10000",
+                   "tune --agent rl_lmpc --algo QRDQN --env '{\"action\": \"levels\", \"levels\": 5}' --trials 50",
+                   "tune --show", "tune --show --agent rl_lmpc")
+    tune.add_argument("--agent", help="the trained agent: direct_rl or rl_lmpc (required, except with --show alone)")
+    tune.add_argument("--algo", help="a stable-baselines3 algorithm name (default TD3)")
+    tune.add_argument("--env", type=_json_object, default="{}", help="env options as a JSON object (default {})")
+    tune.add_argument("--steps", type=_positive_int, default=10_000, help="training steps of a trial (default 10000)")
+    tune.add_argument("--trials", type=_positive_int,
+                      help="the study's trial budget; running again continues the study up to it")
+    tune.add_argument("--eval-every", type=_positive_int, default=1_000,
+                      help="steps between validations, the pruning's steps (default 1000)")
+    tune.add_argument("--show", action="store_true",
+                      help="print the studies (with --agent: that variant's trials, best parameters and budget)")
+    tune.add_argument("--jobs", type=_positive_int, default=2, help="trials trained in parallel processes")
+    tune.add_argument("--executor", default="local", help=_EXECUTOR_HELP)
+    store_arg(tune)
 
     report = command("report", "generate the HTML report of a run", "report default", "report default --readme")
     report.add_argument("run", nargs="?", help="run id (default: the latest)")
@@ -402,6 +431,27 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 1 if summary.training_failed else 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    tuning = importlib.import_module(_TUNING)
+    variant = tuning.Variant.of(args.agent, args.algo, args.env, args.steps) if args.agent else None
+    if args.show:
+        print(tuning.show(args.store, variant))
+        return 0
+    if variant is None or args.trials is None:
+        raise ValueError("say what to tune: --agent NAME --trials N (and --algo, --env, --steps), or --show")
+    summary = tuning.tune(variant, args.trials, args.store, args.executor, _jobs(args.jobs), args.eval_every)
+    print(f"{summary.told} trial(s) finished now, {summary.counted} of {args.trials} in the study", file=sys.stderr)
+    if summary.interrupted:
+        print("interrupted: run the same command again to continue the study", file=sys.stderr)
+    if summary.failed:
+        print(f"{summary.failed} trial(s) failed: `python -m benchmark tune --show` with the same --agent, --algo, "
+              "--env and --steps lists them with their errors", file=sys.stderr)
+    print(f"study: {summary.study}")
+    if summary.interrupted:
+        return 130
+    return 1 if summary.failed else 0
+
+
 def _writable_dir(path: str | Path) -> None:
     """Make ``path`` (a directory) or fail now, naming it, if files cannot be written there: before the work."""
     directory = Path(path)
@@ -427,7 +477,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"run": cmd_run, "list": cmd_list, "show": cmd_show, "export": cmd_export, "plant": cmd_plant,
-            "train": cmd_train, "report": cmd_report}
+            "train": cmd_train, "tune": cmd_tune, "report": cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
