@@ -1,8 +1,9 @@
-"""Command line: run, list, show, export, plant, train, report."""
+"""Command line: run, list, show, export, import, plant, train, tune, report."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sqlite3
@@ -35,6 +36,7 @@ _REPORT = "reports.build:build_report"
 _EXECUTOR_HELP = ("'local' (sandboxed worker processes: a cell that crashes, exits or runs out of time fails "
                   "alone), 'inline' (in this process, to debug) or 'dask://HOST:PORT'")
 _README = "reports.readme:update_readme"
+_TUNING = "agents.tuning"
 
 
 def _int_list(text: str) -> list[int]:
@@ -84,6 +86,16 @@ def _jobs(requested: int) -> int:
         print(f"--jobs {requested}: using {cores}, the number of cores here", file=sys.stderr)
         return cores
     return requested
+
+
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}: {err}") from err
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object such as '{{\"action\": \"levels\"}}', got {text!r}")
+    return value
 
 
 def _names(values: Sequence[str] | None) -> list[str]:
@@ -141,13 +153,22 @@ def build_parser() -> argparse.ArgumentParser:
     wide_arg(show)
     store_arg(show)
 
-    export = command("export", "write kpis, trajectories and learning curves of a run",
-                     "export default --csv out/", "export default --parquet out/")
+    export = command("export", "write kpis, trajectories and learning curves of a run, or its trained policies",
+                     "export default --csv out/", "export default --parquet out/",
+                     "export default --policies policies/")
     export.add_argument("run", help="run id")
     group = export.add_mutually_exclusive_group(required=True)
     group.add_argument("--csv", metavar="DIR", help="write CSV files into DIR")
     group.add_argument("--parquet", metavar="DIR", help="write Parquet files into DIR")
+    group.add_argument("--policies", metavar="DIR",
+                       help="write the run's trained policies into DIR, one .zip per training, for `import` elsewhere")
     store_arg(export)
+
+    imports = command("import", "add exported policies to a store, so that `run` there plays them instead of "
+                                "training them", "import policies/", "import policies/ --store other.db")
+    imports.add_argument("paths", nargs="+", metavar="PATH",
+                         help="a directory of policy exports (its *.zip files) or an export file")
+    store_arg(imports)
 
     plant = command("plant", "nominal and economic steady states and the input-box corners", "plant",
                     "plant --json")
@@ -168,6 +189,24 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--jobs", type=_positive_int, default=2, help="seeds trained in parallel processes")
     train.add_argument("--executor", default="local", help=_EXECUTOR_HELP)
     store_arg(train)
+
+    tune = command("tune", "tune an RL agent's hyperparameters on the validation days (Optuna: TPE, median pruning)",
+                   "tune --agent rl_lmpc --trials 50 --steps 10000",
+                   "tune --agent rl_lmpc --algo QRDQN --env '{\"action\": \"levels\", \"levels\": 5}' --trials 50",
+                   "tune --show", "tune --show --agent rl_lmpc")
+    tune.add_argument("--agent", help="the trained agent: direct_rl or rl_lmpc (required, except with --show alone)")
+    tune.add_argument("--algo", help="a stable-baselines3 algorithm name (default TD3)")
+    tune.add_argument("--env", type=_json_object, default="{}", help="env options as a JSON object (default {})")
+    tune.add_argument("--steps", type=_positive_int, default=10_000, help="training steps of a trial (default 10000)")
+    tune.add_argument("--trials", type=_positive_int,
+                      help="the study's trial budget; running again continues the study up to it")
+    tune.add_argument("--eval-every", type=_positive_int, default=1_000,
+                      help="steps between validations, the pruning's steps (default 1000)")
+    tune.add_argument("--show", action="store_true",
+                      help="print the studies (with --agent: that variant's trials, best parameters and budget)")
+    tune.add_argument("--jobs", type=_positive_int, default=2, help="trials trained in parallel processes")
+    tune.add_argument("--executor", default="local", help=_EXECUTOR_HELP)
+    store_arg(tune)
 
     report = command("report", "generate the HTML report of a run", "report default", "report default --readme")
     report.add_argument("run", nargs="?", help="run id (default: the latest)")
@@ -364,10 +403,34 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     store = Store(args.store, read_only=True)
     store.require_run(args.run)
+    if args.policies:
+        from benchmark.policies import export_policies
+
+        _writable_dir(args.policies)
+        for path in export_policies(store, args.run, args.policies):
+            print(path)
+        return 0
     fmt, directory = ("csv", args.csv) if args.csv else ("parquet", args.parquet)
     _writable_dir(directory)
     for path in export_run(store, args.run, directory, fmt):
         print(path)
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from benchmark.identity import code_version
+    from benchmark.policies import import_policies, other_code, policy_files, read_exports, trained_on_text
+
+    trainings = read_exports(policy_files(args.paths))  # every file checked before the store is opened or made
+    store = Store(args.store)
+    added = set(import_policies(store, trainings))
+    for t in trainings:
+        state = "imported" if t.training_hash in added else "already there (the same policy):"
+        print(f"{state} {t.controller} seed {t.seed} (training {t.training_hash}), {trained_on_text(t)}")
+    print(f"{len(added)} imported into {store.path}, {len(trainings) - len(added)} there already")
+    for code, git in other_code(trainings, code_version()).items():
+        print(f"note: the policies of code version {code} (git {git}) are not of this checkout's ({code_version()}):"
+              f" `run` here trains anew instead of playing them; check out {git} to replay them", file=sys.stderr)
     return 0
 
 
@@ -397,6 +460,27 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 1 if summary.training_failed else 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    tuning = importlib.import_module(_TUNING)
+    variant = tuning.Variant.of(args.agent, args.algo, args.env, args.steps) if args.agent else None
+    if args.show:
+        print(tuning.show(args.store, variant))
+        return 0
+    if variant is None or args.trials is None:
+        raise ValueError("say what to tune: --agent NAME --trials N (and --algo, --env, --steps), or --show")
+    summary = tuning.tune(variant, args.trials, args.store, args.executor, _jobs(args.jobs), args.eval_every)
+    print(f"{summary.told} trial(s) finished now, {summary.counted} of {args.trials} in the study", file=sys.stderr)
+    if summary.interrupted:
+        print("interrupted: run the same command again to continue the study", file=sys.stderr)
+    if summary.failed:
+        print(f"{summary.failed} trial(s) failed: `python -m benchmark tune --show` with the same --agent, --algo, "
+              "--env and --steps lists them with their errors", file=sys.stderr)
+    print(f"study: {summary.study}")
+    if summary.interrupted:
+        return 130
+    return 1 if summary.failed else 0
+
+
 def _writable_dir(path: str | Path) -> None:
     """Make ``path`` (a directory) or fail now, naming it, if files cannot be written there: before the work."""
     directory = Path(path)
@@ -421,8 +505,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "list": cmd_list, "show": cmd_show, "export": cmd_export, "plant": cmd_plant,
-            "train": cmd_train, "report": cmd_report}
+COMMANDS = {"run": cmd_run, "list": cmd_list, "show": cmd_show, "export": cmd_export, "import": cmd_import,
+            "plant": cmd_plant, "train": cmd_train, "tune": cmd_tune, "report": cmd_report}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

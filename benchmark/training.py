@@ -27,7 +27,7 @@ import pandas as pd
 
 from benchmark.controller import load_target, target_source_hash
 from benchmark.experiment import TrainingSpec, TrainingTable
-from benchmark.identity import content_hash
+from benchmark.identity import code_version, identity_hash
 from benchmark.plant import PlantParameters
 from benchmark.records import TrainingRecord
 from benchmark.scenarios import Scenario
@@ -81,20 +81,39 @@ class TrainingCell:
     unapplied: Mapping[str, Any] = field(default_factory=dict)
 
     @cached_property
+    def identity(self) -> dict[str, Any]:
+        return training_identity(self.agent, self.seed, training_spec_identity(self.spec, self.options, self.unapplied),
+                                 self.operating_point, self.inventory_price, repr(self.params), self.trainer,
+                                 code_version())
+
+    @cached_property
     def training_hash(self) -> str:
-        identity = {
-            "agent": self.agent,
-            "seed": self.seed,
-            # The suite's keys and the trainer's side by side, with the sub-tables left over: the identity as it
-            # was when one table held every key, so a training is found again under the hash it had.
-            "spec": {**asdict(self.spec), **asdict(self.options), "agents": dict(self.unapplied)},
-            "operating_point": self.operating_point,
-            "inventory_price": self.inventory_price,
-            "params": repr(self.params),
-            "trainer": self.trainer,
-            "trainer_source": target_source_hash(self.trainer),
-        }
-        return content_hash(identity)
+        return identity_hash(self.identity)
+
+
+def training_identity(agent: str, seed: int, spec: Mapping[str, Any], operating_point: str, inventory_price: str,
+                      params: str, trainer: str, code: str) -> dict[str, Any]:
+    """What a training's hash is the hash of: ``spec`` the suite's and the trainer's keys side by side with the
+    sub-tables left over (`training_spec_identity`), ``params`` the plant parameters' repr, ``code`` the code
+    version. The store keeps it beside the policy, so an imported policy's hash can be checked against what it
+    claims to be."""
+    return {
+        "agent": agent,
+        "seed": seed,
+        "spec": dict(spec),
+        "operating_point": operating_point,
+        "inventory_price": inventory_price,
+        "params": params,
+        "trainer": trainer,
+        "trainer_source": target_source_hash(trainer),
+        "code": code,
+    }
+
+
+def training_spec_identity(spec: TrainingSpec, options: Any, unapplied: Mapping[str, Any]) -> dict[str, Any]:
+    """A training's keys as its identity holds them: the identity as it was when one table held every key, so a
+    training is found again under the hash it had."""
+    return {**asdict(spec), **asdict(options), "agents": dict(unapplied)}
 
 
 @dataclass(frozen=True)
@@ -159,13 +178,14 @@ def execute_training(cell: TrainingCell) -> TrainingRecord:
     if outcome.interrupted or STOP_REQUESTED.is_set():  # a policy cut short is never stored as trained
         raise KeyboardInterrupt
     return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "ok", None, outcome.algo, outcome.policy,
-                          dict(outcome.meta), outcome.curve, time.perf_counter() - started)
+                          dict(outcome.meta), outcome.curve, time.perf_counter() - started, cell.identity)
 
 
 def failed_training(cell: TrainingCell, error: str, wall_time_s: float = 0.0) -> TrainingRecord:
     """A training that failed (its error, or what its sandbox saw: an exit, a crash, its time limit)."""
     return TrainingRecord(cell.training_hash, cell.agent, cell.seed, "failed", error,
-                          load_trainer(cell.trainer).algo(cell.options), b"", {}, pd.DataFrame(), wall_time_s)
+                          load_trainer(cell.trainer).algo(cell.options), b"", {}, pd.DataFrame(), wall_time_s,
+                          cell.identity)
 
 
 def read_progress(path: str | Path) -> int:

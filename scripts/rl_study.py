@@ -15,23 +15,8 @@ import json
 import time
 
 from agents.training import train, validation_scenarios
+from agents.validation import MissingReferences, stored_references
 from benchmark.executors import worker_init
-from benchmark.store import Store
-from benchmark.training import ValidationReference
-
-
-def stored_references(store_path: str, days) -> list[ValidationReference]:
-    table = Store(store_path, read_only=True).cells()
-    table = table[table["status"] == "ok"].sort_values("created_at")
-    references = []
-    for day in days:
-        rows = table[table["scenario_hash"] == day.content_hash]
-        kpis = {c: rows[rows["controller"] == c] for c in ("steady_state", "enmpc")}
-        if any(len(rows) == 0 for rows in kpis.values()):
-            raise SystemExit(f"{store_path} has no steady_state and enmpc cells of {day.name} with this content")
-        reference, bound = (kpis[c].iloc[-1] for c in ("steady_state", "enmpc"))
-        references.append(ValidationReference.from_kpis(day, reference, bound))
-    return references
 
 
 def main() -> None:
@@ -42,20 +27,26 @@ def main() -> None:
     parser.add_argument("--algo", default="TD3")
     parser.add_argument("--env", default="{}", help="env options as JSON")
     parser.add_argument("--algo-kwargs", default="{}", help="SB3 keyword arguments as JSON")
+    parser.add_argument("--demonstrations", default="{}", help="demonstration options as JSON (days, epsilon)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=10_000)
     args = parser.parse_args()
     worker_init()  # trained as a run's worker trains
     days = validation_scenarios()
-    references = stored_references(args.store, days)
+    try:
+        references = stored_references(args.store, days)
+    except MissingReferences as err:
+        raise SystemExit(str(err)) from None
     for seed in args.seeds:
         started = time.perf_counter()
         result = train(args.agent, args.algo, args.steps, seed, eval_scenarios=days, references=references,
-                       env_options=json.loads(args.env), algo_kwargs=json.loads(args.algo_kwargs), progress=False)
+                       env_options=json.loads(args.env), algo_kwargs=json.loads(args.algo_kwargs),
+                       demonstrations=json.loads(args.demonstrations), progress=False)
         curve = result.curve
         print(json.dumps({
             "lever": args.name, "agent": args.agent, "algo": result.algo, "env": json.loads(args.env),
-            "algo_kwargs": json.loads(args.algo_kwargs), "seed": seed, "steps": args.steps,
+            "algo_kwargs": json.loads(args.algo_kwargs), "demonstrations": json.loads(args.demonstrations),
+            "seed": seed, "steps": args.steps,
             "best_capture_pct": round(result.best_score, 2), "best_at": result.best_timesteps,
             "final_capture_pct": round(result.final_score, 2),
             "curve": [round(v, 1) for v in curve["eval_capture_pct"]],
