@@ -112,8 +112,7 @@ def recovered_identity(manifest: Mapping[str, Any], controller: str, seed: int) 
         trainer = controller_entry(controller).trainer
         if not trainer:
             return None
-        flat = dict(experiment["training"])  # the one table the manifest held before the split
-        table = TrainingTable.from_mapping({**flat, **flat.pop("agents", {})}, "the run's manifest")
+        table = TrainingTable.from_mapping(training_table(experiment["training"]), "the run's manifest")
         spec, options = read_training(table, controller, trainer)
         return training_identity(controller, seed, training_spec_identity(spec, options, table.unapplied(controller)),
                                  experiment["operating_point"],
@@ -121,6 +120,15 @@ def recovered_identity(manifest: Mapping[str, Any], controller: str, seed: int) 
                                  manifest["code_version"])
     except (KeyError, TypeError, ValueError):
         return None
+
+
+def training_table(recorded: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``[training]`` table a manifest records: a `TrainingTable`'s suite keys, trainer keys and sub-tables, or
+    (a manifest written before the two were split) one table of every key with its sub-tables under "agents"."""
+    if "spec" in recorded and "options" in recorded:
+        return {**recorded["spec"], **recorded["options"], **recorded.get("agents", {})}
+    flat = dict(recorded)
+    return {**flat, **flat.pop("agents", {})}
 
 
 def write_export(path: Path, record: Mapping[str, Any], policy: bytes) -> None:

@@ -150,7 +150,7 @@ def test_a_store_from_before_identities_were_kept_exports_the_identity_its_run_g
     # One the run's manifest does not give (its settings changed since) is not exported without it.
     with closing(sqlite3.connect(old)) as con, con:
         manifest = json.loads(con.execute("SELECT manifest FROM runs").fetchone()[0])
-        manifest["experiment"]["training"]["steps"] = 3
+        manifest["experiment"]["training"]["spec"]["steps"] = 3
         con.execute("UPDATE runs SET manifest = ?", (json.dumps(manifest),))
     capsys.readouterr()
     assert cli.main(["export", "replay", "--policies", str(tmp_path / "none"), "--store", str(old)]) == 2
@@ -239,3 +239,12 @@ def test_a_policy_trained_by_other_code_is_imported_with_a_note_that_run_here_wi
     assert cli.main(["import", str(other), "--store", str(tmp_path / "target.db")]) == 0
     err = capsys.readouterr().err
     assert "the policies of code version 0123456789abcdef" in err and "`run` here trains anew" in err
+
+
+def test_a_manifest_from_before_the_training_table_was_split_gives_the_same_table():
+    from benchmark.policies import training_table
+
+    split = {"spec": {"steps": 200, "bound": True}, "options": {"algo": "DQN"}, "agents": {"rl_lmpc": {"steps": 5}}}
+    one_table = {"steps": 200, "bound": True, "algo": "DQN", "agents": {"rl_lmpc": {"steps": 5}}}
+    assert training_table(split) == training_table(one_table) == {"steps": 200, "bound": True, "algo": "DQN",
+                                                                  "rl_lmpc": {"steps": 5}}
