@@ -128,7 +128,8 @@ def training_table(recorded: Mapping[str, Any]) -> dict[str, Any]:
     if "spec" in recorded and "options" in recorded:
         return {**recorded["spec"], **recorded["options"], **recorded.get("agents", {})}
     flat = dict(recorded)
-    return {**flat, **flat.pop("agents", {})}
+    agents = flat.pop("agents", {})
+    return {**flat, **agents}
 
 
 def write_export(path: Path, record: Mapping[str, Any], policy: bytes) -> None:
