@@ -61,7 +61,6 @@ from agents.demonstrations import DemonstrationOptions
 from agents.observations import EnvOptions
 from agents.sb3 import DEFAULT_ALGO, algorithm_class, hyperparameters
 from agents.training import TrainingResult, check_action_options, train, validation_scenarios
-from agents.validation import MissingReferences, stored_references
 from benchmark import cli
 from benchmark.executors import (
     InlineExecutor,
@@ -75,8 +74,7 @@ from benchmark.experiment import BOUND_CONTROLLER, REFERENCE_CONTROLLER
 from benchmark.sandbox import SandboxPool, failure_reason
 from benchmark.scenarios import Scenario
 from benchmark.stop import STOP_REQUESTED
-from benchmark.store import DEFAULT_STORE
-from benchmark.training import ValidationReference
+from benchmark.training import MissingReferences, ValidationReference, stored_references
 
 TRAINING_SEED = 1_000  # trial n trains with seed TRAINING_SEED + n: apart from a run's seeds 0, 1, ...
 SAMPLER_SEED = 0
@@ -495,7 +493,7 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def tune(variant: Variant, trials: int, store_path: str | Path = DEFAULT_STORE, executor: str = "local",
+def tune(variant: Variant, trials: int, store_path: str | Path, executor: str = "local",
          jobs: int = 2, eval_every: int = DEFAULT_EVAL_EVERY, *,
          train_fn: Callable[..., TrainingResult] | None = None,
          compute_references: Callable[[Sequence[Scenario]], None] | None = None,
@@ -644,7 +642,7 @@ def show_studies(storage: optuna.storages.BaseStorage, path: Path) -> str:
     return text
 
 
-def show(store_path: str | Path = DEFAULT_STORE, variant: Variant | None = None) -> str:
+def show(store_path: str | Path, variant: Variant | None = None) -> str:
     """What ``tune --show`` prints: every study in the store's study database, or ``variant``'s in full."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = open_storage(store_path, create=False)

@@ -20,8 +20,8 @@ the days, 100 · Σ (C_ref − C) / Σ (C_ref − C_bound) on adjusted costs, so
 loss, and a tiny opportunity cannot blow up the mean; a day whose episode failed counts as losing the whole
 money at stake (reference energy × mean |price|).
 
-Outside a run (a study, a tuning), `stored_references` reads the references from a result store's cells of the
-same day content, so the bound is paid for once per day and store.
+Outside a run (a study, a tuning), `benchmark.training.stored_references` reads the references from a result
+store's cells of the same day content, so the bound is paid for once per day and store.
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -40,7 +39,6 @@ from benchmark.experiment import BOUND_CONTROLLER, REFERENCE_CONTROLLER
 from benchmark.plant import PlantParameters
 from benchmark.scenario_selection import shift_value
 from benchmark.scenarios import Scenario
-from benchmark.store import Store
 from benchmark.training import ValidationReference
 
 VALIDATION_STRATA = (("negative", 3), ("volatile", 4), ("calm", 3))
@@ -97,35 +95,6 @@ def day_references(params: PlantParameters, scenarios: Sequence[Scenario], bound
     return [ValidationReference.from_kpis(s, _kpis(REFERENCE_CONTROLLER, params, s),
                                           _kpis(BOUND_CONTROLLER, params, s) if bound else None)
             for s in scenarios]
-
-
-class MissingReferences(ValueError):
-    """Validation days whose finished reference and bound cells a result store does not hold."""
-
-    def __init__(self, store_path: str | Path, days: Sequence[str]) -> None:
-        super().__init__(f"{store_path} has no {REFERENCE_CONTROLLER} and {BOUND_CONTROLLER} cells of "
-                         f"{', '.join(days)} with this content")
-        self.days = list(days)
-
-
-def stored_references(store_path: str | Path, scenarios: Sequence[Scenario]) -> list[ValidationReference]:
-    """Each day's references from the store's latest finished reference and bound cells of the same day content
-    (any run's: a run's validation phase, or `run --controller steady_state,enmpc` on the days); raises
-    `MissingReferences` naming every day without both."""
-    table = Store(store_path, read_only=True).cells()
-    table = table[table["status"] == "ok"].sort_values("created_at")
-    references, missing = [], []
-    for day in scenarios:
-        rows = table[table["scenario_hash"] == day.content_hash]
-        latest = {c: rows[rows["controller"] == c] for c in (REFERENCE_CONTROLLER, BOUND_CONTROLLER)}
-        if any(len(cells) == 0 for cells in latest.values()):
-            missing.append(day.name)
-            continue
-        reference, bound = (latest[c].iloc[-1] for c in (REFERENCE_CONTROLLER, BOUND_CONTROLLER))
-        references.append(ValidationReference.from_kpis(day, reference, bound))
-    if missing:
-        raise MissingReferences(store_path, missing)
-    return references
 
 
 # --------------------------------------------------------------------------------------------- scoring

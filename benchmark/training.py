@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from functools import cached_property
 from pathlib import Path
@@ -26,12 +26,13 @@ from typing import Any, Protocol
 import pandas as pd
 
 from benchmark.controller import load_target, target_source_hash
-from benchmark.experiment import TrainingSpec, TrainingTable
+from benchmark.experiment import BOUND_CONTROLLER, REFERENCE_CONTROLLER, TrainingSpec, TrainingTable
 from benchmark.identity import code_version, identity_hash
 from benchmark.plant import PlantParameters
 from benchmark.records import TrainingRecord
 from benchmark.scenarios import Scenario
 from benchmark.stop import STOP_REQUESTED
+from benchmark.store import Store
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,35 @@ class ValidationReference:
         return cls(scenario.name, scenario.content_hash, float(reference["adjusted_cost"]),
                    float(reference["energy_mwh"]), float(reference["mean_abs_price"]),
                    float(bound["adjusted_cost"]) if bound is not None else math.nan)
+
+
+class MissingReferences(ValueError):
+    """Validation days whose finished reference and bound cells a result store does not hold."""
+
+    def __init__(self, store_path: str | Path, days: Sequence[str]) -> None:
+        super().__init__(f"{store_path} has no {REFERENCE_CONTROLLER} and {BOUND_CONTROLLER} cells of "
+                         f"{', '.join(days)} with this content")
+        self.days = list(days)
+
+
+def stored_references(store_path: str | Path, scenarios: Sequence[Scenario]) -> list[ValidationReference]:
+    """Each day's references from the store's latest finished reference and bound cells of the same day content
+    (any run's: a run's validation phase, or `run --controller steady_state,enmpc` on the days); raises
+    `MissingReferences` naming every day without both."""
+    table = Store(store_path, read_only=True).cells()
+    table = table[table["status"] == "ok"].sort_values("created_at")
+    references, missing = [], []
+    for day in scenarios:
+        rows = table[table["scenario_hash"] == day.content_hash]
+        latest = {c: rows[rows["controller"] == c] for c in (REFERENCE_CONTROLLER, BOUND_CONTROLLER)}
+        if any(len(cells) == 0 for cells in latest.values()):
+            missing.append(day.name)
+            continue
+        reference, bound = (latest[c].iloc[-1] for c in (REFERENCE_CONTROLLER, BOUND_CONTROLLER))
+        references.append(ValidationReference.from_kpis(day, reference, bound))
+    if missing:
+        raise MissingReferences(store_path, missing)
+    return references
 
 
 @dataclass(frozen=True)

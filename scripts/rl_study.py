@@ -15,8 +15,8 @@ import json
 import time
 
 from agents.training import train, validation_scenarios
-from agents.validation import MissingReferences, stored_references
 from benchmark.executors import worker_init
+from benchmark.training import MissingReferences, stored_references
 
 
 def main() -> None:

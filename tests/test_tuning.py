@@ -22,10 +22,10 @@ from stored import short_training
 from agents import sb3, tuning
 from agents.training import TrainingResult, train, validation_scenarios
 from agents.tuning import CompletedTrial, MedianRule, MedianStop, Variant
-from agents.validation import stored_references
 from benchmark.cli import main
 from benchmark.records import TRAJECTORY_COLUMNS, CellRecord
 from benchmark.store import Store
+from benchmark.training import stored_references
 
 # --------------------------------------------------------------------------------------------- search spaces
 
