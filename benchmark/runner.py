@@ -286,6 +286,27 @@ def _references_of(days: Sequence[ValidationDay], store: Store) -> tuple[Validat
     return tuple(references)
 
 
+def train_policies(plan: RunPlan, store: Store, run_id: str, executor: Any, progress: RunProgress
+                   ) -> list[TrainingRecord]:
+    """The validation and training phases: the trainings not yet finished, after their validation days'
+    reference and bound cells."""
+    todo = plan.trainings_to_do()
+    if not todo:
+        return []
+    validation = plan.validation_cells(todo)
+    done = store.ok_cell_hashes(validation)
+    run_cells([c for h, c in validation.items() if h not in done], store, None, executor, "validation", progress)
+    # Trainings that share their validation days share one read of those days' references.
+    references: dict[tuple[str, ...], tuple[ValidationReference, ...]] = {}
+    for i, t in enumerate(todo):
+        days = plan.validation[(t.agent, t.seed)]
+        key = tuple(d.reference.cell_hash for d in days)
+        if key not in references:
+            references[key] = _references_of(days, store)
+        todo[i] = replace(t, references=references[key])
+    return run_trainings(todo, store, run_id, executor, progress)
+
+
 def run_experiment(
     experiment: Experiment,
     store: Store,
@@ -313,21 +334,7 @@ def run_experiment(
         with signals_stop_the_run(), make_executor(executor_spec, jobs, limits) as executor:
             if play:
                 run_roles(plan, store, run_id, executor, display)
-            todo = plan.trainings_to_do() if train else []
-            if todo:
-                validation = plan.validation_cells(todo)
-                done = store.ok_cell_hashes(validation)
-                run_cells([c for h, c in validation.items() if h not in done], store, None, executor, "validation",
-                          display)
-                # Trainings that share their validation days share one read of those days' references.
-                references: dict[tuple[str, ...], tuple[ValidationReference, ...]] = {}
-                for i, t in enumerate(todo):
-                    days = plan.validation[(t.agent, t.seed)]
-                    key = tuple(d.reference.cell_hash for d in days)
-                    if key not in references:
-                        references[key] = _references_of(days, store)
-                    todo[i] = replace(t, references=references[key])
-                records = run_trainings(todo, store, run_id, executor, display)
+            records = train_policies(plan, store, run_id, executor, display) if train else []
             finished = store.ok_training_hashes(t.training_hash for t in plan.trainings.values())
             store.link_trainings(run_id, [(t.agent, t.seed, t.training_hash) for t in plan.trainings.values()
                                           if t.training_hash in finished])
