@@ -131,15 +131,16 @@ def test_run_exits_non_zero_when_a_cell_failed(tmp_path, capsys, registered):
 
 
 def test_more_jobs_than_cores_are_capped_and_said(capsys, monkeypatch):
-    from benchmark import cli
+    from benchmark import commands
 
-    monkeypatch.setattr(cli.os, "cpu_count", lambda: 2)
-    assert cli._jobs(1000) == 2 and "using 2" in capsys.readouterr().err
-    assert cli._jobs(1) == 1
+    monkeypatch.setattr(commands.os, "cpu_count", lambda: 2)
+    assert commands._jobs(1000) == 2 and "using 2" in capsys.readouterr().err
+    assert commands._jobs(1) == 1
 
 
 def test_an_experiment_file_alone_runs_its_controllers(tmp_path):
-    from benchmark.cli import _experiment_from_args, build_parser
+    from benchmark.cli import build_parser
+    from benchmark.commands import _experiment_from_args
 
     args = build_parser().parse_args(["run", "--experiment", "smoke"])
     assert [s.name for s in _experiment_from_args(args).controllers] == ["steady_state", "lmpc"]
@@ -220,7 +221,8 @@ def test_a_register_target_that_does_not_import_stops_the_run(tmp_path, register
 
 
 def test_terminal_tables_fit_120_columns_and_print_round_off_as_zero(tmp_path, capsys):
-    from benchmark.cli import _format_frame, main
+    from benchmark.cli import main
+    from benchmark.commands import _format_frame
 
     store = str(tmp_path / "s.db")
     day = get_set("epex3")[0].name  # one day is enough for the widths; an LMPC day gives real solve times
