@@ -5,6 +5,9 @@ The rule's setpoint at each quarter hour becomes the agent action that asks for 
 discrete levels, the inverse of the centred map for a continuous setpoint); with probability ``epsilon`` a random
 action is played instead, so the buffer also holds the consequences of leaving the rule. The demonstration steps
 are environment steps: they count towards the training's budget (`agents.training.train`).
+
+With ``share`` > 0 the demonstrations stay in the loss after the agent's own transitions outnumber them: that share
+of every batch is drawn from them (`DemonstrationBuffer`; RLPD's symmetric sampling, Ball et al. 2023, at 0.5).
 """
 
 from __future__ import annotations
@@ -15,6 +18,9 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
 
 from agents.actions import LevelsActionMap, LmpcActionMap
 from agents.envs import AsuEnv
@@ -25,16 +31,20 @@ from benchmark.units import STEPS_PER_DAY
 
 @dataclass(frozen=True)
 class DemonstrationOptions:
-    """``days`` demonstration days (0: none), each action replaced by a random one with probability ``epsilon``."""
+    """``days`` demonstration days (0: none), each action replaced by a random one with probability ``epsilon``;
+    ``share`` of every batch drawn from them (0: they are ordinary buffer entries, soon outnumbered)."""
 
     days: int = 0
     epsilon: float = 0.1
+    share: float = 0.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.days, int) and self.days >= 0):
             raise ValueError(f"demonstration days must be an integer >= 0, got {self.days!r}")
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f"demonstration epsilon must be in [0, 1], got {self.epsilon!r}")
+        if not 0.0 <= self.share < 1.0:
+            raise ValueError(f"demonstration share must be in [0, 1), got {self.share!r}")
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | None) -> DemonstrationOptions:
@@ -47,6 +57,25 @@ def check_demonstrable(agent: str, options: EnvOptions) -> None:
         raise ValueError("demonstrations are the rule's setpoints: they need the RL-LMPC agent")
     if options.action not in ("centred", "levels"):
         raise ValueError("demonstrations need centred or levels actions")
+
+
+class DemonstrationBuffer(ReplayBuffer):
+    """A replay buffer whose first ``demonstrations`` transitions are the rule's, ``share`` of every batch drawn
+    from them and the rest from the agent's own (until the agent has any, or once the buffer has wrapped over them,
+    it samples as SB3's)."""
+
+    demonstrations: int = 0
+    share: float = 0.0
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        if self.full or self.pos <= self.demonstrations or not self.demonstrations or not self.share:
+            return super().sample(batch_size, env)
+        from_demonstrations = round(self.share * batch_size)
+        # NumPy's global generator, as SB3's own sampling: seeded by set_random_seed with the training.
+        demonstrated = np.random.randint(0, self.demonstrations, size=from_demonstrations)  # noqa: NPY002
+        own = np.random.randint(self.demonstrations, self.pos, size=batch_size - from_demonstrations)  # noqa: NPY002
+        indices = np.concatenate([demonstrated, own])
+        return self._get_samples(indices, env=env)
 
 
 def setpoint_action(action_map: LmpcActionMap | LevelsActionMap, setpoint: float) -> np.ndarray:
@@ -84,4 +113,6 @@ def add_demonstrations(model: BaseAlgorithm, env: AsuEnv, options: Demonstration
             if terminated or truncated:
                 break
         obs, _ = env.reset()
+    if isinstance(model.replay_buffer, DemonstrationBuffer):
+        model.replay_buffer.demonstrations, model.replay_buffer.share = steps, options.share
     return steps

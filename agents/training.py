@@ -40,7 +40,7 @@ from tqdm import tqdm
 
 from agents import validation
 from agents.actions import AGENTS, check_agent_action, make_action_map
-from agents.demonstrations import DemonstrationOptions, add_demonstrations, check_demonstrable
+from agents.demonstrations import DemonstrationBuffer, DemonstrationOptions, add_demonstrations, check_demonstrable
 from agents.envs import day_context, make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
@@ -242,7 +242,7 @@ def train(
     reward_fn = reward_from_options(reward)
     options = EnvOptions.from_mapping(env_options)
     demo = DemonstrationOptions.from_mapping(demonstrations)
-    check_action_options(agent, algo, options, demo, steps)
+    check_action_options(agent, algo, options, demo, steps, kwargs)
     if train_scenarios is None:
         train_scenarios = resolve_scenarios(train_days) if train_days else training_scenarios()
     if eval_scenarios is None:
@@ -281,6 +281,8 @@ def train(
         noise = action_noise(algo, env.action_map.n_actions, action_noise_sigma)
         if noise is not None and "action_noise" not in kwargs:
             kwargs["action_noise"] = noise
+        if demo.share:
+            kwargs["replay_buffer_class"] = DemonstrationBuffer
         model = cls("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
         demonstrated = add_demonstrations(model, env, demo, seed) if demo.days else 0
         model.num_timesteps = demonstrated
@@ -345,9 +347,10 @@ def train(
 
 
 def check_action_options(agent: str, algo: str, options: EnvOptions, demo: DemonstrationOptions,
-                         steps: int) -> None:
+                         steps: int, algo_kwargs: Mapping[str, Any]) -> None:
     """What the action options must agree with, before anything is built: the agent (levels are RL-LMPC's), the
-    algorithm (discrete or continuous), and the demonstrations (the rule's setpoints, within the budget)."""
+    algorithm (discrete or continuous), and the demonstrations (the rule's setpoints, within the budget; a share of
+    every batch needs SB3's one-step replay buffer to draw it from)."""
     check_agent_action(agent, options)
     check_action_kind(algo, options.action == "levels")
     if demo.days:
@@ -355,6 +358,12 @@ def check_action_options(agent: str, algo: str, options: EnvOptions, demo: Demon
         if demo.days * STEPS_PER_DAY >= steps:
             raise ValueError(f"{demo.days} demonstration days take {demo.days * STEPS_PER_DAY} of the {steps} "
                              "steps: no budget is left to learn")
+    if demo.share and not demo.days:
+        raise ValueError("a demonstration share needs demonstration days to draw from")
+    if demo.share and ("replay_buffer_class" in algo_kwargs or algo_kwargs.get("n_steps", 1) != 1
+                       or algorithm_class(algo).__name__ in ("PPO", "A2C")):
+        raise ValueError("a demonstration share draws from SB3's one-step replay buffer: it cannot be combined "
+                         "with n_steps, another replay_buffer_class or an on-policy algorithm")
 
 
 def _lmpc_options_record(options: Any) -> dict[str, Any]:
@@ -412,7 +421,7 @@ class Sb3Trainer:
             raise ValueError(f"unknown sampling {options.sampling!r}; valid: {', '.join(SAMPLING)}")
         reward_from_options(options.reward)
         check_action_options(self.agent, cls.__name__, EnvOptions.from_mapping(options.env),
-                             DemonstrationOptions.from_mapping(options.demonstrations), spec.steps)
+                             DemonstrationOptions.from_mapping(options.demonstrations), spec.steps, kwargs)
         if self.agent == "rl_lmpc" and options.lmpc:
             LmpcOptions.from_mapping(options.lmpc)
         if spec.train_days:

@@ -11,7 +11,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from agents import sb3, validation
 from agents.actions import LevelsActionMap, make_action_map
-from agents.demonstrations import DemonstrationOptions, add_demonstrations, setpoint_action
+from agents.demonstrations import DemonstrationBuffer, DemonstrationOptions, add_demonstrations, setpoint_action
 from agents.envs import make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
@@ -149,7 +149,8 @@ def test_demonstration_steps_count_towards_the_budget(params, day):
     result = train("rl_lmpc", "DQN", steps=300, seed=0, train_scenarios=[day], eval_scenarios=[day], eval_every=100,
                    env_options=LEVELS, demonstrations={"days": 2}, algo_kwargs={"learning_starts": 50}, bound=False,
                    references=references, progress=False)
-    assert result.timesteps == 300 and result.config["demonstrations"] == {"days": 2, "epsilon": 0.1}
+    assert result.timesteps == 300
+    assert result.config["demonstrations"] == {"days": 2, "epsilon": 0.1, "share": 0.0}
     first = result.curve.iloc[0]
     assert first["timesteps"] == 192 and not first["candidate"]  # the untrained policy is never shipped
     with pytest.raises(ValueError, match="no budget is left"):
@@ -158,7 +159,7 @@ def test_demonstration_steps_count_towards_the_budget(params, day):
 
 
 def test_demonstration_options_are_checked():
-    for bad in ({"days": -1}, {"days": 1.5}, {"epsilon": 2.0}, {"day": 3}):
+    for bad in ({"days": -1}, {"days": 1.5}, {"epsilon": 2.0}, {"day": 3}, {"share": 1.0}, {"share": -0.1}):
         with pytest.raises(ValueError, match="demonstration"):
             DemonstrationOptions.from_mapping(bad)
     with pytest.raises(ValueError, match="RL-LMPC agent"):
@@ -166,3 +167,35 @@ def test_demonstration_options_are_checked():
     with pytest.raises(ValueError, match="centred or levels"):
         Sb3Trainer("rl_lmpc").check(TrainingSpec(steps=2000),
                                     Sb3TrainingOptions(env={"action": "seed"}, demonstrations={"days": 3}))
+
+
+def test_a_demonstration_share_of_every_batch_is_drawn_from_the_demonstrations():
+    from gymnasium import spaces
+
+    buffer = DemonstrationBuffer(200, spaces.Box(-1, 1, (2,)), spaces.Box(-1, 1, (1,)))
+    for k in range(100):  # 10 demonstration transitions (reward 1), then 90 of the agent's own (reward 0)
+        buffer.add(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 1)), np.array([float(k < 10)]),
+                   np.array([False]), [{}])
+    buffer.demonstrations, buffer.share = 10, 0.25
+    np.random.seed(0)  # noqa: NPY002 - the buffer samples with NumPy's global generator, as SB3's
+    assert buffer.sample(400).rewards.sum().item() == 100  # a quarter of the batch, exactly
+    buffer.share = 0.0  # as SB3 samples: about a tenth from the demonstrations
+    assert 20 < buffer.sample(400).rewards.sum().item() < 60
+
+
+def test_a_demonstration_share_reaches_the_buffer_and_needs_a_one_step_buffer(params, day):
+    references = validation.day_references(params, [day], bound=False)
+    common = {"train_scenarios": [day], "eval_scenarios": [day], "eval_every": 100, "bound": False,
+              "references": references, "progress": False}
+    demonstrations = {"days": 2, "share": 0.5}
+    result = train("rl_lmpc", "TD3", steps=300, seed=0, demonstrations=demonstrations,
+                   algo_kwargs={"learning_starts": 50}, **common)
+    assert result.config["demonstrations"] == {"days": 2, "epsilon": 0.1, "share": 0.5}
+    env = make_env("rl_lmpc", params, [day])
+    model = sb3.algorithm_class("TD3")("MlpPolicy", env, replay_buffer_class=DemonstrationBuffer, device="cpu")
+    assert add_demonstrations(model, env, DemonstrationOptions(days=1, share=0.5), seed=0) == 96
+    assert (model.replay_buffer.demonstrations, model.replay_buffer.share) == (96, 0.5)
+    with pytest.raises(ValueError, match="demonstration days to draw from"):
+        train("rl_lmpc", "TD3", steps=300, seed=0, demonstrations={"share": 0.5}, **common)
+    with pytest.raises(ValueError, match="one-step replay buffer"):
+        train("rl_lmpc", "TD3", steps=300, seed=0, demonstrations=demonstrations, algo_kwargs={"n_steps": 3}, **common)
