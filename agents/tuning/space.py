@@ -131,7 +131,7 @@ class Variant:
         if steps < 1:
             raise ValueError(f"steps must be >= 1, got {steps}")
         options = EnvOptions.from_mapping(env)
-        check_action_options(agent, name, options, DemonstrationOptions(), steps)
+        check_action_options(agent, name, options, DemonstrationOptions(), steps, {})
         starts = hyperparameters(name).get("learning_starts", 0)
         if steps <= starts:
             raise ValueError(f"steps = {steps} is not above {name}'s learning_starts = {starts}: no trial would "
