@@ -51,12 +51,24 @@ class DemonstrationOptions:
         return options_from_mapping(cls, options, "demonstrations")
 
 
-def check_demonstrable(agent: str, options: EnvOptions) -> None:
-    """Demonstrations are the rule's setpoints: RL-LMPC's, with an action that can ask for any of them."""
-    if agent != "rl_lmpc":
-        raise ValueError("demonstrations are the rule's setpoints: they need the RL-LMPC agent")
-    if options.action not in ("centred", "levels"):
-        raise ValueError("demonstrations need centred or levels actions")
+def check_demonstrations(agent: str, algo: str, options: EnvOptions, demo: DemonstrationOptions, steps: int,
+                         algo_kwargs: Mapping[str, Any]) -> None:
+    """Demonstrations are the rule's setpoints: RL-LMPC's, with an action that can ask for any of them, within the
+    budget; a share of every batch needs SB3's one-step replay buffer of an off-policy ``algo`` (its class name)."""
+    if demo.days:
+        if agent != "rl_lmpc":
+            raise ValueError("demonstrations are the rule's setpoints: they need the RL-LMPC agent")
+        if options.action not in ("centred", "levels"):
+            raise ValueError("demonstrations need centred or levels actions")
+        if demo.days * STEPS_PER_DAY >= steps:
+            raise ValueError(f"{demo.days} demonstration days take {demo.days * STEPS_PER_DAY} of the {steps} "
+                             "steps: no budget is left to learn")
+    if demo.share and not demo.days:
+        raise ValueError("a demonstration share needs demonstration days to draw from")
+    if demo.share and ("replay_buffer_class" in algo_kwargs or algo_kwargs.get("n_steps", 1) != 1
+                       or algo in ("PPO", "A2C")):
+        raise ValueError("a demonstration share draws from SB3's one-step replay buffer: it cannot be combined "
+                         "with n_steps, another replay_buffer_class or an on-policy algorithm")
 
 
 class DemonstrationBuffer(ReplayBuffer):
@@ -91,7 +103,7 @@ def setpoint_action(action_map: LmpcActionMap | LevelsActionMap, setpoint: float
 
 def add_demonstrations(model: BaseAlgorithm, env: AsuEnv, options: DemonstrationOptions, seed: int) -> int:
     """Play ``options.days`` training days (drawn as the env draws them) with the rule (the RL-LMPC env's, checked
-    by `check_demonstrable`) and write every transition into ``model.replay_buffer``; the number of steps taken."""
+    by `check_demonstrations`) and write every transition into ``model.replay_buffer``; the number of steps taken."""
     from baselines.rule import RuleOptions, rule_schedule
 
     rule = RuleOptions()

@@ -39,8 +39,8 @@ from stable_baselines3.common.utils import set_random_seed
 from tqdm import tqdm
 
 from agents import validation
-from agents.actions import AGENTS, check_agent_action, make_action_map
-from agents.demonstrations import DemonstrationBuffer, DemonstrationOptions, add_demonstrations, check_demonstrable
+from agents.actions import AGENTS, make_action_map
+from agents.demonstrations import DemonstrationBuffer, DemonstrationOptions, add_demonstrations
 from agents.envs import day_context, make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
@@ -55,12 +55,11 @@ from agents.sb3 import (
     DEFAULT_ALGO,
     action_noise,
     algorithm_class,
-    check_action_kind,
     hyperparameters,
     learning_starts,
     model_bytes,
 )
-from agents.training_options import SAMPLING, Sb3TrainingOptions
+from agents.training_options import SAMPLING, Sb3TrainingOptions, check_action_options
 from baselines.lmpc import LmpcOptions
 from benchmark.experiment import TrainingSpec
 from benchmark.plant import PlantParameters
@@ -344,26 +343,6 @@ def train(
         validation_days=tuple(s.name for s in eval_scenarios),
         config=config,
     )
-
-
-def check_action_options(agent: str, algo: str, options: EnvOptions, demo: DemonstrationOptions,
-                         steps: int, algo_kwargs: Mapping[str, Any]) -> None:
-    """What the action options must agree with, before anything is built: the agent (levels are RL-LMPC's), the
-    algorithm (discrete or continuous), and the demonstrations (the rule's setpoints, within the budget; a share of
-    every batch needs SB3's one-step replay buffer to draw it from)."""
-    check_agent_action(agent, options)
-    check_action_kind(algo, options.action == "levels")
-    if demo.days:
-        check_demonstrable(agent, options)
-        if demo.days * STEPS_PER_DAY >= steps:
-            raise ValueError(f"{demo.days} demonstration days take {demo.days * STEPS_PER_DAY} of the {steps} "
-                             "steps: no budget is left to learn")
-    if demo.share and not demo.days:
-        raise ValueError("a demonstration share needs demonstration days to draw from")
-    if demo.share and ("replay_buffer_class" in algo_kwargs or algo_kwargs.get("n_steps", 1) != 1
-                       or algorithm_class(algo).__name__ in ("PPO", "A2C")):
-        raise ValueError("a demonstration share draws from SB3's one-step replay buffer: it cannot be combined "
-                         "with n_steps, another replay_buffer_class or an on-policy algorithm")
 
 
 def _lmpc_options_record(options: Any) -> dict[str, Any]:

@@ -1,5 +1,6 @@
 """The RL agents' keys of an experiment's ``[training]`` table: what `agents.training.Sb3Trainer` reads beside the
-suite's own keys (`benchmark.experiment.TrainingSpec`: steps, eval_every, bound, train_days, validation_days)."""
+suite's own keys (`benchmark.experiment.TrainingSpec`: steps, eval_every, bound, train_days, validation_days), and
+what their action, algorithm and demonstration options must agree with (`check_action_options`)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from agents.sb3 import DEFAULT_ALGO
+from agents.actions import check_agent_action
+from agents.demonstrations import DemonstrationOptions, check_demonstrations
+from agents.observations import EnvOptions
+from agents.sb3 import DEFAULT_ALGO, algorithm_class, check_action_kind
 from benchmark.options import options_from_mapping
 
 SAMPLING = ("opportunity", "uniform")
@@ -44,3 +48,12 @@ class Sb3TrainingOptions:
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any] | None) -> Sb3TrainingOptions:
         return options_from_mapping(cls, options, "[training]")
+
+
+def check_action_options(agent: str, algo: str, options: EnvOptions, demo: DemonstrationOptions,
+                         steps: int, algo_kwargs: Mapping[str, Any]) -> None:
+    """What the action options must agree with, before anything is built: the agent (levels are RL-LMPC's), the
+    algorithm (discrete or continuous), and the demonstrations (`agents.demonstrations.check_demonstrations`)."""
+    check_agent_action(agent, options)
+    check_action_kind(algo, options.action == "levels")
+    check_demonstrations(agent, algorithm_class(algo).__name__, options, demo, steps, algo_kwargs)

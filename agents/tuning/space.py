@@ -19,7 +19,7 @@ from agents.actions import AGENTS
 from agents.demonstrations import DemonstrationOptions
 from agents.observations import EnvOptions
 from agents.sb3 import DEFAULT_ALGO, algorithm_class, hyperparameters
-from agents.training import check_action_options
+from agents.training_options import check_action_options
 
 DEFAULT_STEPS = 10_000
 
