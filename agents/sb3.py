@@ -71,8 +71,8 @@ TUNED: dict[str, dict[str, Any]] = {
     # are [2048, 2048]).
     "CrossQ": {**_OFF_POLICY, "learning_rate": 1e-3, "policy_kwargs": {"net_arch": [256, 256]}},
     "DQN": _Q_LEARNING,
-    # 25 quantiles instead of sb3-contrib's 200: the quantile Huber loss is quadratic in them (one update took
-    # 1.4 s at 200, 9 ms at 25, batch 256, one thread: docs/findings.md).
+    # 25 quantiles instead of sb3-contrib's 200: the quantile Huber loss is quadratic in them, and at 200 the
+    # updates alone take most of an hour per 10 000 steps on one core (docs/findings.md, Compute).
     "QRDQN": {**_Q_LEARNING, "policy_kwargs": {**_OFF_POLICY["policy_kwargs"], "n_quantiles": 25}},
     "PPO": {},
     "A2C": {},

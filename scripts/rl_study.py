@@ -27,7 +27,7 @@ def main() -> None:
     parser.add_argument("--algo", default="TD3")
     parser.add_argument("--env", default="{}", help="env options as JSON")
     parser.add_argument("--algo-kwargs", default="{}", help="SB3 keyword arguments as JSON")
-    parser.add_argument("--demonstrations", default="{}", help="demonstration options as JSON (days, epsilon)")
+    parser.add_argument("--demonstrations", default="{}", help="demonstration options as JSON (days, epsilon, share)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=10_000)
     args = parser.parse_args()
@@ -37,15 +37,16 @@ def main() -> None:
         references = stored_references(args.store, days)
     except MissingReferences as err:
         raise SystemExit(str(err)) from None
+    env, algo_kwargs, demonstrations = (json.loads(text) for text in (args.env, args.algo_kwargs,
+                                                                      args.demonstrations))
     for seed in args.seeds:
         started = time.perf_counter()
         result = train(args.agent, args.algo, args.steps, seed, eval_scenarios=days, references=references,
-                       env_options=json.loads(args.env), algo_kwargs=json.loads(args.algo_kwargs),
-                       demonstrations=json.loads(args.demonstrations), progress=False)
+                       env_options=env, algo_kwargs=algo_kwargs, demonstrations=demonstrations, progress=False)
         curve = result.curve
         print(json.dumps({
-            "lever": args.name, "agent": args.agent, "algo": result.algo, "env": json.loads(args.env),
-            "algo_kwargs": json.loads(args.algo_kwargs), "demonstrations": json.loads(args.demonstrations),
+            "lever": args.name, "agent": args.agent, "algo": result.algo, "env": env,
+            "algo_kwargs": algo_kwargs, "demonstrations": demonstrations,
             "seed": seed, "steps": args.steps,
             "best_capture_pct": round(result.best_score, 2), "best_at": result.best_timesteps,
             "final_capture_pct": round(result.final_score, 2),
