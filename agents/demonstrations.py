@@ -65,10 +65,15 @@ def check_demonstrations(agent: str, algo: str, options: EnvOptions, demo: Demon
                              "steps: no budget is left to learn")
     if demo.share and not demo.days:
         raise ValueError("a demonstration share needs demonstration days to draw from")
-    if demo.share and ("replay_buffer_class" in algo_kwargs or algo_kwargs.get("n_steps", 1) != 1
-                       or algo in ("PPO", "A2C")):
-        raise ValueError("a demonstration share draws from SB3's one-step replay buffer: it cannot be combined "
-                         "with n_steps, another replay_buffer_class or an on-policy algorithm")
+    if algo == "TD3BC" and not demo.days:
+        raise ValueError("TD3BC imitates demonstrations: give [training] demonstrations = { days = N }")
+    if algo == "TD3BC" and steps > algo_kwargs.get("buffer_size", steps):
+        raise ValueError(f"TD3BC keeps imitating its demonstrations: a buffer of {algo_kwargs['buffer_size']} "
+                         f"transitions would overwrite them within {steps} steps; raise buffer_size")
+    if (demo.share or algo == "TD3BC") and ("replay_buffer_class" in algo_kwargs
+                                            or algo_kwargs.get("n_steps", 1) != 1 or algo in ("PPO", "A2C")):
+        raise ValueError("a demonstration share and TD3BC draw from SB3's one-step replay buffer: they cannot be "
+                         "combined with n_steps, another replay_buffer_class or an on-policy algorithm")
 
 
 class DemonstrationBuffer(ReplayBuffer):
@@ -87,6 +92,14 @@ class DemonstrationBuffer(ReplayBuffer):
         demonstrated = np.random.randint(0, self.demonstrations, size=from_demonstrations)  # noqa: NPY002
         own = np.random.randint(self.demonstrations, self.pos, size=batch_size - from_demonstrations)  # noqa: NPY002
         indices = np.concatenate([demonstrated, own])
+        return self._get_samples(indices, env=env)
+
+    def sample_demonstrations(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        """A batch of the rule's transitions only (TD3+BC's imitation term, `agents.td3bc`)."""
+        if not self.demonstrations or self.full:
+            raise RuntimeError("no demonstrations left in the replay buffer to sample (none were added, or the "
+                               "buffer has wrapped over them)")
+        indices = np.random.randint(0, self.demonstrations, size=batch_size)  # noqa: NPY002
         return self._get_samples(indices, env=env)
 
 

@@ -32,6 +32,7 @@ a 100 000-step budget's first two thirds.
 from __future__ import annotations
 
 import copy
+import inspect
 import io
 from typing import Any
 
@@ -41,16 +42,20 @@ from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 
+from agents.td3bc import TD3BC
+
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {
     "A2C": A2C, "DDPG": DDPG, "PPO": PPO, "SAC": SAC, "TD3": TD3, "DQN": DQN,
     # sb3-contrib: distributional critics (QR-DQN, TQC) and batch-normalised critics without targets (CrossQ).
     "QRDQN": QRDQN, "TQC": TQC, "CROSSQ": CrossQ,
+    # TD3 with a behaviour-cloning actor term on demonstrations (agents.td3bc).
+    "TD3BC": TD3BC,
 }
 DEFAULT_ALGO = "TD3"
-NOISY_ALGORITHMS = ("DDPG", "TD3")
+NOISY_ALGORITHMS = ("DDPG", "TD3", "TD3BC")
 # Algorithms that act in a finite set only (env option action = "levels"); A2C and PPO take either.
 DISCRETE_ONLY = ("DQN", "QRDQN")
-CONTINUOUS_ONLY = ("DDPG", "SAC", "TD3", "TQC", "CrossQ")
+CONTINUOUS_ONLY = ("DDPG", "SAC", "TD3", "TD3BC", "TQC", "CrossQ")
 ACTION_NOISE_SIGMA = 0.1
 PRESETS = ("tuned", "sb3")
 
@@ -64,6 +69,7 @@ _Q_LEARNING = {**_OFF_POLICY, "learning_rate": 5e-4, "train_freq": 4, "gradient_
                "target_update_interval": 250, "exploration_fraction": 0.3, "exploration_final_eps": 0.05}
 TUNED: dict[str, dict[str, Any]] = {
     "TD3": {**_OFF_POLICY, "learning_rate": 1e-3},
+    "TD3BC": {**_OFF_POLICY, "learning_rate": 1e-3},
     "DDPG": {**_OFF_POLICY, "learning_rate": 1e-3},
     "SAC": {**_OFF_POLICY, "learning_rate": 3e-4},
     "TQC": {**_OFF_POLICY, "learning_rate": 3e-4},
@@ -96,6 +102,19 @@ def check_action_kind(algo: str, discrete: bool) -> None:
     if not discrete and name in DISCRETE_ONLY:
         raise ValueError(f"{name} chooses among discrete actions: give the RL-LMPC agent env = "
                          "{ action = 'levels', levels = K }")
+
+
+def constructor_parameters(cls: type[BaseAlgorithm]) -> dict[str, inspect.Parameter]:
+    """The keyword arguments ``cls`` takes: its own, and its bases' where it passes ``**kwargs`` on (TD3BC)."""
+    parameters: dict[str, inspect.Parameter] = {}
+    for klass in cls.__mro__:
+        own = inspect.signature(klass.__init__).parameters
+        for name, parameter in own.items():
+            if parameter.kind in (parameter.POSITIONAL_OR_KEYWORD, parameter.KEYWORD_ONLY):
+                parameters.setdefault(name, parameter)
+        if not any(p.kind == p.VAR_KEYWORD for p in own.values()):
+            break
+    return parameters
 
 
 def hyperparameters(algo: str, preset: str = "tuned", overrides: dict[str, Any] | None = None) -> dict[str, Any]:

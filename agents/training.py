@@ -22,7 +22,6 @@ give the same curve. NumPy's BLAS thread count is the worker's (`benchmark.execu
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 import sys
 import time
@@ -55,6 +54,7 @@ from agents.sb3 import (
     DEFAULT_ALGO,
     action_noise,
     algorithm_class,
+    constructor_parameters,
     hyperparameters,
     learning_starts,
     model_bytes,
@@ -392,7 +392,7 @@ class Sb3Trainer:
         and LMPC options, the training days, and a budget that would store an untrained policy."""
         cls = algorithm_class(options.algo)
         kwargs = hyperparameters(cls.__name__, options.preset, dict(options.algo_kwargs))
-        accepted = inspect.signature(cls.__init__).parameters
+        accepted = constructor_parameters(cls)
         unknown = sorted(set(kwargs) - set(accepted))
         if unknown:
             raise ValueError(f"{cls.__name__} takes no argument(s) {unknown} (algo_kwargs)")

@@ -199,3 +199,57 @@ def test_a_demonstration_share_reaches_the_buffer_and_needs_a_one_step_buffer(pa
         train("rl_lmpc", "TD3", steps=300, seed=0, demonstrations={"share": 0.5}, **common)
     with pytest.raises(ValueError, match="one-step replay buffer"):
         train("rl_lmpc", "TD3", steps=300, seed=0, demonstrations=demonstrations, algo_kwargs={"n_steps": 3}, **common)
+
+
+def _demonstrated_pendulum(action: float, demonstrations: int, **kwargs):
+    """TD3BC on Pendulum whose buffer holds ``demonstrations`` transitions, every one acting ``action``."""
+    import gymnasium
+    from stable_baselines3.common.logger import configure
+
+    model = sb3.algorithm_class("TD3BC")("MlpPolicy", gymnasium.make("Pendulum-v1"), seed=0, device="cpu",
+                                         learning_starts=0, batch_size=64, **kwargs)
+    model.set_logger(configure(None, []))
+    rng = np.random.default_rng(0)
+    for _ in range(demonstrations):
+        obs = rng.uniform(-1, 1, (1, 3)).astype(np.float32)
+        model.replay_buffer.add(obs, obs, np.array([[action]]), np.array([rng.normal()]), np.array([False]), [{}])
+    model.replay_buffer.demonstrations = demonstrations
+    return model
+
+
+def test_td3bc_imitates_its_demonstrations_where_alpha_is_small():
+    model = _demonstrated_pendulum(0.5, 256, bc_alpha=1e-3, policy_kwargs={"net_arch": [32, 32]})
+    states = np.random.default_rng(1).uniform(-1, 1, (50, 3)).astype(np.float32)
+
+    def largest_miss() -> float:  # Pendulum's actions are ±2: the demonstrated 0.5, scaled
+        return float(np.abs(model.predict(states, deterministic=True)[0] / 2.0 - 0.5).max())
+
+    untrained = largest_miss()
+    model._current_progress_remaining = 1.0
+    model.train(gradient_steps=400, batch_size=64)
+    assert untrained > 0.3 and largest_miss() < 0.1
+
+
+def test_td3bc_anneals_its_imitation_weight_and_needs_demonstrations():
+    model = _demonstrated_pendulum(0.0, 0, bc_decay=0.75)
+    model._current_progress_remaining = 1.0
+    assert model.bc_weight() == 1.0
+    model._current_progress_remaining = 0.0
+    assert model.bc_weight() == pytest.approx(0.25)
+    with pytest.raises(RuntimeError, match="needs demonstrations"):
+        model.train(gradient_steps=1, batch_size=8)
+    for bad in ({"bc_alpha": 0.0}, {"bc_decay": 1.5}):
+        with pytest.raises(ValueError, match="bc_"):
+            _demonstrated_pendulum(0.0, 0, **bad)
+
+
+def test_td3bc_is_checked_before_it_trains():
+    trainer, spec = Sb3Trainer("rl_lmpc"), TrainingSpec(steps=3000)
+    with pytest.raises(ValueError, match="TD3BC imitates demonstrations"):
+        trainer.check(spec, Sb3TrainingOptions(algo="TD3BC"))
+    with pytest.raises(ValueError, match="overwrite them"):
+        trainer.check(spec, Sb3TrainingOptions(algo="TD3BC", demonstrations={"days": 2},
+                                               algo_kwargs={"buffer_size": 2000}))
+    with pytest.raises(ValueError, match="one-step replay buffer"):
+        trainer.check(spec, Sb3TrainingOptions(algo="TD3BC", demonstrations={"days": 2}, algo_kwargs={"n_steps": 3}))
+    trainer.check(spec, Sb3TrainingOptions(algo="TD3BC", demonstrations={"days": 2}, algo_kwargs={"bc_decay": 1.0}))
