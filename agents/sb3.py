@@ -118,13 +118,18 @@ def constructor_parameters(cls: type[BaseAlgorithm]) -> dict[str, inspect.Parame
 
 
 def hyperparameters(algo: str, preset: str = "tuned", overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Constructor keyword arguments of ``algo`` (no action noise: `action_noise` adds it for the env)."""
+    """Constructor keyword arguments of ``algo`` (no action noise: `action_noise` adds it for the env): the
+    preset's table with ``overrides`` over it, entry by entry and, inside ``policy_kwargs``, key by key (so
+    ``policy_kwargs = { net_arch = [64, 64] }`` keeps the table's optimiser)."""
     if preset not in PRESETS:
         raise ValueError(f"unknown hyperparameter preset {preset!r}; valid: {', '.join(PRESETS)}")
     name = algorithm_class(algo).__name__
     # Deep: SB3 keeps policy_kwargs and SAC writes into it, which must not leak into the shared table.
     table = copy.deepcopy(TUNED[name]) if preset == "tuned" else {}
-    table.update(overrides or {})
+    overrides = copy.deepcopy(dict(overrides or {}))
+    if isinstance(overrides.get("policy_kwargs"), dict):
+        overrides["policy_kwargs"] = {**table.get("policy_kwargs", {}), **overrides["policy_kwargs"]}
+    table.update(overrides)
     return table
 
 

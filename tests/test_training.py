@@ -65,6 +65,14 @@ def test_hyperparameter_tables_are_independent_of_the_models_built_from_them(par
     SAC("MlpPolicy", env, device="cpu", **sb3.hyperparameters("SAC"))
     assert sb3.hyperparameters("TD3")["policy_kwargs"] == {"net_arch": [256, 256], "optimizer_kwargs": {"fused": True}}
     TD3("MlpPolicy", env, device="cpu", **sb3.hyperparameters("TD3"))
+
+
+def test_policy_arguments_override_the_tables_key_by_key():
+    smaller = sb3.hyperparameters("TD3", overrides={"policy_kwargs": {"net_arch": [64, 64]}, "gamma": 0.99})
+    assert smaller["policy_kwargs"] == {"net_arch": [64, 64], "optimizer_kwargs": {"fused": True}}
+    assert smaller["gamma"] == 0.99 and sb3.hyperparameters("TD3")["policy_kwargs"]["net_arch"] == [256, 256]
+    assert sb3.hyperparameters("TD3", "sb3", {"policy_kwargs": {"net_arch": [8]}}) == {
+        "policy_kwargs": {"net_arch": [8]}}
 # --------------------------------------------------------------------------------------------- training
 
 

@@ -68,8 +68,9 @@ def test_a_trial_overrides_the_table_and_keeps_its_policy_arguments():
     assert kwargs["action_noise_sigma"] == 0.2
     assert kwargs["algo_kwargs"] == {"learning_rate": 5e-4, "batch_size": 128, "train_freq": 4, "tau": 0.01,
                                      "gamma": 0.99, "gradient_steps": 4,  # one update per step, batched by 4
-                                     "policy_kwargs": {"net_arch": [128, 128, 128],
-                                                       "optimizer_kwargs": {"fused": True}}}
+                                     "policy_kwargs": {"net_arch": [128, 128, 128]}}
+    built = sb3.hyperparameters("TD3", overrides=kwargs["algo_kwargs"])
+    assert built["policy_kwargs"] == {"net_arch": [128, 128, 128], "optimizer_kwargs": {"fused": True}}
     dqn = tuning.train_kwargs("DQN", {"train_freq": 8, "net_width": 64, "net_depth": 1})["algo_kwargs"]
     assert "gradient_steps" not in dqn and dqn["policy_kwargs"]["net_arch"] == [64]
 

@@ -96,9 +96,8 @@ def train_kwargs(algo: str, params: Mapping[str, Any]) -> dict[str, Any]:
     (its policy arguments kept, the network replaced) and, where searched, ``action_noise_sigma``."""
     name = algorithm_class(algo).__name__
     sb3_args = {k: v for k, v in params.items() if k not in (NET_WIDTH, NET_DEPTH, NOISE_SIGMA)}
-    policy = dict(hyperparameters(name).get("policy_kwargs", {}))
-    policy["net_arch"] = [int(params[NET_WIDTH])] * int(params[NET_DEPTH])
-    sb3_args["policy_kwargs"] = policy
+    # Over the table's policy arguments key by key (`agents.sb3.hyperparameters`): its optimiser is kept.
+    sb3_args["policy_kwargs"] = {"net_arch": [int(params[NET_WIDTH])] * int(params[NET_DEPTH])}
     if SEARCH_SPACES[name].one_update_per_step:
         sb3_args["gradient_steps"] = sb3_args["train_freq"]
     kwargs: dict[str, Any] = {"algo_kwargs": sb3_args}
