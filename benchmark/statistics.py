@@ -15,7 +15,7 @@ make intervals about sqrt(5) times too narrow. Hence, for every controller alike
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -89,8 +89,10 @@ def bootstrap_ci(
     n_resamples: int = 2000,
     seed: int = 0,
     min_days: int = MIN_DAYS_FOR_CI,
+    statistic: Callable[..., np.ndarray] | None = None,
 ) -> tuple[float, float]:
-    """Stratified percentile-bootstrap CI of the IQM across days of the per-day seed means.
+    """Stratified percentile-bootstrap CI of the IQM (or ``statistic(values, axis=-1)``, e.g. ``np.mean``)
+    across days of the per-day seed means.
 
     Each resample draws the days with replacement (a day's seeds stay together: they share its prices, so days,
     not cells, are the independent unit) and, within each drawn day, that day's seeds with replacement (as many
@@ -122,7 +124,7 @@ def bootstrap_ci(
         values = np.take(table, days[..., None] * width + draws)  # flat gather: cheaper than 2-D fancy indexing
         used = np.arange(width) < n_seeds[..., None]
         means = np.where(used, values, 0.0).sum(axis=-1) / n_seeds
-        stats[start : start + b] = _iqm_along(means, axis=-1)
+        stats[start : start + b] = (statistic or _iqm_along)(means, axis=-1)
     alpha = 1.0 - confidence
     low, high = np.quantile(stats, [alpha / 2.0, 1.0 - alpha / 2.0])
     return float(low), float(high)

@@ -16,6 +16,7 @@ from benchmark.constraints import PATH_CONSTRAINTS
 from benchmark.experiment import BOUND_CONTROLLER, REFERENCE_CONTROLLER
 from benchmark.metrics import MIN_DAYS_FOR_CI, aggregate, iqm
 from benchmark.scenario_selection import DAY_TYPES
+from reports.against_rule import against_rule_items
 from reports.data import ReportData, experiment_role
 from reports.display import Item, NamedFigure, md_code
 from reports.fig_capture import capture_strip_figure
@@ -236,6 +237,7 @@ def capture_section(data: ReportData) -> list[Item]:
                 precision=1,
             )
         )
+    items.extend(against_rule_items(data))
     if not table["bound_cost"].notna().any():
         items.append("This run has no bound cells, so there is no per-day capture to show.")
         return items

@@ -20,7 +20,7 @@ from benchmark.runner import run_experiment
 from benchmark.scenarios import get_set, set_day_types
 from benchmark.store import Store
 from benchmark.tables import kpi_table
-from reports import capture, fig_capture, fig_days, fig_learning, opportunity, sections, tables
+from reports import against_rule, capture, fig_capture, fig_days, fig_learning, opportunity, sections, tables
 from reports.build import SECTIONS, build_report, make_notebook
 from reports.curves import curve_band, iqm_with_ci
 from reports.data import default_day, load_run, resolve_day
@@ -528,6 +528,37 @@ def test_capture_table_per_controller(fake):
     assert frame.loc["enmpc", "of it electricity (%)"] == "4.73"
     assert frame.loc["enmpc", "of it inventory (%)"] == "0.00"
     assert frame.loc["lmpc", "savings vs nominal, IQM (%)"] == "10.55 (n < 10)"  # IQM of 15, 10, 10.1, 11
+
+
+def test_every_controller_is_set_against_the_rule_on_the_days_both_have_a_capture(fake):
+    """The rule captures 50 % of V and 25 % of N; direct_rl's seeds 40, 60, 80 % on V and −750 % on N."""
+    refs = {V: (1000.0, 1100.0, 900.0), N: (1000.0, 1100.0, 960.0)}
+    rule = _fake_table([("rule_lmpc", V, 0, 950.0), ("rule_lmpc", N, 0, 990.0)], refs)
+    table = pd.concat([fake, rule], ignore_index=True)
+    metas = {("direct_rl", s): {"config": {"demonstrations": {"days": 20}}} for s in range(3)}
+    comparison = against_rule.rule_comparison(table, metas).set_index("controller")
+    assert list(comparison.index) == ["lmpc", "direct_rl"]  # neither the reference, the bound nor the rule
+    assert comparison.loc["lmpc", "days"] == 2 and comparison.loc["lmpc", "demonstrations"] == ""
+    assert comparison.loc["lmpc", "gain_iqm"] == pytest.approx(-12.5)  # 0 on V, −25 on N
+    assert comparison.loc["direct_rl", "gain_iqm"] == pytest.approx((10.0 - 775.0) / 2)
+    # direct_rl beats the rule with two seeds of three on V, never on N.
+    assert comparison.loc["direct_rl", "p_beats_rule"] == pytest.approx((2 / 3 + 0.0) / 2)
+    assert comparison.loc["direct_rl", "demonstrations"] == "rule, 20 days"
+    assert np.isnan(comparison.loc["direct_rl", "p_ci_low"])  # two days: no interval
+    shown = against_rule.rule_comparison_display(comparison.reset_index())
+    assert shown.loc["direct_rl", "P(beats the rule on a day) [95 % CI] (%)"] == "33"
+    assert against_rule.rule_comparison(fake).empty  # no rule in the run: nothing to compare with
+
+
+def test_the_probability_of_beating_the_rule_has_a_bootstrap_interval():
+    days = [f"epex_da/2024-02-{d:02d}" for d in range(1, 13)]
+    refs = {d: (1000.0, 1100.0, 900.0) for d in days}
+    cells = [("rule_lmpc", d, 0, 950.0) for d in days]  # 50 % every day
+    cells += [("rl_lmpc", d, s, 940.0 if (i + s) % 2 else 960.0) for i, d in enumerate(days) for s in range(2)]
+    comparison = against_rule.rule_comparison(_fake_table(cells, refs)).set_index("controller")
+    row = comparison.loc["rl_lmpc"]
+    assert row["p_beats_rule"] == pytest.approx(0.5) and row["gain_iqm"] == pytest.approx(0.0)
+    assert 0.0 <= row["p_ci_low"] < 0.5 < row["p_ci_high"] <= 1.0
 
 
 def test_capture_groups_per_market_and_day_type(fake):
