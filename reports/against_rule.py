@@ -10,6 +10,7 @@ bootstrap's CI of that mean). The rule is deterministic, so a day's seeds differ
 
 from __future__ import annotations
 
+import html
 import math
 
 import numpy as np
@@ -82,6 +83,18 @@ def rule_comparison_display(comparison: pd.DataFrame) -> pd.DataFrame:
             _interval(r.p_beats_rule, r.p_ci_low, r.p_ci_high, scale=100.0, digits=0)
             for r in comparison.itertuples()],
     }).set_index("controller")
+
+
+def against_rule_markdown(comparison: pd.DataFrame) -> str:
+    """The comparison as a Markdown table (the README's headline block); "" when there is nothing to compare."""
+    if comparison.empty:
+        return ""
+    shown = rule_comparison_display(comparison)
+    lines = ["| controller | " + " | ".join(shown.columns) + " |", "|" + "---|" * (len(shown.columns) + 1)]
+    # A user's controller name: its HTML stays text, its pipes do not end the cell.
+    lines += ["| " + " | ".join(str(v).replace("|", "\\|") for v in (html.escape(name, quote=False), *row)) + " |"
+              for name, row in zip(shown.index, shown.itertuples(index=False), strict=True)]
+    return "\n".join(lines)
 
 
 def against_rule_items(data: ReportData) -> list[Item]:

@@ -8,7 +8,9 @@ from pathlib import Path
 
 from benchmark.store import Store
 from benchmark.tables import kpi_table
+from reports.against_rule import RULE_CONTROLLER, against_rule_markdown, rule_comparison
 from reports.capture import controller_summary, interval_text, number_text, roles_sentence
+from reports.data import policy_metas
 from reports.display import md_code
 from reports.seed_claims import claims_markdown, claims_table, is_seed_experiment
 
@@ -102,6 +104,11 @@ def headline_table(store: Store, run_id: str) -> str:
         lines.append("| " + " | ".join(_escape(c) for c in cells) + " |")
     lines.append("")
     lines += [f"- **{_escape(h)}**: {text}" for h, text in HEADLINE_COLUMNS]
+    against = against_rule_markdown(rule_comparison(table, policy_metas(store.policies(run_id))))
+    if against:
+        lines += ["", f"Against the price-rank rule ({md_code(RULE_CONTROLLER)}) on the same days (the demonstrator "
+                  "of agents trained with demonstrations): gain in capture points, IQM across days [95 % CI], and "
+                  "the probability of beating the rule on a day [95 % CI].", "", against]
     failed = table[table["status"] != "ok"]
     if len(failed):
         lines.append(f"\n{len(failed)} cell(s) failed: see {md_code(f'python -m benchmark show {run_id}')}.")

@@ -547,6 +547,9 @@ def test_every_controller_is_set_against_the_rule_on_the_days_both_have_a_captur
     assert np.isnan(comparison.loc["direct_rl", "p_ci_low"])  # two days: no interval
     shown = against_rule.rule_comparison_display(comparison.reset_index())
     assert shown.loc["direct_rl", "P(beats the rule on a day) [95 % CI] (%)"] == "33"
+    markdown = against_rule.against_rule_markdown(comparison.reset_index()).splitlines()
+    assert markdown[0].startswith("| controller | days | demonstrations | gain over the rule")
+    assert markdown[3] == "| direct_rl | 2 | rule, 20 days | -382.5 | 33 |"
     assert against_rule.rule_comparison(fake).empty  # no rule in the run: nothing to compare with
 
 
