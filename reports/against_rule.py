@@ -66,7 +66,10 @@ def rule_comparison(table: pd.DataFrame, metas: dict[tuple[str, int], dict] | No
     return pd.DataFrame(rows)
 
 
-def _interval(value: float, low: float, high: float, scale: float = 1.0, digits: int = 1) -> str:
+def ci_text(value: float, low: float, high: float, scale: float = 1.0, digits: int = 1) -> str:
+    """"value [low, high]" scaled, "value" without an interval, "–" without a value."""
+    if math.isnan(value):
+        return "–"
     text = fixed(value * scale, digits)
     return text if math.isnan(low) else f"{text} [{fixed(low * scale, digits)}, {fixed(high * scale, digits)}]"
 
@@ -78,9 +81,9 @@ def rule_comparison_display(comparison: pd.DataFrame) -> pd.DataFrame:
         "days": comparison["days"],
         "demonstrations": comparison["demonstrations"].replace("", "–"),
         "gain over the rule, IQM [95 % CI] (capture points)": [
-            _interval(r.gain_iqm, r.gain_ci_low, r.gain_ci_high) for r in comparison.itertuples()],
+            ci_text(r.gain_iqm, r.gain_ci_low, r.gain_ci_high) for r in comparison.itertuples()],
         "P(beats the rule on a day) [95 % CI] (%)": [
-            _interval(r.p_beats_rule, r.p_ci_low, r.p_ci_high, scale=100.0, digits=0)
+            ci_text(r.p_beats_rule, r.p_ci_low, r.p_ci_high, scale=100.0, digits=0)
             for r in comparison.itertuples()],
     }).set_index("controller")
 

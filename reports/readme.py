@@ -9,8 +9,9 @@ from pathlib import Path
 from benchmark.store import Store
 from benchmark.tables import kpi_table
 from reports.against_rule import RULE_CONTROLLER, against_rule_markdown, rule_comparison
+from reports.budgets import budget_markdown
 from reports.capture import controller_summary, interval_text, number_text, roles_sentence
-from reports.data import policy_metas
+from reports.data import load_run, policy_metas
 from reports.display import md_code
 from reports.seed_claims import claims_markdown, claims_table, is_seed_experiment
 
@@ -21,6 +22,10 @@ SEED_HEADING = "## The seed paper's protocol"
 SEED_COMMANDS = (
     "`python -m benchmark run --experiment seed --all --run-id seed` then `python -m benchmark report seed --readme`"
 )
+# The training-budget profile's run (`benchmark/experiments/curve.toml`) fills its own block too.
+CURVE_EXPERIMENT = "curve"
+CURVE_START, CURVE_END = "<!-- budgets:start -->", "<!-- budgets:end -->"
+CURVE_HEADING = "## Capture against the training budget"
 FIGURE = "fig_day_power.png"
 
 # (header, what the column is): one legend line per column under the table.
@@ -145,17 +150,34 @@ def seed_claims_block(store: Store, run_id: str) -> str:
     )
 
 
+def budgets_block(store_path: str, run_id: str) -> str:
+    """Markdown: where the budget table comes from (run, commit, how to regenerate), then the table."""
+    data = load_run(store_path, run_id)
+    git = data.manifest.get("git") or "unknown revision"
+    table = budget_markdown(data) or "No agent of this run was trained at two budgets."
+    return (
+        f"Run `{run_id}` ({git}) of the training-budget profile (`benchmark/experiments/curve.toml`); regenerate "
+        f"with `python -m benchmark run --experiment curve --run-id {run_id}` then `python -m benchmark report "
+        f"{run_id} --readme`. Capture on the run's days (IQM across days of the per-day seed means, stratified "
+        f"bootstrap 95 % CI); definitions in `reports/budgets.py`.\n\n{table}"
+    )
+
+
 def update_readme(store_path: str, run_id: str, report_dir: Path, readme: Path, figure_dir: Path) -> None:
     """Replace the block between the headline markers of ``readme`` and copy the report's day figure.
 
     A run of the seed protocol (experiment "seed") leaves the headline alone and replaces the block between the
     seed-claims markers with its claims table instead (appending the section with the markers when they are
-    missing)."""
+    missing); a run of the training-budget profile (experiment "curve") likewise fills the budgets block."""
     text = readme.read_text()
     store = Store(store_path, read_only=True)
     manifest = store.manifest(run_id)
     if is_seed_experiment(manifest):
         readme.write_text(replace_block(text, SEED_START, SEED_END, seed_claims_block(store, run_id), SEED_HEADING))
+        return
+    if (manifest.get("experiment") or {}).get("name") == CURVE_EXPERIMENT:
+        readme.write_text(replace_block(text, CURVE_START, CURVE_END, budgets_block(store_path, run_id),
+                                        CURVE_HEADING))
         return
     if START not in text or END not in text:
         raise ValueError(f"{readme} has no {START} ... {END} block to update")

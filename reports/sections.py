@@ -12,6 +12,7 @@ from datetime import UTC, datetime
 import pandas as pd
 
 from benchmark.experiment import BOUND_CONTROLLER
+from reports.budgets import budget_items
 from reports.data import ReportData, experiment_role, price_spreads
 from reports.display import Item, NamedFigure, md_code, md_text
 from reports.fig_compute import compute_figure
@@ -92,7 +93,7 @@ def learning_curves_section(data: ReportData) -> list[Item]:
             "rl_lmpc`) to train agents and store their curves."
         ]
     fig, notes = result
-    return [NamedFigure("learning_curves", fig), "\n".join(f"- {n}" for n in notes)]
+    return [NamedFigure("learning_curves", fig), "\n".join(f"- {n}" for n in notes), *budget_items(data)]
 
 
 def _no_day(data: ReportData) -> str:

@@ -20,7 +20,7 @@ from benchmark.runner import run_experiment
 from benchmark.scenarios import get_set, set_day_types
 from benchmark.store import Store
 from benchmark.tables import kpi_table
-from reports import against_rule, capture, fig_capture, fig_days, fig_learning, opportunity, sections, tables
+from reports import against_rule, budgets, capture, fig_capture, fig_days, fig_learning, opportunity, sections, tables
 from reports.build import SECTIONS, build_report, make_notebook
 from reports.curves import curve_band, iqm_with_ci
 from reports.data import default_day, load_run, resolve_day
@@ -562,6 +562,37 @@ def test_the_probability_of_beating_the_rule_has_a_bootstrap_interval():
     row = comparison.loc["rl_lmpc"]
     assert row["p_beats_rule"] == pytest.approx(0.5) and row["gain_iqm"] == pytest.approx(0.0)
     assert 0.0 <= row["p_ci_low"] < 0.5 < row["p_ci_high"] <= 1.0
+
+
+def test_capture_against_the_budget_groups_an_agents_budgets_and_censors_levels_not_reached():
+    days = [f"epex_da/2024-02-{d:02d}" for d in range(1, 13)]
+    refs = {d: (1000.0, 1100.0, 900.0) for d in days}
+    cells = [("rule_lmpc", d, 0, 950.0) for d in days]  # 50 % every day
+    captures = {"rl_lmpc": 10.0, "rl_lmpc_30k": 40.0, "rl_lmpc_100k": 60.0, "rl_lmpc_demo": 20.0,
+                "rl_lmpc_demo_30k": 30.0, "direct_rl": -5.0}
+    cells += [(name, d, s, 1000.0 - capture) for name, capture in captures.items() for d in days for s in range(2)]
+    table = _fake_table(cells, refs)
+
+    def meta(steps: int, demonstrations: int = 0, agent: str = "rl_lmpc") -> dict:
+        return {"config": {"agent": agent, "algo": "TD3", "seed": 0, "steps": steps, "eval_every": steps // 10,
+                           "demonstrations": {"days": demonstrations} if demonstrations else None}}
+
+    metas = {("rl_lmpc", 0): meta(10_000), ("rl_lmpc_30k", 0): meta(30_000), ("rl_lmpc_100k", 0): meta(100_000),
+             ("rl_lmpc_demo", 0): meta(10_000, 20), ("rl_lmpc_demo_30k", 0): meta(30_000, 20),
+             ("direct_rl", 0): meta(10_000, agent="direct_rl")}
+    rows = budgets.budget_table(table, metas)
+    assert rows["family"].tolist() == ["rl_lmpc"] * 3 + ["rl_lmpc_demo"] * 2  # direct_rl: one budget, not shown
+    assert rows["steps"].tolist() == [10_000, 30_000, 100_000, 10_000, 30_000]
+    assert rows["capture_iqm"].tolist() == pytest.approx([10.0, 40.0, 60.0, 20.0, 30.0])
+    assert rows["p_beats_rule"].tolist() == pytest.approx([0.0, 0.0, 1.0, 0.0, 0.0])
+    shown = budgets.budget_display(rows, rule_capture=50.0).set_index("controller")
+    assert shown.loc["rl_lmpc", "steps to 50 %"] == "100000" == shown.loc["rl_lmpc", "steps to the rule"]
+    assert shown.loc["rl_lmpc_demo_30k", "steps to 50 %"] == "> 30000"  # censored at the largest budget
+    assert shown.loc["rl_lmpc_100k", "capture IQM [95 % CI] (%)"] == "60.0 [60.0, 60.0]"
+    assert budgets.budget_table(table, {("rl_lmpc", 0): meta(10_000)}).empty
+    fig = budgets.budget_figure(rows, {"rule_lmpc": 50.0, "sbm": float("nan")})
+    labels = fig.axes[0].get_legend_handles_labels()[1]
+    assert labels == ["rl_lmpc", "rl_lmpc_demo", "rule_lmpc (50.0 %)"]  # no line for a controller not run
 
 
 def test_capture_groups_per_market_and_day_type(fake):
