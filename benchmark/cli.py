@@ -21,6 +21,7 @@ from benchmark.commands import (
 )
 from benchmark.controller import trained_controller_names
 from benchmark.executors import TimeLimits
+from benchmark.experiment import bundled_profiles
 from benchmark.store import DEFAULT_STORE
 
 _EXECUTOR_HELP = ("'local' (sandboxed worker processes: a cell that crashes, exits or runs out of time fails "
@@ -94,8 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
                   "run --experiment full --jobs 2")
     run.add_argument("--all", action="store_true",
                      help="every registered controller (configured as the experiment file says) on its sets")
-    run.add_argument("--experiment", help="TOML file or bundled profile (default, full, smoke, seed); given alone, "
-                                          "runs that file's controllers (default: the default profile)")
+    run.add_argument("--experiment", help=f"TOML file or bundled profile ({', '.join(bundled_profiles())}); given "
+                                          "alone, runs that file's controllers (default: the default profile)")
     run.add_argument("--controller", action="append", help="controller name(s), comma-separated or repeated")
     run.add_argument("--scenarios", action="append", help="scenario set name(s) or price CSV file(s)")
     run.add_argument("--prices", action="append", help="a price CSV (timestamp,price): every complete day")

@@ -305,17 +305,22 @@ def _role_spec(table: object, source: str, role: str) -> ControllerSpec | None:
     return ControllerSpec(name, options)
 
 
+def bundled_profiles() -> list[str]:
+    """The names of the bundled experiment profiles (`benchmark/experiments/*.toml`)."""
+    return sorted(p.name.removesuffix(".toml") for p in (resources.files("benchmark") / EXPERIMENT_DIR).iterdir()
+                  if p.name.endswith(".toml"))
+
+
 def load_experiment(path_or_name: str | Path) -> Experiment:
-    """Load a TOML experiment file, or a bundled profile by name ('default', 'full', 'smoke')."""
+    """Load a TOML experiment file, or a bundled profile by name (`bundled_profiles`)."""
     path = Path(path_or_name)
     if path.suffix == ".toml" and path.exists():
         text, source = path.read_text(), str(path)
     else:
         bundled = resources.files("benchmark") / EXPERIMENT_DIR / f"{path_or_name}.toml"
         if not bundled.is_file():
-            names = sorted(p.name.removesuffix(".toml") for p in (resources.files("benchmark") / EXPERIMENT_DIR)
-                           .iterdir() if p.name.endswith(".toml"))
-            raise ValueError(f"no experiment file {path_or_name!r}; bundled profiles: {', '.join(names)}")
+            raise ValueError(f"no experiment file {path_or_name!r}; bundled profiles: "
+                             f"{', '.join(bundled_profiles())}")
         text, source = bundled.read_text(), f"{path_or_name}.toml"
     try:
         data = tomllib.loads(text)
