@@ -8,6 +8,7 @@ are environment steps: they count towards the training's budget (`agents.trainin
 
 With ``share`` > 0 the demonstrations stay in the loss after the agent's own transitions outnumber them: that share
 of every batch is drawn from them (`DemonstrationBuffer`; RLPD's symmetric sampling, Ball et al. 2023, at 0.5).
+TD3+BC (`agents.td3bc`) also imitates them: its actor draws a batch of demonstrations alone for its cloning term.
 """
 
 from __future__ import annotations
