@@ -151,7 +151,8 @@ def test_dry_run_prints_the_plan_with_cached_work_and_an_estimate_from_stored_ti
     capsys.readouterr()
     assert cli.main([*args, "--dry-run"]) == 0
     after = capsys.readouterr().out
-    assert re.search(r"play\s+toy_rl\s+2\s+2\s+0", after) and re.search(r"estimate: ≈0\.0 min", after)
+    # An estimate from the stored timings (its value is the toys' wall time: more on a loaded machine).
+    assert re.search(r"play\s+toy_rl\s+2\s+2\s+0", after) and re.search(r"estimate: ≈\d+\.\d min", after)
 
 
 def test_train_command_trains_without_playing(toy, tmp_path):
