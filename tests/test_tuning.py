@@ -7,7 +7,6 @@ validation references are made-up cells of a temporary store (no eNMPC). One rea
 
 from __future__ import annotations
 
-import inspect
 import math
 
 import gymnasium as gym
@@ -48,7 +47,7 @@ class _TinyEnv(gym.Env):
 def test_every_algorithm_has_a_search_space_whose_samples_build_the_model(algo):
     space = tuning.search_space(algo, 10_000)
     cls = sb3.algorithm_class(algo)
-    accepted = set(inspect.signature(cls.__init__).parameters)
+    accepted = set(sb3.constructor_parameters(cls))
     env = _TinyEnv(discrete=algo in sb3.DISCRETE_ONLY)
     study = optuna.create_study(sampler=RandomSampler(seed=0))
     for _ in range(3):

@@ -62,6 +62,9 @@ _ON_POLICY = {**_COMMON, "learning_rate": _log_uniform(1e-5, 1e-3), "ent_coef": 
 
 SEARCH_SPACES: dict[str, SearchSpace] = {
     "TD3": SearchSpace({**_OFF_POLICY, **_TARGET, **_NOISE}, one_update_per_step=True),
+    # TD3+BC: TD3's space and the trade between the critic and imitation (the paper's α = 2.5 inside).
+    "TD3BC": SearchSpace({**_OFF_POLICY, **_TARGET, **_NOISE, "bc_alpha": _log_uniform(0.5, 10.0),
+                          "bc_decay": FloatDistribution(0.0, 1.0)}, one_update_per_step=True),
     "DDPG": SearchSpace({**_OFF_POLICY, **_TARGET, **_NOISE}, one_update_per_step=True),
     "SAC": SearchSpace({**_OFF_POLICY, **_TARGET}, one_update_per_step=True),
     "TQC": SearchSpace({**_OFF_POLICY, **_TARGET}, one_update_per_step=True),
