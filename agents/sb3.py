@@ -16,6 +16,8 @@ protocol: DDPG as it comes, plus σ = 0.1 action noise, which SB3 does not add b
 | action noise | N(0, 0.1) | N(0, 0.1) | (entropy, auto) |
 | optimiser | Adam, fused | Adam, fused | Adam, fused |
 
+TD3BC (TD3+BC, `agents.td3bc`) has TD3's table, with its own ``bc_alpha`` 2.5 and ``bc_decay`` 0 (the paper's).
+
 Why: SB3's DDPG starts learning after 100 steps (one day of random actions), so its critic first fits a single
 day; 1 000 steps is ten days. γ = 1, the undiscounted day (instead of the usual 0.99), because a day is a true
 episode of 96 steps that the benchmark scores undiscounted, and because the economic reward's shaping is exact
