@@ -124,7 +124,9 @@ def budget_markdown(data: ReportData) -> str:
         return ""
     shown = budget_display(budgets, controller_capture(data.table, RULE_CONTROLLER))
     lines = ["| " + " | ".join(shown.columns) + " |", "|" + "---|" * len(shown.columns)]
-    # A user's controller names: their HTML stays text, their pipes do not end the cell.
-    lines += ["| " + " | ".join(html.escape(str(v), quote=False).replace("|", "\\|") for v in row) + " |"
+    # A user's controller names: their HTML stays text; no pipe ends a cell.
+    names = ("family", "controller")
+    lines += ["| " + " | ".join((html.escape(str(v), quote=False) if column in names else str(v)).replace("|", "\\|")
+                                for column, v in zip(shown.columns, row, strict=True)) + " |"
               for row in shown.itertuples(index=False)]
     return "\n".join(lines)
