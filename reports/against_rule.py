@@ -24,6 +24,8 @@ from reports.opportunity import ok_cells
 from reports.style import fixed, ordered_controllers, styled
 
 RULE_CONTROLLER = "rule_lmpc"
+COMPARISON_COLUMNS = ("controller", "days", "demonstrations", "gain_iqm", "gain_ci_low", "gain_ci_high",
+                      "p_beats_rule", "p_ci_low", "p_ci_high")
 
 
 def demonstrations_label(metas: dict[tuple[str, int], dict], controller: str) -> str:
@@ -63,7 +65,7 @@ def rule_comparison(table: pd.DataFrame, metas: dict[tuple[str, int], dict] | No
             "p_beats_rule": float(np.mean([b.mean() for b in beats.values()])),
             "p_ci_low": beat_low, "p_ci_high": beat_high,
         })
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 
 def ci_text(value: float, low: float, high: float, scale: float = 1.0, digits: int = 1) -> str:

@@ -47,14 +47,27 @@ def budget_families(metas: dict[tuple[str, int], dict]) -> pd.DataFrame:
     return frame[["controller", "family", "steps"]].reset_index(drop=True)
 
 
-def budget_table(table: pd.DataFrame, metas: dict[tuple[str, int], dict]) -> pd.DataFrame:
-    """Per controller of a family with at least two budgets: family, steps, capture IQM and CI, P(beats rule)."""
+def capture_stats(table: pd.DataFrame) -> pd.DataFrame:
+    """Capture IQM and CI per controller: one `aggregate` of the run, shared by the budget rows and the lines."""
+    return aggregate(table, kpis=("capture_pct",)).set_index("controller")
+
+
+def reference_lines(capture: pd.DataFrame) -> dict[str, float]:
+    """The capture IQM of the rule and of SBM, the lines a learner must reach (NaN where the run has none)."""
+    return {name: float(capture.loc[name, "capture_pct_iqm"]) if name in capture.index else math.nan
+            for name in (RULE_CONTROLLER, SBM_CONTROLLER)}
+
+
+def budget_table(table: pd.DataFrame, metas: dict[tuple[str, int], dict],
+                 capture: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Per controller of a family with at least two budgets: family, steps, capture IQM and CI, P(beats rule);
+    ``capture`` the run's `capture_stats` when already computed."""
     families = budget_families(metas)
     families = families[families.groupby("family")["steps"].transform("nunique") > 1]
     if families.empty:
         return pd.DataFrame()
-    capture = aggregate(table, kpis=("capture_pct",)).set_index("controller")
-    against = rule_comparison(table, metas).set_index("controller") if len(table) else pd.DataFrame()
+    capture = capture_stats(table) if capture is None else capture
+    against = rule_comparison(table, metas).set_index("controller")
     rows = []
     for row in families.itertuples():
         if row.controller not in capture.index:
@@ -70,12 +83,6 @@ def budget_table(table: pd.DataFrame, metas: dict[tuple[str, int], dict]) -> pd.
             "p_ci_high": math.nan if beats is None else beats["p_ci_high"],
         })
     return pd.DataFrame(rows).sort_values(["family", "steps"], kind="stable").reset_index(drop=True)
-
-
-def controller_capture(table: pd.DataFrame, controller: str) -> float:
-    """A controller's capture IQM across the run's days (NaN when it has none)."""
-    stats = aggregate(table, kpis=("capture_pct",)).set_index("controller")
-    return float(stats.loc[controller, "capture_pct_iqm"]) if controller in stats.index else math.nan
 
 
 def steps_to(budgets: pd.DataFrame, level: float) -> str:
@@ -104,10 +111,11 @@ def budget_display(budgets: pd.DataFrame, rule_capture: float) -> pd.DataFrame:
 
 def budget_items(data: ReportData) -> list[Item]:
     """The learning-curve section's budget comparison (nothing when no agent was trained at two budgets)."""
-    budgets = budget_table(data.table, policy_metas(data.policies))
+    capture = capture_stats(data.table)
+    budgets = budget_table(data.table, policy_metas(data.policies), capture)
     if budgets.empty:
         return []
-    lines = {name: controller_capture(data.table, name) for name in (RULE_CONTROLLER, SBM_CONTROLLER)}
+    lines = reference_lines(capture)
     shown = budget_display(budgets, lines[RULE_CONTROLLER]).set_index(["family", "controller"])
     return [
         NamedFigure("capture_by_budget", budget_figure(budgets, lines)),
@@ -117,12 +125,14 @@ def budget_items(data: ReportData) -> list[Item]:
     ]
 
 
-def budget_markdown(data: ReportData) -> str:
-    """The budget table as Markdown (the README's block of a `curve` run); "" without one."""
-    budgets = budget_table(data.table, policy_metas(data.policies))
+def budget_markdown(table: pd.DataFrame, metas: dict[tuple[str, int], dict]) -> str:
+    """The budget table as Markdown (the README's block of a `curve` run) from the run's KPI table and policy
+    metas; "" without one."""
+    capture = capture_stats(table)
+    budgets = budget_table(table, metas, capture)
     if budgets.empty:
         return ""
-    shown = budget_display(budgets, controller_capture(data.table, RULE_CONTROLLER))
+    shown = budget_display(budgets, reference_lines(capture)[RULE_CONTROLLER])
     lines = ["| " + " | ".join(shown.columns) + " |", "|" + "---|" * len(shown.columns)]
     # A user's controller names: their HTML stays text; no pipe ends a cell.
     names = ("family", "controller")

@@ -45,6 +45,12 @@ def load_run(store_path: str | Path, run_id: str, out_dir: str | Path | None = N
     )
 
 
+def experiment_name(manifest: dict | None) -> str | None:
+    """The name of a run's experiment (None when the manifest does not say)."""
+    exp = (manifest or {}).get("experiment")
+    return exp.get("name") if isinstance(exp, dict) else None
+
+
 def experiment_role(exp: dict, role: str, default: str | None) -> str | None:
     """The controller a run's experiment names for ``role`` (a stored None: the run skipped it)."""
     spec = exp.get(role, default)

@@ -11,7 +11,7 @@ from benchmark.tables import kpi_table
 from reports.against_rule import RULE_CONTROLLER, against_rule_markdown, rule_comparison
 from reports.budgets import budget_markdown
 from reports.capture import controller_summary, interval_text, number_text, roles_sentence
-from reports.data import load_run, policy_metas
+from reports.data import experiment_name, policy_metas
 from reports.display import md_code
 from reports.seed_claims import claims_markdown, claims_table, is_seed_experiment
 
@@ -150,11 +150,11 @@ def seed_claims_block(store: Store, run_id: str) -> str:
     )
 
 
-def budgets_block(store_path: str, run_id: str) -> str:
+def budgets_block(store: Store, run_id: str) -> str:
     """Markdown: where the budget table comes from (run, commit, how to regenerate), then the table."""
-    data = load_run(store_path, run_id)
-    git = data.manifest.get("git") or "unknown revision"
-    table = budget_markdown(data) or "No agent of this run was trained at two budgets."
+    git = store.manifest(run_id).get("git") or "unknown revision"
+    table = (budget_markdown(kpi_table(store, run_id), policy_metas(store.policies(run_id)))
+             or "No agent of this run was trained at two budgets.")
     return (
         f"Run `{run_id}` ({git}) of the training-budget profile (`benchmark/experiments/curve.toml`); regenerate "
         f"with `python -m benchmark run --experiment curve --run-id {run_id}` then `python -m benchmark report "
@@ -175,9 +175,8 @@ def update_readme(store_path: str, run_id: str, report_dir: Path, readme: Path, 
     if is_seed_experiment(manifest):
         readme.write_text(replace_block(text, SEED_START, SEED_END, seed_claims_block(store, run_id), SEED_HEADING))
         return
-    if (manifest.get("experiment") or {}).get("name") == CURVE_EXPERIMENT:
-        readme.write_text(replace_block(text, CURVE_START, CURVE_END, budgets_block(store_path, run_id),
-                                        CURVE_HEADING))
+    if experiment_name(manifest) == CURVE_EXPERIMENT:
+        readme.write_text(replace_block(text, CURVE_START, CURVE_END, budgets_block(store, run_id), CURVE_HEADING))
         return
     if START not in text or END not in text:
         raise ValueError(f"{readme} has no {START} ... {END} block to update")

@@ -50,7 +50,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from reports.data import ReportData
+from reports.data import ReportData, experiment_name
 from reports.display import Item, md_code
 from reports.style import styled
 
@@ -309,8 +309,7 @@ def claims_table(table: pd.DataFrame, curves: pd.DataFrame) -> pd.DataFrame:
 
 def is_seed_experiment(manifest: dict | None) -> bool:
     """The run's experiment is the seed protocol (`benchmark/experiments/seed.toml`, named "seed")."""
-    exp = (manifest or {}).get("experiment")
-    return isinstance(exp, dict) and exp.get("name") == SEED_EXPERIMENT
+    return experiment_name(manifest) == SEED_EXPERIMENT
 
 
 def _has_agents(table: pd.DataFrame, curves: pd.DataFrame) -> bool:

@@ -247,3 +247,22 @@ def test_sample_efficiency_counts_only_checkpoint_candidates():
                                                      "steps_to_80": 6000.0, "steps_to_80_censored": True}
     none = curve.assign(candidate=False)
     assert sample_efficiency(none, budget=6000)["steps_to_50"] == 6000.0
+
+
+def test_the_longer_budget_profiles_train_the_default_profiles_agents(tmp_path):
+    """`curve` and `full` copy the default's agent tables: their base rows must be the default's very trainings
+    (so a curve run finds the default run's 10 000-step policies), and their budget aliases differ in steps only."""
+    from benchmark.experiment import load_experiment
+    from benchmark.plan import plan_trainings
+    from benchmark.plant import PlantParameters
+    from benchmark.store import Store
+
+    store, params = Store(tmp_path / "s.db"), PlantParameters()
+    default = plan_trainings(load_experiment("default"), params, store)
+    for profile in ("curve", "full"):
+        other = plan_trainings(load_experiment(profile), params, store)
+        for key in set(default) & set(other):
+            assert other[key].training_hash == default[key].training_hash, (profile, key)
+        for (name, seed), cell in other.items():
+            base = next(b for b in ("rl_lmpc_demo", "rl_lmpc", "direct_rl") if name.startswith(b))
+            assert cell.options == default[(base, seed)].options, (profile, name)
