@@ -11,7 +11,11 @@ side, so exploration noise starts around the best steady operation instead of th
 [−1, 1] affinely onto the bounds (the seed paper's); "levels" (RL-LMPC only) makes the action one of
 ``levels`` discrete choices, the centred actions −1, …, 0, …, +1 evenly spaced: the product range's two ends, the
 demand and evenly between on each side (the optimal schedules are nearly bang-bang between the ends of the range,
-and a discrete choice can hold the demand exactly, where a continuous critic jitters around it).
+and a discrete choice can hold the demand exactly, where a continuous critic jitters around it); "rank_pairs",
+"rank_share" and "rank_ends" (RL-LMPC only) act on the day's price ranks, the form of the price-rank rule
+(`baselines.rule`): the action sets how many of the day's cheapest quarter hours are made above the demand and
+how many of its dearest below it (`RankActionMap`), so a constant action is a rank rule and the critic ranks a
+share, not a setpoint within a mol/s.
 """
 
 from __future__ import annotations
@@ -23,13 +27,14 @@ from typing import Any, Protocol
 import numpy as np
 from gymnasium import spaces
 
-from agents.observations import EnvOptions
+from agents.observations import SUITE_OBS_LIMIT, EnvOptions
 from benchmark.controller import Observation
 from benchmark.plant import (
     PlantParameters,
     economic_steady_state,
 )
 from benchmark.scenarios import Scenario
+from benchmark.units import STEPS_PER_DAY
 
 
 def scale_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -75,8 +80,22 @@ class ActionMap(Protocol):
 
     def __call__(self, action: Any, observation: Observation) -> MappedAction: ...
 
+    # What the map adds to the observation (names, and their values at an observation): what an action does now.
+    feature_names: tuple[str, ...]
 
-class _BoxActions:
+    def features(self, observation: Observation) -> np.ndarray: ...
+
+
+class _NoFeatures:
+    """A map whose action means the same at every step adds nothing to the observation."""
+
+    feature_names: tuple[str, ...] = ()
+
+    def features(self, observation: Observation) -> np.ndarray:
+        return np.empty(0)
+
+
+class _BoxActions(_NoFeatures):
     """Continuous actions in [-1, 1]^n_actions."""
 
     n_actions: int
@@ -159,7 +178,10 @@ class LmpcActionMap(_BoxActions):
         return float(centred_action(action, self.lower, self.upper, self.centre, self.scale)[0])
 
     def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
-        setpoint = self.setpoint(action)
+        return self.track(self.setpoint(action), observation)
+
+    def track(self, setpoint: float, observation: Observation) -> MappedAction:
+        """The LMPC's inputs towards the product-flow ``setpoint`` (mol/s)."""
         solution = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
         inputs = np.asarray(solution.inputs, dtype=float)
         failed = bool(solution.failed)
@@ -171,7 +193,7 @@ class LmpcActionMap(_BoxActions):
         return MappedAction(inputs, info, stats, solver_status=str(solution.status), solver_failed=failed)
 
 
-class LevelsActionMap:
+class LevelsActionMap(_NoFeatures):
     """A discrete choice among ``levels`` centred actions −1, …, +1 of an inner map with one action (RL-LMPC's
     setpoint): level i is the centred action −1 + 2i / (levels − 1), so the middle level is the demand."""
 
@@ -200,12 +222,119 @@ class LevelsActionMap:
         return self.inner(self.normalised(action), observation)
 
 
+RANK_PAIRS = STEPS_PER_DAY // 2  # a share of 1 trades half the day's quarter hours each way
+RANK_ACTIONS = ("rank_pairs", "rank_share", "rank_ends")
+
+
+def price_positions(prices: np.ndarray, settle_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each quarter hour's place in the rule's rankings (`baselines.rule.price_orders`): from the cheapest
+    (0 = cheapest) and from the dearest (0 = dearest; the last ``settle_steps`` are never dear: placed at the
+    day's length)."""
+    from baselines.rule import price_orders
+
+    cheap_order, dear_order = price_orders(prices, settle_steps)
+    cheap = np.empty(cheap_order.size, dtype=int)
+    cheap[cheap_order] = np.arange(cheap_order.size)
+    dear = np.full(cheap_order.size, cheap_order.size, dtype=int)
+    dear[dear_order] = np.arange(dear_order.size)
+    return cheap, dear
+
+
+class RankActionMap(_BoxActions):
+    """RL-LMPC on the day's price ranks, tracked by the LMPC of an inner `LmpcActionMap`.
+
+    At reset the day's forecast prices (as the first observation holds them: the rule's day-ahead information) are
+    ranked; an action a in [−1, 1] is a count (a + 1) / 2 · N of quarter hours. "rank_pairs" (one action, N = 48):
+    the cheapest that many quarter hours are made at the demand plus the rule's swing (the smaller distance to the
+    product range's ends), the dearest that many at the demand minus it, so a constant action is the rule with that
+    many pairs and no test of whether a pair pays. "rank_share" (one action): the same with N the pairs the rule
+    finds paying that day (`baselines.rule.rule_schedule`), so +1 is the rule and the agent chooses how much of its
+    trade to do. "rank_ends" (two actions, the cheap and the dear count, N = 48 each): the cheap quarter hours go to
+    the range's top, the dear ones to its bottom, the counts chosen apart (the optimal schedules are nearly
+    bang-bang between the ends). A quarter hour in both sets (ties near the median) stays at the demand; the day's
+    last ``settle_steps`` are never dear, as the rule's. The features tell the agent, at each step, the action above
+    which this quarter hour is traded cheap and dear (its place in the ranking on the action's scale; 5, the
+    observation's limit, where it never is), since the observation's prices alone do not give the past quarter
+    hours' ranks.
+    """
+
+    feature_names = ("rank_cheap_action", "rank_dear_action")
+
+    def __init__(self, inner: LmpcActionMap, kind: str) -> None:
+        from baselines.rule import RuleOptions
+
+        if kind not in RANK_ACTIONS:
+            raise ValueError(f"unknown rank action {kind!r}; valid: {', '.join(RANK_ACTIONS)}")
+        self.inner, self.kind, self.rule = inner, kind, RuleOptions()
+        self.n_actions = 2 if kind == "rank_ends" else 1
+        self.cheap = self.dear = np.zeros(STEPS_PER_DAY, dtype=int)
+        self.up = self.down = 0.0
+        self.pairs = float(RANK_PAIRS)
+
+    def reset(self, scenario: Scenario) -> None:
+        from baselines.rule import largest_swing, rule_schedule
+
+        self.inner.reset(scenario)
+        self.cheap, self.dear = price_positions(scenario.forecast(0, STEPS_PER_DAY), self.rule.settle_steps)
+        demand, lower, upper = self.inner.centre[0], self.inner.lower[0], self.inner.upper[0]
+        if self.kind == "rank_ends":
+            self.up, self.down = upper - demand, demand - lower
+        else:
+            self.up = self.down = largest_swing(self.inner.params, demand)
+        if self.kind == "rank_share":
+            self.pairs = float(self.rule_pairs(rule_schedule(self.inner.params, scenario, self.rule)))
+
+    def rule_pairs(self, schedule: np.ndarray) -> int:
+        """The pairs the rule's ``schedule`` trades (its quarter hours above the demand)."""
+        return int(np.count_nonzero(schedule > self.inner.centre[0]))
+
+    def rule_action(self, schedule: np.ndarray) -> np.ndarray:
+        """The constant action that plays the rule's ``schedule`` of this day: "rank_share" +1 (all the pairs that
+        pay, −1 on a day without any), "rank_pairs" a count between P − 1 and P (exactly the P cheapest and dearest
+        quarter hours); "rank_ends" has none (its swings are the range's ends, not the rule's)."""
+        if self.kind == "rank_ends":
+            raise ValueError("the rule's swing is not a rank_ends action")
+        pairs = self.rule_pairs(schedule)
+        if self.kind == "rank_share":
+            return np.array([1.0 if pairs else -1.0], dtype=np.float32)
+        return np.array([max(-1.0, 2.0 * (pairs - 0.5) / self.pairs - 1.0)], dtype=np.float32)
+
+    def counts(self, action: np.ndarray) -> tuple[float, float]:
+        """(cheap, dear) quarter hours traded for an action."""
+        a = self.normalised(action)
+        shares = (a + 1.0) / 2.0 * self.pairs
+        return float(shares[0]), float(shares[-1])
+
+    def setpoint(self, action: np.ndarray, step: int) -> float:
+        cheap_count, dear_count = self.counts(action)
+        cheap, dear = self.cheap[step] < cheap_count, self.dear[step] < dear_count
+        demand = float(self.inner.centre[0])
+        if cheap and not dear:
+            return demand + self.up
+        if dear and not cheap:
+            return demand - self.down
+        return demand
+
+    def features(self, observation: Observation) -> np.ndarray:
+        step = min(observation.step, STEPS_PER_DAY - 1)
+        # Traded cheap iff cheap[step] < (a + 1) / 2 · N, i.e. a > 2 · cheap[step] / N − 1: the action's threshold.
+        positions = np.array([self.cheap[step], self.dear[step]], dtype=float)
+        if self.pairs == 0:
+            return np.full(2, SUITE_OBS_LIMIT)
+        return np.minimum(2.0 * positions / self.pairs - 1.0, SUITE_OBS_LIMIT)
+
+    def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
+        return self.inner.track(self.setpoint(action, observation.step), observation)
+
+
 AGENTS = ("direct_rl", "rl_lmpc")
+RLLMPC_ONLY_ACTIONS = ("levels", *RANK_ACTIONS)
 
 
 def check_agent_action(agent: str, options: EnvOptions) -> None:
-    if options.action == "levels" and agent != "rl_lmpc":
-        raise ValueError(f"action = 'levels' is RL-LMPC's (one setpoint to choose); {agent} sets four inputs")
+    if options.action in RLLMPC_ONLY_ACTIONS and agent != "rl_lmpc":
+        raise ValueError(f"action = {options.action!r} is RL-LMPC's (one setpoint to choose); {agent} sets four "
+                         "inputs")
 
 
 def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None,
@@ -218,5 +347,7 @@ def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = Non
     if agent == "rl_lmpc":
         if o.action == "levels":
             return LevelsActionMap(LmpcActionMap(params, lmpc_options, "centred", o.action_scale), o.levels)
+        if o.action in RANK_ACTIONS:
+            return RankActionMap(LmpcActionMap(params, lmpc_options, "centred"), o.action)
         return LmpcActionMap(params, lmpc_options, o.action, o.action_scale)
     raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")

@@ -2,7 +2,8 @@
 the agent's own environment, their transitions written into the replay buffer before learning starts.
 
 The rule's setpoint at each quarter hour becomes the agent action that asks for it (the nearest level for
-discrete levels, the inverse of the centred map for a continuous setpoint); with probability ``epsilon`` a random
+discrete levels, the inverse of the centred map for a continuous setpoint, the rule's pair count for
+"rank_pairs", +1 for "rank_share": either then plays the rule's schedule exactly); with probability ``epsilon`` a random
 action is played instead, so the buffer also holds the consequences of leaving the rule. The demonstration steps
 are environment steps: they count towards the training's budget (`agents.training.train`).
 
@@ -23,7 +24,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.actions import LevelsActionMap, LmpcActionMap
+from agents.actions import ActionMap, LevelsActionMap, LmpcActionMap, RankActionMap
 from agents.envs import AsuEnv
 from agents.observations import EnvOptions
 from benchmark.options import options_from_mapping
@@ -59,8 +60,9 @@ def check_demonstrations(agent: str, algo: str, options: EnvOptions, demo: Demon
     if demo.days:
         if agent != "rl_lmpc":
             raise ValueError("demonstrations are the rule's setpoints: they need the RL-LMPC agent")
-        if options.action not in ("centred", "levels"):
-            raise ValueError("demonstrations need centred or levels actions")
+        if options.action not in ("centred", "levels", "rank_pairs", "rank_share"):
+            raise ValueError("demonstrations need centred, levels, rank_pairs or rank_share actions (the rule's "
+                             f"swing is not a {options.action!r} action)")
         if demo.days * STEPS_PER_DAY >= steps:
             raise ValueError(f"{demo.days} demonstration days take {demo.days * STEPS_PER_DAY} of the {steps} "
                              "steps: no budget is left to learn")
@@ -115,6 +117,14 @@ def setpoint_action(action_map: LmpcActionMap | LevelsActionMap, setpoint: float
     return np.array([np.clip(action, -1.0, 1.0)], dtype=np.float32)
 
 
+def demonstrated_action(action_map: ActionMap, schedule: np.ndarray, step: int) -> np.ndarray:
+    """The agent action that plays the rule's ``schedule`` at ``step``: a rank map's constant rule action
+    (`RankActionMap.rule_action`), otherwise the setpoint's."""
+    if isinstance(action_map, RankActionMap):
+        return action_map.rule_action(schedule)
+    return setpoint_action(action_map, float(schedule[step]))  # a centred or levels map (check_demonstrations)
+
+
 def add_demonstrations(model: BaseAlgorithm, env: AsuEnv, options: DemonstrationOptions, seed: int) -> int:
     """Play ``options.days`` training days (drawn as the env draws them) with the rule (the RL-LMPC env's, checked
     by `check_demonstrations`) and write every transition into ``model.replay_buffer``; the number of steps taken."""
@@ -130,7 +140,7 @@ def add_demonstrations(model: BaseAlgorithm, env: AsuEnv, options: Demonstration
         schedule = rule_schedule(env.params, env.scenario, rule)
         for k in range(STEPS_PER_DAY):
             action = (env.action_space.sample() if rng.random() < options.epsilon
-                      else setpoint_action(env.action_map, float(schedule[k])))
+                      else demonstrated_action(env.action_map, schedule, k))
             next_obs, reward, terminated, truncated, info = env.step(action)
             model.replay_buffer.add(obs[None], next_obs[None], np.asarray(action).reshape(1, -1),
                                     np.array([reward]), np.array([terminated]), [info])

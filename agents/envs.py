@@ -71,7 +71,7 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
         self.day_probabilities = _probabilities(day_weights, len(self.scenarios))
         self.reward = reward_from_options(reward)
         self.options = EnvOptions.from_mapping(options)
-        self.encoder = ObservationEncoder(self.options, action_map.n_actions)
+        self.encoder = ObservationEncoder(self.options, action_map.n_actions, action_map.feature_names)
         self.stepper = Stepper(self.params, CONTROL_INTERVAL_S)
         self.action_space = action_map.space
         limit = self.encoder.limit
@@ -102,7 +102,7 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
         self._observation = self._make_observation(0, state, inputs, outputs)
         self._previous_action = np.zeros(self.action_map.n_actions)
         self._done = False
-        return self.encoder(self._observation, self._previous_action), {"scenario": scenario.name}
+        return self._encode(self._observation), {"scenario": scenario.name}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._done or self._observation is None or self.scenario is None or self.day is None:
@@ -120,7 +120,7 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
             self._done = True
             info.update(plant_failed=True, error=str(err))
             reward = self.reward.failure(STEPS_PER_DAY - k, tank_before, self.day)
-            return self.encoder(obs, self._previous_action), reward, True, False, info
+            return self._encode(obs), reward, True, False, info
         powers = {n: result.mean_power_w(n) for n in ("comp", "liq", "tur", "net")}
         dt = self.stepper.dt_s
         last = k + 1 >= STEPS_PER_DAY
@@ -138,9 +138,12 @@ class AsuEnv(gym.Env[np.ndarray, np.ndarray]):
             p_net_w=powers["net"],
             outputs=dict(result.outputs),
         )
-        return self.encoder(self._observation, self._previous_action), terms.total, self._done, False, info
+        return self._encode(self._observation), terms.total, self._done, False, info
 
     # --- helpers ---
+    def _encode(self, observation: Observation) -> np.ndarray:
+        return self.encoder(observation, self._previous_action, self.action_map.features(observation))
+
     def _make_observation(self, k: int, state, inputs, outputs) -> Observation:
         assert self.scenario is not None
         if k < STEPS_PER_DAY:

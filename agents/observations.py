@@ -41,7 +41,7 @@ TANK_DEVIATION_SCALE_MOL = 34_560.0  # 2 % of the terminal target
 QUARTERS_PER_HOUR = 4
 LOOKAHEAD_QUARTERS = OBSERVATION_HOURS * QUARTERS_PER_HOUR  # 48: the prices the seed observation averages
 OBSERVATION_KINDS = ("suite", "seed")
-ACTION_KINDS = ("centred", "seed", "levels")
+ACTION_KINDS = ("centred", "seed", "levels", "rank_pairs", "rank_share", "rank_ends")
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ class EnvOptions:
             raise ValueError(f"price_hours must be an integer in [1, 24], got {self.price_hours!r}")
         if not 0.0 < self.action_scale <= 1.0:
             raise ValueError(f"action_scale must be in (0, 1], got {self.action_scale!r}")
-        if self.action == "seed" and self.action_scale != 1.0:
+        if self.action not in ("centred", "levels") and self.action_scale != 1.0:
             raise ValueError("action_scale applies to centred actions only")
         if self.observation == "seed" and self.price_hours != OBSERVATION_HOURS:
             raise ValueError(f"the seed observation has {OBSERVATION_HOURS} price hours")
@@ -154,8 +154,9 @@ def suite_observation(outputs: Mapping[str, float], forecast: np.ndarray, time_s
 class ObservationEncoder:
     """The observation of `EnvOptions` for an agent with ``n_actions`` actions."""
 
-    def __init__(self, options: EnvOptions, n_actions: int) -> None:
+    def __init__(self, options: EnvOptions, n_actions: int, feature_names: tuple[str, ...] = ()) -> None:
         self.options, self.n_actions = options, n_actions
+        self.with_features = bool(feature_names) and options.observation != "seed"
         hours = options.price_hours
         prices = tuple(f"price_h{h}" for h in range(hours))
         plant = tuple(name for name, _, _ in _OUTPUT_SCALING)
@@ -166,12 +167,17 @@ class ObservationEncoder:
             actions = tuple(f"previous_action_{i}" for i in range(n_actions))
             context = ("price_now", "price_to_day_end") if options.price_context else ()
             self.names = (*plant, *prices, "time_of_day_h", "sump_holdup_mol", "tank_deviation", *context,
-                          *actions)
+                          *actions, *(feature_names if self.with_features else ()))
             self.limit = SUITE_OBS_LIMIT
 
-    def __call__(self, observation: Observation, previous_action: np.ndarray) -> np.ndarray:
+    def __call__(self, observation: Observation, previous_action: np.ndarray,
+                 features: np.ndarray | None = None) -> np.ndarray:
+        """The observation; ``features`` are the action map's (`agents.actions.ActionMap.features`), appended to
+        the suite observation (the seed's 17 values stay the seed paper's)."""
         if self.options.observation == "seed":
             return encode_observation(observation.outputs, observation.forecast, observation.time_s)
         vector = suite_observation(observation.outputs, observation.forecast, observation.time_s,
                                    previous_action, self.options.price_hours, self.options.price_context)
+        if self.with_features and features is not None:
+            vector = np.concatenate([vector, features])
         return np.clip(vector, -self.limit, self.limit).astype(np.float32)

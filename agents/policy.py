@@ -71,7 +71,8 @@ class PolicyController:
                 f"the loaded policy acts in {model.action_space} but {name} with these options in "
                 f"{action_map.space}: was it trained for the other agent, or with other action options?"
             )
-        self.encoder = ObservationEncoder(EnvOptions.from_mapping(env_options), action_map.n_actions)
+        self.encoder = ObservationEncoder(EnvOptions.from_mapping(env_options), action_map.n_actions,
+                                         action_map.feature_names)
         size = int(np.prod(model.observation_space.shape))
         if size != len(self.encoder.names):
             raise ValueError(f"the loaded policy observes {size} values but these options give "
@@ -83,7 +84,7 @@ class PolicyController:
         self._previous_action = np.zeros(self.action_map.n_actions)
 
     def act(self, observation: Observation) -> Action:
-        x = self.encoder(observation, self._previous_action)
+        x = self.encoder(observation, self._previous_action, self.action_map.features(observation))
         started = time.perf_counter()
         action = deterministic_action(self.model.policy, x)
         inference = time.perf_counter() - started

@@ -18,8 +18,11 @@ unchanged, while the agent sees the tank's terminal valuation every step instead
 terminal terms (``shaping = "inventory"``, the default): a step that puts product into the tank is then paid what
 the scorer will credit it at the day's end, so the load-shifting trade — power at this quarter hour's price against
 product valued at the day's mean price — is in each step's reward instead of in a bootstrapped day-long return;
-``"tolerance"`` shapes the tolerance term alone (the inventory's value then arrives at the last step), ``"none"``
-turns the shaping off. A plant failure ends the episode with −``failure_penalty`` (and the shaping to the end
+``"value"`` shapes the valuation alone (the tolerance term is then paid at the last step only: shaped, its
+quadratic penalises every intraday excursion of the tank at once and repays it as the tank comes back, swings that
+dwarf a day's saving for a schedule that fills the tank for hours before it draws it down), ``"tolerance"`` shapes
+the tolerance term alone (the inventory's value then arrives at the last step), ``"none"`` turns the shaping off.
+A plant failure ends the episode with −``failure_penalty`` (and the shaping to the end
 state), bounded whatever the time left.
 
 Defaults and why (sized against the economic steady state's cost of a day and its load-shifting opportunity on the
@@ -68,7 +71,7 @@ from benchmark.units import CONTROL_INTERVAL_S
 
 TANK_CONSTRAINT = path_constraint("tank")
 REWARD_KINDS = ("economic", "seed")
-SHAPINGS = ("inventory", "tolerance", "none")
+SHAPINGS = ("inventory", "value", "tolerance", "none")
 _CONSTRAINT_NAMES = tuple(c.name for c in PATH_CONSTRAINTS)
 
 
@@ -183,10 +186,9 @@ class EconomicReward:
 
     def potential(self, tank_mol: float, day: DayContext) -> float:
         """Φ: the shaping's potential, the terminal terms the last interval would pay (0 with shaping "none")."""
-        if self.shaping == "none":
-            return 0.0
-        value = day_inventory_value(tank_mol, day) if self.shaping == "inventory" else 0.0
-        return value - self.tolerance_penalty(tank_mol)
+        value = day_inventory_value(tank_mol, day) if self.shaping in ("inventory", "value") else 0.0
+        tolerance = self.tolerance_penalty(tank_mol) if self.shaping in ("inventory", "tolerance") else 0.0
+        return value - tolerance
 
     def step(self, price: float, powers_w: Mapping[str, float], tank_before_mol: float,
              outputs: Mapping[str, float], time_end_h: float, last: bool, day: DayContext) -> RewardTerms:

@@ -29,13 +29,15 @@ from benchmark.units import STEPS_PER_DAY
 class RuleOptions:
     """pairs: at most this many cheap/dear quarter-hour pairs are traded a day (default 48: every pair that pays;
     on the ten validation days of the training period, without the settle tail, 16, 24, 32, 40 and 48 pairs
-    captured 43, 58, 69, 73 and 74 % of the eNMPC saving). swing: mol/s above and
+    captured 43, 58, 69, 73 and 74 % of the eNMPC saving, against the bound of that time: one that ended on the
+    tank's target, before the bound optimised the inventory's valuation). swing: mol/s above and
     below the demand in a pair (default 0: the largest swing both ways, the smaller of the distances from the
     demand to the ends of the LMPC's product range). settle_steps: in the day's last quarter hours the rule never
     makes less than the demand (default 8, as SBM's terminal_sump_steps): the column sump is an integrator the
     LMPC moves with the setpoint, its economic target falls below the day-start holdup at low production, and
-    2 h at or above demand bring it back (on the validation days: 59 % capture, the sump within 31 mol of its
-    start; with 0, 74 %, but four days of ten end with 2 580 mol less in the sump, which eNMPC and SBM return).
+    2 h at or above demand bring it back (on the validation days: 59 % capture then, 48.4 % against today's
+    bound, the sump within 31 mol of its start; with 0, 74 %, but four days of ten end with 2 580 mol less in the
+    sump, which eNMPC and SBM return).
     lmpc: options of the tracking LMPC (LmpcOptions fields)."""
 
     pairs: int = STEPS_PER_DAY // 2
@@ -57,6 +59,13 @@ class RuleOptions:
         return options_with_lmpc(cls, options, "rule_lmpc")
 
 
+def price_orders(prices: np.ndarray, settle_steps: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The quarter hours from the cheapest up, and from the dearest down among all but the last ``settle_steps``
+    (ties in time order): the rankings the rule pairs, and `agents.actions.RankActionMap` acts on."""
+    p = np.asarray(prices, dtype=float)
+    return np.argsort(p, kind="stable"), np.argsort(-p[: max(0, p.size - settle_steps)], kind="stable")
+
+
 def rank_schedule(prices: np.ndarray, demand: float, swing: float, pairs: int, up_power_w: float,
                   down_power_w: float, settle_steps: int = 0) -> np.ndarray:
     """Setpoints for ``prices``: the demand, plus ``swing`` in the i-th cheapest and minus it in the i-th dearest
@@ -67,8 +76,7 @@ def rank_schedule(prices: np.ndarray, demand: float, swing: float, pairs: int, u
     if p.ndim != 1 or not np.all(np.isfinite(p)):
         raise ValueError("the rule needs a 1-D array of finite prices")
     setpoints = np.full(p.size, float(demand))
-    cheap_order = np.argsort(p, kind="stable")
-    dear_order = np.argsort(-p[: max(0, p.size - settle_steps)], kind="stable")
+    cheap_order, dear_order = price_orders(p, settle_steps)
     for cheap, dear in zip(cheap_order[:pairs], dear_order[:pairs], strict=False):
         if cheap == dear or setpoints[cheap] != demand or setpoints[dear] != demand:
             break  # the two rankings met in the middle of the day's prices

@@ -173,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--agent", help="the trained agent: direct_rl or rl_lmpc (required, except with --show alone)")
     tune.add_argument("--algo", help="a stable-baselines3 algorithm name (default TD3)")
     tune.add_argument("--env", type=_json_object, default="{}", help="env options as a JSON object (default {})")
+    tune.add_argument("--reward", type=_json_object, default="{}",
+                      help="reward options as a JSON object (agents/rewards.py; default {}: the default reward)")
     tune.add_argument("--steps", type=_positive_int, default=10_000, help="training steps of a trial (default 10000)")
     tune.add_argument("--trials", type=_positive_int,
                       help="the study's trial budget; running again continues the study up to it")

@@ -296,19 +296,20 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     tuning = importlib.import_module(_TUNING)
-    variant = tuning.Variant.of(args.agent, args.algo, args.env, args.steps) if args.agent else None
+    variant = tuning.Variant.of(args.agent, args.algo, args.env, args.steps, args.reward) if args.agent else None
     if args.show:
         print(tuning.show(args.store, variant))
         return 0
     if variant is None or args.trials is None:
-        raise ValueError("say what to tune: --agent NAME --trials N (and --algo, --env, --steps), or --show")
+        raise ValueError("say what to tune: --agent NAME --trials N (and --algo, --env, --steps, --reward), or "
+                         "--show")
     summary = tuning.tune(variant, args.trials, args.store, args.executor, _jobs(args.jobs), args.eval_every)
     print(f"{summary.told} trial(s) finished now, {summary.counted} of {args.trials} in the study", file=sys.stderr)
     if summary.interrupted:
         print("interrupted: run the same command again to continue the study", file=sys.stderr)
     if summary.failed:
         print(f"{summary.failed} trial(s) failed: `python -m benchmark tune --show` with the same --agent, --algo, "
-              "--env and --steps lists them with their errors", file=sys.stderr)
+              "--env, --steps and --reward lists them with their errors", file=sys.stderr)
     print(f"study: {summary.study}")
     if summary.interrupted:
         return 130

@@ -129,7 +129,7 @@ def capture_strip_figure(table: pd.DataFrame, x_range: tuple[float, float] = CAP
     ax.set_ylim(n - 0.5, -0.5)
     ax.set_yticks(range(n), [_day_label(s, d) for s, d in days.iterrows()])
     ax.set_xlabel(
-        "capture of the bound's saving [%]\n(0 = reference: economic steady state, 100 = bound)"
+        "capture of the bound's saving [%]\n(0 = reference: economic steady state,\n100 = bound)"
     )
     ax.set_title("capture per day, largest opportunity on top")
     ax.grid(axis="y", visible=False)
@@ -139,7 +139,7 @@ def capture_strip_figure(table: pd.DataFrame, x_range: tuple[float, float] = CAP
     ax_o.axvline(0.0, color="black", lw=0.8)
     currencies = sorted(set(days["currency"]))
     unit = currencies[0] if len(currencies) == 1 else "market currency"
-    ax_o.set_xlabel(f"opportunity\n(reference − bound) [{unit}/day]")
+    ax_o.set_xlabel(f"opportunity\n(reference − bound)\n[{unit}/day]")  # three short lines: the panel is narrow
     ax_o.set_title("what there is to gain")
     ax_o.grid(axis="y", visible=False)
     finite = days["opportunity"].dropna()

@@ -27,6 +27,7 @@ def main() -> None:
     parser.add_argument("--algo", default="TD3")
     parser.add_argument("--env", default="{}", help="env options as JSON")
     parser.add_argument("--algo-kwargs", default="{}", help="SB3 keyword arguments as JSON")
+    parser.add_argument("--reward", default="{}", help="reward options as JSON (agents.rewards)")
     parser.add_argument("--demonstrations", default="{}", help="demonstration options as JSON (days, epsilon, share)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=10_000)
@@ -37,20 +38,25 @@ def main() -> None:
         references = stored_references(args.store, days)
     except MissingReferences as err:
         raise SystemExit(str(err)) from None
-    env, algo_kwargs, demonstrations = (json.loads(text) for text in (args.env, args.algo_kwargs,
-                                                                      args.demonstrations))
+    env, algo_kwargs, demonstrations, reward = (json.loads(text) for text in (args.env, args.algo_kwargs,
+                                                                              args.demonstrations, args.reward))
     for seed in args.seeds:
         started = time.perf_counter()
         result = train(args.agent, args.algo, args.steps, seed, eval_scenarios=days, references=references,
-                       env_options=env, algo_kwargs=algo_kwargs, demonstrations=demonstrations, progress=False)
+                       env_options=env, algo_kwargs=algo_kwargs, demonstrations=demonstrations, reward=reward or None,
+                       progress=False)
         curve = result.curve
         print(json.dumps({
             "lever": args.name, "agent": args.agent, "algo": result.algo, "env": env,
-            "algo_kwargs": algo_kwargs, "demonstrations": demonstrations,
+            "algo_kwargs": algo_kwargs, "demonstrations": demonstrations, "reward": reward,
             "seed": seed, "steps": args.steps,
             "best_capture_pct": round(result.best_score, 2), "best_at": result.best_timesteps,
             "final_capture_pct": round(result.final_score, 2),
             "curve": [round(v, 1) for v in curve["eval_capture_pct"]],
+            # The agent's own objective beside the score: a falling return says the learning fails, a rising
+            # one with a falling capture that the reward and the scorer disagree.
+            "return_curve": [round(v, 3) for v in curve["eval_return"]],
+            "terminal_dev_pct_curve": [round(v, 2) for v in curve["eval_terminal_dev_pct"]],  # mean |dev| a day
             "wall_s": round(time.perf_counter() - started, 1), "eval_s": round(result.eval_time_s, 1),
         }), flush=True)
 

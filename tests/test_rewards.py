@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -158,6 +159,27 @@ def test_inventory_shaping_pays_each_step_what_the_scorer_credits_its_product():
     assert last.terminal == pytest.approx(5.0 - 8.64, rel=1e-12)
     with pytest.raises(ValueError, match="unknown shaping"):
         EconomicReward(shaping="tank")
+
+
+def test_value_shaping_pays_the_inventory_each_step_and_the_tolerance_at_the_end():
+    """Φ = V alone: an excursion of the tank costs no tolerance penalty until the day ends, and every shaping
+    telescopes to the same day's return (γ = 1), whichever terms the potential holds."""
+    reward = EconomicReward(shaping="value")
+    before, after = TERMINAL_TANK_MOL + TOLERANCE, TERMINAL_TANK_MOL + TOLERANCE / 2
+    assert reward.potential(before, DAY) == pytest.approx(17.28)  # the value, no −20 of the tolerance term
+    mid = reward.step(80.0, POWERS, before, {**INSIDE, "n_tank_mol": after}, 12.0, False, DAY)
+    assert mid.shaping == pytest.approx(8.64 - 17.28, rel=1e-12)
+    tanks = TERMINAL_TANK_MOL + np.array([0.0, 3.0, 5.0, 4.0, 1.5]) * TOLERANCE  # fills for hours, ends 1.5 h_tol up
+    returns = {}
+    for shaping in ("inventory", "value", "tolerance", "none"):
+        r = EconomicReward(shaping=shaping)
+        steps = [r.step(80.0, POWERS, a, {**INSIDE, "n_tank_mol": b}, 6.0 * (k + 1), k == len(tanks) - 2, DAY)
+                 for k, (a, b) in enumerate(pairwise(tanks))]
+        returns[shaping] = sum(t.total for t in steps)
+        if shaping == "inventory":
+            assert max(abs(t.shaping) for t in steps) > 10 * abs(returns[shaping])  # the intraday swings
+    assert returns["value"] == pytest.approx(returns["inventory"], rel=1e-12)
+    assert returns["none"] == pytest.approx(returns["inventory"], rel=1e-12)
 
 
 def test_economic_failure_penalty_is_bounded_whatever_the_time_left():

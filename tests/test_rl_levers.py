@@ -10,8 +10,15 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from agents import sb3, validation
-from agents.actions import LevelsActionMap, make_action_map
-from agents.demonstrations import DemonstrationBuffer, DemonstrationOptions, add_demonstrations, setpoint_action
+from agents.actions import LevelsActionMap, RankActionMap, make_action_map, price_positions
+from agents.demonstrations import (
+    DemonstrationBuffer,
+    DemonstrationOptions,
+    add_demonstrations,
+    check_demonstrations,
+    demonstrated_action,
+    setpoint_action,
+)
 from agents.envs import make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
@@ -164,7 +171,7 @@ def test_demonstration_options_are_checked():
             DemonstrationOptions.from_mapping(bad)
     with pytest.raises(ValueError, match="RL-LMPC agent"):
         Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000), Sb3TrainingOptions(demonstrations={"days": 3}))
-    with pytest.raises(ValueError, match="centred or levels"):
+    with pytest.raises(ValueError, match="centred, levels, rank_pairs or rank_share"):
         Sb3Trainer("rl_lmpc").check(TrainingSpec(steps=2000),
                                     Sb3TrainingOptions(env={"action": "seed"}, demonstrations={"days": 3}))
 
@@ -253,3 +260,77 @@ def test_td3bc_is_checked_before_it_trains():
     with pytest.raises(ValueError, match="one-step replay buffer"):
         trainer.check(spec, Sb3TrainingOptions(algo="TD3BC", demonstrations={"days": 2}, algo_kwargs={"n_steps": 3}))
     trainer.check(spec, Sb3TrainingOptions(algo="TD3BC", demonstrations={"days": 2}, algo_kwargs={"bc_decay": 1.0}))
+
+
+def test_price_positions_rank_the_day_and_keep_the_settle_tail_off_the_dear_side():
+    cheap, dear = price_positions(np.array([30.0, 10.0, 20.0, 10.0, 50.0]), settle_steps=2)
+    assert cheap.tolist() == [3, 0, 2, 1, 4]  # ties in time order
+    assert dear.tolist() == [0, 2, 1, 5, 5]  # the last two are never dear
+
+
+@pytest.mark.parametrize("kind", ["rank_pairs", "rank_share"])
+def test_the_rules_rank_action_plays_the_rules_schedule(params, day, kind):
+    """The rule's schedule is a constant rank action (its pair count; the whole paying share), so demonstrations
+    are exact."""
+    from baselines.rule import RuleOptions, rule_schedule
+
+    action_map = make_action_map("rl_lmpc", params, None, {"action": kind})
+    assert isinstance(action_map, RankActionMap) and action_map.space.shape == (1,)
+    action_map.reset(day)
+    schedule = rule_schedule(params, day, RuleOptions())
+    assert np.count_nonzero(schedule != day.demand_mol_s) > 0  # the day trades
+    action = demonstrated_action(action_map, schedule, 0)
+    played = [action_map.setpoint(action, k) for k in range(len(schedule))]
+    np.testing.assert_allclose(played, schedule, rtol=0, atol=1e-9)
+    assert {action_map.setpoint(np.array([-1.0]), k) for k in range(96)} == {day.demand_mol_s}
+
+
+def test_rank_ends_trade_to_the_range_ends_with_counts_chosen_apart(params, day):
+    action_map = make_action_map("rl_lmpc", params, None, {"action": "rank_ends"})
+    assert action_map.space.shape == (2,)
+    action_map.reset(day)
+    lo, hi = product_range(params)
+    setpoints = np.array([action_map.setpoint(np.array([0.0, -0.5]), k) for k in range(96)])
+    top, bottom = np.isclose(setpoints, hi), np.isclose(setpoints, lo)
+    assert top.sum() == 24 and bottom.sum() == 12  # (0 + 1) / 2 · 48 and (−0.5 + 1) / 2 · 48
+    assert np.isclose(setpoints, day.demand_mol_s).sum() == 60
+    prices = day.forecast(0, 96)
+    assert prices[top].max() <= prices[bottom].min()
+
+
+def test_rank_features_are_each_quarter_hours_trading_threshold_in_the_observation(params, day):
+    env = make_env("rl_lmpc", params, [day], options={"action": "rank_pairs"})
+    gym_check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert env.encoder.names[-2:] == ("rank_cheap_action", "rank_dear_action")
+    cheap, dear = price_positions(day.forecast(0, 96), 8)
+    assert obs[-2:] == pytest.approx([cheap[0] / 24 - 1, min(dear[0] / 24 - 1, 5.0)])
+    threshold = float(obs[-2])
+    # Just above its threshold the first quarter hour is traded cheap, just below it is not.
+    above = env.action_map.setpoint(np.array([min(1.0, threshold + 1e-3)]), 0)
+    below = env.action_map.setpoint(np.array([max(-1.0, threshold - 1e-3)]), 0)
+    if threshold < 1.0:
+        assert above > day.demand_mol_s
+    assert below <= day.demand_mol_s
+
+
+def test_rank_actions_are_rl_lmpcs_and_demonstrate_only_as_pairs():
+    with pytest.raises(ValueError, match="RL-LMPC's"):
+        make_action_map("direct_rl", None, None, {"action": "rank_pairs"})
+    with pytest.raises(ValueError, match="action_scale"):
+        EnvOptions(action="rank_ends", action_scale=0.5)
+    with pytest.raises(ValueError, match="rank_share actions"):
+        check_demonstrations("rl_lmpc", "TD3", EnvOptions(action="rank_ends"), DemonstrationOptions(days=2),
+                             10_000, {})
+
+
+def test_rank_share_counts_the_pairs_that_pay(params, day):
+    from baselines.rule import RuleOptions, rule_schedule
+
+    action_map = make_action_map("rl_lmpc", params, None, {"action": "rank_share"})
+    action_map.reset(day)
+    paying = int(np.count_nonzero(rule_schedule(params, day, RuleOptions()) > day.demand_mol_s))
+    assert action_map.pairs == paying > 0
+    half = np.array([action_map.setpoint(np.array([0.0]), k) for k in range(96)])
+    assert np.count_nonzero(half > day.demand_mol_s) == int(np.ceil(paying / 2))
+    assert np.count_nonzero(half > day.demand_mol_s) == np.count_nonzero(half < day.demand_mol_s)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 
 import numpy as np
 import pandas as pd
@@ -250,7 +251,7 @@ def test_sample_efficiency_counts_only_checkpoint_candidates():
 
 
 def test_the_longer_budget_profiles_train_the_default_profiles_agents(tmp_path):
-    """`curve` and `full` copy the default's agent tables: their base rows must be the default's very trainings
+    """`curve` and `full` copy the default's agent tables: their base rows the default has must be its very trainings
     (so a curve run finds the default run's 10 000-step policies), and their budget aliases differ in steps only."""
     from benchmark.experiment import load_experiment
     from benchmark.plan import plan_trainings
@@ -263,6 +264,7 @@ def test_the_longer_budget_profiles_train_the_default_profiles_agents(tmp_path):
         other = plan_trainings(load_experiment(profile), params, store)
         for key in set(default) & set(other):
             assert other[key].training_hash == default[key].training_hash, (profile, key)
+        bases = sorted({name for name, _ in other if not re.search(r"_\d+k$", name)}, key=len, reverse=True)
         for (name, seed), cell in other.items():
-            base = next(b for b in ("rl_lmpc_demo", "rl_lmpc", "direct_rl") if name.startswith(b))
-            assert cell.options == default[(base, seed)].options, (profile, name)
+            base = next(b for b in bases if name.startswith(b))
+            assert cell.options == other[(base, seed)].options, (profile, name)

@@ -192,10 +192,11 @@ class FakeTraining:
     def __init__(self, scores: dict[int, float] | None = None, fail: dict[int, BaseException] | None = None):
         self.scores, self.fail, self.calls = scores or {}, fail or {}, []
 
-    def __call__(self, agent, algo, steps, seed, *, eval_scenarios, eval_every, references, env_options, progress,
-                 should_stop, algo_kwargs, action_noise_sigma=None):
+    def __call__(self, agent, algo, steps, seed, *, eval_scenarios, eval_every, references, env_options, reward,
+                 progress, should_stop, algo_kwargs, action_noise_sigma=None):
         self.calls.append({"seed": seed, "days": [d.name for d in eval_scenarios], "references": references,
-                           "env": env_options, "algo_kwargs": algo_kwargs, "sigma": action_noise_sigma})
+                           "env": env_options, "reward": reward, "algo_kwargs": algo_kwargs,
+                           "sigma": action_noise_sigma})
         if seed in self.fail:
             raise self.fail[seed]
         level = self.scores.get(seed, 50.0 - 20.0 * abs(math.log10(algo_kwargs["learning_rate"]) + 3.0))
@@ -298,3 +299,19 @@ def test_missing_references_are_computed_for_the_missing_days_only(tmp_path):
     assert asked == [[days[0].name]] and [r.scenario for r in references] == [d.name for d in days]
     assert (f"python -m benchmark run --controller steady_state,enmpc --scenarios {days[0].name} --run-id "
             f"validation-references --store {path}") in lines[0]
+
+
+def test_a_reward_variant_studies_apart_and_trains_with_its_reward(store):
+    default, valued = Variant.of("rl_lmpc", steps=2_000), Variant.of("rl_lmpc", steps=2_000,
+                                                                      reward={"shaping": "value"})
+    assert default.study_name == 'rl_lmpc TD3 steps=2000 env={}'  # as before rewards could be tuned with
+    assert valued.study_name == default.study_name + ' reward={"shaping":"value"}'
+    assert "reward" not in default.record() and valued.record()["reward"] == {"shaping": "value"}
+    for bad, match in (({"shaping": "tank"}, "unknown shaping"), ({"weight": 1.0}, "weight")):
+        with pytest.raises(ValueError, match=match):
+            Variant.of("rl_lmpc", reward=bad)
+    fake = FakeTraining()
+    _tune(store, 2, fake, valued)
+    assert [call["reward"] for call in fake.calls] == [{"shaping": "value"}] * 2
+    _tune(store, 1, fake := FakeTraining(), default)
+    assert fake.calls[0]["reward"] is None  # the default reward, as a run trains it

@@ -2,9 +2,9 @@
 trial budget, scored on the validation days only (never the test days), stored beside the result store.
 
 ``python -m benchmark tune --agent rl_lmpc --algo TD3 --env '{}' --steps 10000 --trials 50`` tunes one `Variant`
-(a trained agent, an SB3 algorithm, env options and a step budget; the study's name encodes all four, so variants
-never share a study). Running the same command again continues the study up to ``--trials`` trials; ``tune --show``
-prints the studies, or one study's trials, values, best parameters and budget.
+(a trained agent, an SB3 algorithm, env options, a step budget and, with ``--reward``, reward options; the study's
+name encodes them all, so variants never share a study). Running the same command again continues the study up to
+``--trials`` trials; ``tune --show`` prints the studies, or one study's trials, values, best parameters and budget.
 
 `space` holds the search spaces and `Variant`, `trials` a trial where it trains and the median rule that prunes it,
 `references` the validation references the trials score against, `study` the studies and `tune`, `display` what

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from optuna.distributions import BaseDistribution, CategoricalDistribution, FloatDistribution, IntDistribution
@@ -18,6 +18,7 @@ from optuna.distributions import BaseDistribution, CategoricalDistribution, Floa
 from agents.actions import AGENTS
 from agents.demonstrations import DemonstrationOptions
 from agents.observations import EnvOptions
+from agents.rewards import reward_from_options
 from agents.sb3 import DEFAULT_ALGO, algorithm_class, hyperparameters
 from agents.training_options import check_action_options
 
@@ -115,18 +116,21 @@ def train_kwargs(algo: str, params: Mapping[str, Any]) -> dict[str, Any]:
 @dataclass(frozen=True)
 class Variant:
     """What one study tunes: an agent, an algorithm (SB3's spelling), its env options (those that differ from the
-    defaults) and a step budget per trial. Build it with `Variant.of`, which checks them."""
+    defaults), a step budget per trial and the reward options it trains with (`agents.rewards`; empty: the
+    default reward). Build it with `Variant.of`, which checks them."""
 
     agent: str
     algo: str
     env: Mapping[str, Any]
     steps: int
+    reward: Mapping[str, Any] = field(default_factory=dict)
 
     @classmethod
     def of(cls, agent: str, algo: str | None = None, env: Mapping[str, Any] | None = None,
-           steps: int = DEFAULT_STEPS) -> Variant:
-        """The variant, or a ValueError naming what cannot be tuned: an unknown agent, algorithm or env option, an
-        action the algorithm cannot take, a budget within the table's learning_starts or below every rollout."""
+           steps: int = DEFAULT_STEPS, reward: Mapping[str, Any] | None = None) -> Variant:
+        """The variant, or a ValueError naming what cannot be tuned: an unknown agent, algorithm, env or reward
+        option, an action the algorithm cannot take, a budget within the table's learning_starts or below every
+        rollout."""
         if agent not in AGENTS:
             raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
         name = algorithm_class(algo or DEFAULT_ALGO).__name__
@@ -141,12 +145,23 @@ class Variant:
         search_space(name, steps)
         defaults = EnvOptions().record()
         changed = {k: v for k, v in options.record().items() if k not in defaults or defaults[k] != v}
-        return cls(agent, name, changed, steps)
+        reward_from_options(reward)  # refuses an unknown kind or field, or a bad value, with its name
+        return cls(agent, name, changed, steps, dict(reward or {}))
 
     @property
     def study_name(self) -> str:
+        """Agent, algorithm, steps and env options; the reward options only where given (so a default-reward
+        study keeps the name it had before rewards could be tuned with)."""
         env = json.dumps(dict(self.env), sort_keys=True, separators=(",", ":"))
-        return f"{self.agent} {self.algo} steps={self.steps} env={env}"
+        name = f"{self.agent} {self.algo} steps={self.steps} env={env}"
+        if self.reward:
+            name += " reward=" + json.dumps(dict(self.reward), sort_keys=True, separators=(",", ":"))
+        return name
+
+    def record(self) -> dict[str, Any]:
+        """The variant as plain data (a study's attribute); the reward only where given, as in the name."""
+        record = {"agent": self.agent, "algo": self.algo, "env": dict(self.env), "steps": self.steps}
+        return {**record, "reward": dict(self.reward)} if self.reward else record
 
     @property
     def space(self) -> dict[str, BaseDistribution]:

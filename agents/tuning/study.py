@@ -72,7 +72,7 @@ def open_storage(store_path: str | Path, create: bool = True) -> optuna.storages
 def study_record(variant: Variant, eval_every: int, days: Sequence[Scenario], rule: MedianRule) -> dict[str, Any]:
     """What a study's trials must share to be compared (kept in the study's attributes, checked on every resume)."""
     return {
-        "variant": {"agent": variant.agent, "algo": variant.algo, "env": dict(variant.env), "steps": variant.steps},
+        "variant": variant.record(),
         "eval_every": eval_every,
         "validation_days": [[d.name, d.content_hash] for d in days],
         "search_space": {k: distribution_to_json(v) for k, v in sorted(variant.space.items())},

@@ -128,7 +128,8 @@ def run_trial(task: TrialTask, train_fn: Callable[..., TrainingResult] = train) 
     try:
         result = train_fn(variant.agent, variant.algo, variant.steps, task.seed, eval_scenarios=list(task.days),
                           eval_every=task.eval_every, references=list(task.references),
-                          env_options=dict(variant.env), progress=False, should_stop=stop,
+                          env_options=dict(variant.env), reward=dict(variant.reward) or None, progress=False,
+                          should_stop=stop,
                           **train_kwargs(variant.algo, task.params))
     except Exception as err:
         return failed_outcome(task.number, f"{type(err).__name__}: {err}", time.perf_counter() - started,
