@@ -15,7 +15,9 @@ and a discrete choice can hold the demand exactly, where a continuous critic jit
 "rank_share" and "rank_ends" (RL-LMPC only) act on the day's price ranks, the form of the price-rank rule
 (`baselines.rule`): the action sets how many of the day's cheapest quarter hours are made above the demand and
 how many of its dearest below it (`RankActionMap`), so a constant action is a rank rule and the critic ranks a
-share, not a setpoint within a mol/s.
+share, not a setpoint within a mol/s. ``terminal_guard`` (RL-LMPC, any action) clips the product setpoint to
+those from which the tank can still return to its terminal target before the day's end (`reachable_setpoint`),
+so the terminal target is the action map's structure rather than something the critic must learn.
 """
 
 from __future__ import annotations
@@ -28,13 +30,14 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.observations import SUITE_OBS_LIMIT, EnvOptions
+from benchmark.constraints import TERMINAL_TANK_MOL
 from benchmark.controller import Observation
 from benchmark.plant import (
     PlantParameters,
     economic_steady_state,
 )
 from benchmark.scenarios import Scenario
-from benchmark.units import STEPS_PER_DAY
+from benchmark.units import CONTROL_INTERVAL_S, STEPS_PER_DAY
 
 
 def scale_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -133,6 +136,26 @@ class DirectActionMap(_BoxActions):
         return MappedAction(inputs=self.inputs(action))
 
 
+# Steps before the day's end by which the terminal guard brings the tank back: the rule's settle_steps (the
+# LMPC's last 2 h at or above the demand let the column sump recover; `baselines.rule.RuleOptions`).
+GUARD_MARGIN_STEPS = 8
+
+
+def reachable_setpoint(setpoint: float, tank_dev_mol: float, steps_left: int, demand: float, lower: float,
+                       upper: float, margin_steps: int = GUARD_MARGIN_STEPS) -> float:
+    """``setpoint`` (mol/s) clipped to those after which the tank, ``tank_dev_mol`` off its terminal target with
+    ``steps_left`` intervals to go (this one included), can still return to the target ``margin_steps`` before the
+    day's end at the product range's ends [lower, upper]; at or after that point, the setpoint that returns it in
+    one interval. The tank's flow is production minus demand (`benchmark.plant.model`)."""
+    steps_after = max(steps_left - 1 - margin_steps, 0)
+    # After this interval the deviation is tank_dev + (sp − demand)·dt; each later one moves it by at most
+    # (demand − lower)·dt down and (upper − demand)·dt up.
+    highest = demand + steps_after * (demand - lower) - tank_dev_mol / CONTROL_INTERVAL_S
+    lowest = demand - steps_after * (upper - demand) - tank_dev_mol / CONTROL_INTERVAL_S
+    lowest, highest = min(max(lowest, lower), upper), max(min(highest, upper), lower)
+    return min(max(setpoint, lowest), highest)
+
+
 class LmpcActionMap(_BoxActions):
     """RL-LMPC: one product-flow setpoint on `product_range(params)` ("centred": 0 is the demand), tracked by an
     LMPC at the scenario's operating point (economic targets from the target calculator, or the nominal point).
@@ -142,11 +165,11 @@ class LmpcActionMap(_BoxActions):
 
     n_actions = 1
 
-    def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred", scale: float = 1.0
-                 ) -> None:
+    def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred", scale: float = 1.0,
+                 terminal_guard: bool = False) -> None:
         from baselines.lmpc import LmpcOptions, product_range
 
-        self.params, self.kind, self.scale = params, kind, scale
+        self.params, self.kind, self.scale, self.terminal_guard = params, kind, scale, terminal_guard
         if options is None:
             options = LmpcOptions()
         elif isinstance(options, Mapping):
@@ -181,7 +204,12 @@ class LmpcActionMap(_BoxActions):
         return self.track(self.setpoint(action), observation)
 
     def track(self, setpoint: float, observation: Observation) -> MappedAction:
-        """The LMPC's inputs towards the product-flow ``setpoint`` (mol/s)."""
+        """The LMPC's inputs towards the product-flow ``setpoint`` (mol/s), held within the tank's reach of its
+        terminal target with ``terminal_guard``."""
+        if self.terminal_guard:
+            setpoint = reachable_setpoint(
+                setpoint, observation.outputs["n_tank_mol"] - TERMINAL_TANK_MOL, STEPS_PER_DAY - observation.step,
+                float(self.centre[0]), float(self.lower[0]), float(self.upper[0]))
         solution = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
         inputs = np.asarray(solution.inputs, dtype=float)
         failed = bool(solution.failed)
@@ -335,6 +363,8 @@ def check_agent_action(agent: str, options: EnvOptions) -> None:
     if options.action in RLLMPC_ONLY_ACTIONS and agent != "rl_lmpc":
         raise ValueError(f"action = {options.action!r} is RL-LMPC's (one setpoint to choose); {agent} sets four "
                          "inputs")
+    if options.terminal_guard and agent != "rl_lmpc":
+        raise ValueError(f"terminal_guard holds RL-LMPC's product setpoint; {agent} sets four inputs")
 
 
 def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None,
@@ -345,9 +375,10 @@ def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = Non
     if agent == "direct_rl":
         return DirectActionMap(params, o.action, o.action_scale)
     if agent == "rl_lmpc":
+        guard = o.terminal_guard
         if o.action == "levels":
-            return LevelsActionMap(LmpcActionMap(params, lmpc_options, "centred", o.action_scale), o.levels)
+            return LevelsActionMap(LmpcActionMap(params, lmpc_options, "centred", o.action_scale, guard), o.levels)
         if o.action in RANK_ACTIONS:
-            return RankActionMap(LmpcActionMap(params, lmpc_options, "centred"), o.action)
-        return LmpcActionMap(params, lmpc_options, o.action, o.action_scale)
+            return RankActionMap(LmpcActionMap(params, lmpc_options, "centred", terminal_guard=guard), o.action)
+        return LmpcActionMap(params, lmpc_options, o.action, o.action_scale, guard)
     raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")

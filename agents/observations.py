@@ -55,6 +55,8 @@ class EnvOptions:
     price_context: bool = True  # the suite observation's price now and mean price to the day's end
     # "levels": the number of discrete actions (odd: the two ends of the range, the centre, evenly between).
     levels: int = 5
+    # RL-LMPC: hold the setpoint where the tank can still reach its terminal target (`agents.actions`).
+    terminal_guard: bool = False
 
     def __post_init__(self) -> None:
         if self.observation not in OBSERVATION_KINDS:
@@ -71,6 +73,8 @@ class EnvOptions:
             raise ValueError(f"the seed observation has {OBSERVATION_HOURS} price hours")
         if not isinstance(self.price_context, bool):
             raise ValueError(f"price_context must be true or false, got {self.price_context!r}")
+        if not isinstance(self.terminal_guard, bool):
+            raise ValueError(f"terminal_guard must be true or false, got {self.terminal_guard!r}")
         if not (isinstance(self.levels, int) and self.levels >= 3 and self.levels % 2 == 1):
             raise ValueError(f"levels must be an odd integer >= 3 (the range's ends and its centre), got "
                              f"{self.levels!r}")
@@ -82,11 +86,13 @@ class EnvOptions:
         return options_from_mapping(cls, options, "observation/action")
 
     def record(self) -> dict[str, Any]:
-        """The options as a plain dict; ``levels`` only where the action is discrete (so a continuous agent's
-        record is what it was before levels existed)."""
+        """The options as a plain dict; ``levels`` only where the action is discrete and ``terminal_guard`` only
+        where it is on (so an agent's record is what it was before either existed)."""
         record = asdict(self)
         if self.action != "levels":
             del record["levels"]
+        if not self.terminal_guard:
+            del record["terminal_guard"]
         return record
 
 

@@ -10,7 +10,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from agents import sb3, validation
-from agents.actions import LevelsActionMap, RankActionMap, make_action_map, price_positions
+from agents.actions import LevelsActionMap, RankActionMap, make_action_map, price_positions, reachable_setpoint
 from agents.demonstrations import (
     DemonstrationBuffer,
     DemonstrationOptions,
@@ -25,6 +25,7 @@ from agents.policy import PolicyController
 from agents.training import Sb3Trainer, train, validation_scenarios
 from agents.training_options import Sb3TrainingOptions
 from baselines.lmpc import product_range
+from benchmark.constraints import TERMINAL_TANK_MOL
 from benchmark.episode import run_episode
 from benchmark.experiment import TrainingSpec
 
@@ -334,3 +335,47 @@ def test_rank_share_counts_the_pairs_that_pay(params, day):
     half = np.array([action_map.setpoint(np.array([0.0]), k) for k in range(96)])
     assert np.count_nonzero(half > day.demand_mol_s) == int(np.ceil(paying / 2))
     assert np.count_nonzero(half > day.demand_mol_s) == np.count_nonzero(half < day.demand_mol_s)
+
+
+def test_reachable_setpoint_leaves_a_setpoint_alone_while_the_tank_can_return_in_time():
+    demand, lower, upper, dt = 20.0, 15.0, 25.0, 900.0
+    # 50 intervals to go: any setpoint in the range is kept.
+    assert reachable_setpoint(25.0, 0.0, 50, demand, lower, upper, margin_steps=8) == 25.0
+    assert reachable_setpoint(15.0, 0.0, 50, demand, lower, upper, margin_steps=8) == 15.0
+    # 3 intervals after this one and the margin, 5 mol/s down each: a surplus of 15 intervals' worth at the top
+    # of the range leaves room for none above the demand, and exactly the demand is the limit.
+    surplus = 3 * 5.0 * dt
+    assert reachable_setpoint(25.0, surplus, 12, demand, lower, upper, margin_steps=8) == pytest.approx(demand)
+    # A larger surplus forces production below the demand now; a shortfall above it.
+    assert reachable_setpoint(20.0, surplus + 2.0 * dt, 12, demand, lower, upper, 8) == pytest.approx(18.0)
+    assert reachable_setpoint(20.0, -(3 * 5.0 + 1.0) * dt, 12, demand, lower, upper, 8) == pytest.approx(21.0)
+    # Within the margin the setpoint returns the tank in one interval, inside the range.
+    assert reachable_setpoint(25.0, 2.0 * dt, 5, demand, lower, upper, 8) == pytest.approx(18.0)
+    assert reachable_setpoint(25.0, 50.0 * dt, 5, demand, lower, upper, 8) == lower
+
+
+def test_the_terminal_guard_brings_a_policy_that_always_overproduces_back_to_the_target(params, day):
+    guarded = {"action": "centred", "terminal_guard": True}
+    assert EnvOptions.from_mapping(guarded).record()["terminal_guard"] is True
+    assert "terminal_guard" not in EnvOptions().record()  # an unguarded agent's identity as before
+    env = make_env("rl_lmpc", params, [day], options=guarded)
+    env.reset(seed=0)
+    done, info = False, {}
+    while not done:
+        _, _, done, _, info = env.step(np.ones(1, dtype=np.float32))
+    assert not info["plant_failed"]
+    assert abs(info["outputs"]["n_tank_mol"] - TERMINAL_TANK_MOL) / TERMINAL_TANK_MOL < 0.02
+    assert info["product_setpoint_mol_s"] < params.demand_mol_s + 1e-9  # the guard was acting at the end
+    unguarded = make_env("rl_lmpc", params, [day])
+    unguarded.reset(seed=0)
+    done = False
+    while not done:
+        _, _, done, _, info = unguarded.step(np.ones(1, dtype=np.float32))
+    assert info["outputs"]["n_tank_mol"] - TERMINAL_TANK_MOL > 0.1 * TERMINAL_TANK_MOL
+
+
+def test_the_terminal_guard_is_rl_lmpcs_and_a_boolean(params):
+    with pytest.raises(ValueError, match="terminal_guard holds RL-LMPC's product setpoint"):
+        make_action_map("direct_rl", params, None, {"terminal_guard": True})
+    with pytest.raises(ValueError, match="terminal_guard = 1: expected bool"):
+        EnvOptions.from_mapping({"terminal_guard": 1})
