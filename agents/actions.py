@@ -136,13 +136,8 @@ class DirectActionMap(_BoxActions):
         return MappedAction(inputs=self.inputs(action))
 
 
-# Steps before the day's end by which the terminal guard brings the tank back: the rule's settle_steps (the
-# LMPC's last 2 h at or above the demand let the column sump recover; `baselines.rule.RuleOptions`).
-GUARD_MARGIN_STEPS = 8
-
-
 def reachable_setpoint(setpoint: float, tank_dev_mol: float, steps_left: int, demand: float, lower: float,
-                       upper: float, margin_steps: int = GUARD_MARGIN_STEPS) -> float:
+                       upper: float, margin_steps: int) -> float:
     """``setpoint`` (mol/s) clipped to those after which the tank, ``tank_dev_mol`` off its terminal target with
     ``steps_left`` intervals to go (this one included), can still return to the target ``margin_steps`` before the
     day's end at the product range's ends [lower, upper]; at or after that point, the setpoint that returns it in
@@ -168,8 +163,12 @@ class LmpcActionMap(_BoxActions):
     def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred", scale: float = 1.0,
                  terminal_guard: bool = False) -> None:
         from baselines.lmpc import LmpcOptions, product_range
+        from baselines.rule import RuleOptions
 
         self.params, self.kind, self.scale, self.terminal_guard = params, kind, scale, terminal_guard
+        # The guard returns the tank by the rule's settle tail before the day's end: the LMPC's last 2 h at or
+        # above the demand let the column sump recover (`baselines.rule.RuleOptions.settle_steps`).
+        self.guard_margin_steps = RuleOptions().settle_steps
         if options is None:
             options = LmpcOptions()
         elif isinstance(options, Mapping):
@@ -209,7 +208,7 @@ class LmpcActionMap(_BoxActions):
         if self.terminal_guard:
             setpoint = reachable_setpoint(
                 setpoint, observation.outputs["n_tank_mol"] - TERMINAL_TANK_MOL, STEPS_PER_DAY - observation.step,
-                float(self.centre[0]), float(self.lower[0]), float(self.upper[0]))
+                float(self.centre[0]), float(self.lower[0]), float(self.upper[0]), self.guard_margin_steps)
         solution = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
         inputs = np.asarray(solution.inputs, dtype=float)
         failed = bool(solution.failed)

@@ -163,6 +163,7 @@ class ObservationEncoder:
     def __init__(self, options: EnvOptions, n_actions: int, feature_names: tuple[str, ...] = ()) -> None:
         self.options, self.n_actions = options, n_actions
         self.with_features = bool(feature_names) and options.observation != "seed"
+        self.n_features = len(feature_names)
         hours = options.price_hours
         prices = tuple(f"price_h{h}" for h in range(hours))
         plant = tuple(name for name, _, _ in _OUTPUT_SCALING)
@@ -184,6 +185,9 @@ class ObservationEncoder:
             return encode_observation(observation.outputs, observation.forecast, observation.time_s)
         vector = suite_observation(observation.outputs, observation.forecast, observation.time_s,
                                    previous_action, self.options.price_hours, self.options.price_context)
-        if self.with_features and features is not None:
+        if self.with_features:
+            if features is None or len(features) != self.n_features:
+                raise ValueError(f"the action map adds {self.n_features} values to the observation, got "
+                                 f"{0 if features is None else len(features)}")
             vector = np.concatenate([vector, features])
         return np.clip(vector, -self.limit, self.limit).astype(np.float32)

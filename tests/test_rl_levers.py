@@ -313,6 +313,8 @@ def test_rank_features_are_each_quarter_hours_trading_threshold_in_the_observati
     if threshold < 1.0:
         assert above > day.demand_mol_s
     assert below <= day.demand_mol_s
+    with pytest.raises(ValueError, match="the action map adds 2 values to the observation, got 0"):
+        env.encoder(env._observation, np.zeros(1))
 
 
 def test_rank_actions_are_rl_lmpcs_and_demonstrate_only_as_pairs():
