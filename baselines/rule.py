@@ -103,14 +103,18 @@ def largest_swing(params: PlantParameters, demand: float) -> float:
     return largest
 
 
+def rule_setpoints(params: PlantParameters, prices: np.ndarray, demand: float, options: RuleOptions) -> np.ndarray:
+    """The rule's setpoints on ``prices`` (one per quarter hour) at the product demand ``demand``."""
+    largest = largest_swing(params, demand)
+    swing = min(options.swing, largest) if options.swing > 0 else largest
+    return rank_schedule(prices, demand, swing, options.pairs, *marginal_powers(params, demand, swing),
+                         options.settle_steps)
+
+
 def rule_schedule(params: PlantParameters, scenario: Scenario, options: RuleOptions) -> np.ndarray:
     """The rule's setpoints for the day, planned on the day's prices as forecast when the day begins (a day-ahead
     schedule: the forecast the first observation holds)."""
-    demand = float(scenario.demand_mol_s)
-    largest = largest_swing(params, demand)
-    swing = min(options.swing, largest) if options.swing > 0 else largest
-    return rank_schedule(scenario.forecast(0, STEPS_PER_DAY), demand, swing, options.pairs,
-                         *marginal_powers(params, demand, swing), options.settle_steps)
+    return rule_setpoints(params, scenario.forecast(0, STEPS_PER_DAY), float(scenario.demand_mol_s), options)
 
 
 class RuleController(LmpcController):

@@ -17,6 +17,7 @@ from baselines.enmpc import (
     enmpc_problem,
     radau_collocation,
 )
+from baselines.rule import RuleOptions, rule_setpoints
 from baselines.steady_state import SteadyStateController
 from benchmark.constraints import PATH_CONSTRAINTS, TERMINAL_TANK_MOL
 from benchmark.controller import ControllerConfig, Observation, make_controller
@@ -229,17 +230,38 @@ def test_cheap_then_dear_prices_shift_production_through_the_tank(shift_solution
     assert shift_solution.predicted_cost < float(SHIFT_PRICES @ energies / 3.6e9)
 
 
-def test_coarse_and_steady_starts_reach_the_same_optimum(shift_solution):
+@pytest.mark.parametrize("initialisation", ["coarse", "steady"])
+def test_the_rule_coarse_and_steady_starts_reach_the_same_optimum(shift_solution, initialisation):
     assert shift_solution.initial_guess == "coarse" and shift_solution.coarse_iterations > 0
     state, inputs = _start()
-    steady = enmpc_problem(PARAMS, EnmpcOptions(terminal="hard", initialisation="steady"), SHORT).solve(
+    other = enmpc_problem(PARAMS, EnmpcOptions(terminal="hard", initialisation=initialisation), SHORT).solve(
         state.x, state.z, SHIFT_PRICES, inputs)
-    assert steady.success and steady.initial_guess == "steady" and steady.coarse_iterations == 0
-    assert steady.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-6)
+    assert other.success and other.initial_guess == initialisation
+    assert (other.coarse_iterations == 0) == (initialisation == "steady")
+    assert other.predicted_cost == pytest.approx(shift_solution.predicted_cost, rel=1e-6)
     lo, hi = PARAMS.bounds.as_arrays()
     # One optimum, left at different points of a flat direction by Ipopt's tol 1e-6 (measured on the sump-closing
     # plan: xi_top apart by 1.2e-4 of its range, costs by 1e-8; by 2e-9 at tol 1e-8).
-    np.testing.assert_allclose((steady.inputs - shift_solution.inputs) / (hi - lo), 0.0, atol=5e-4)
+    np.testing.assert_allclose((other.inputs - shift_solution.inputs) / (hi - lo), 0.0, atol=5e-4)
+
+
+def test_the_rule_start_is_the_rules_load_shift_on_the_coarse_model():
+    state, _ = _start()
+    # Six hours: cheap, dear, then the two hours the rule holds at or above the demand before the day's end.
+    prices = np.repeat([20.0, 200.0, 100.0], [8, 8, 8])
+    coarse = enmpc_problem(PARAMS, EnmpcOptions(), prices.size)._coarse()
+    start = coarse.rule_start(state.x, state.z, prices, PARAMS.demand_mol_s)
+    setpoints = rule_setpoints(PARAMS, prices, PARAMS.demand_mol_s, RuleOptions())
+    assert setpoints.max() > PARAMS.demand_mol_s > setpoints.min()  # the cheap and dear hours are traded
+    calculator = target_calculator(PARAMS, PARAMS.demand_mol_s)
+    x_start, n_coll = state.x / coarse.x_scale, coarse.m * (coarse.nx + coarse.nz)
+    for k, setpoint in enumerate(setpoints):
+        block = start.w[k * coarse.w_block : (k + 1) * coarse.w_block]
+        u = coarse.u_lo + (coarse.u_hi - coarse.u_lo) * block[: coarse.nu]
+        np.testing.assert_allclose(u, calculator.inputs(setpoint), rtol=1e-12)
+        residual = np.asarray(coarse._interval(x_start, block, PARAMS.demand_mol_s)[0]).ravel()[:n_coll]
+        assert np.abs(residual).max() < 1e-8  # the implicit-Euler model's own response, interval by interval
+        x_start = block[coarse._x_end_offset : coarse._x_end_offset + coarse.nx]
 
 
 def _plan_adjusted_cost(sol, state) -> float:

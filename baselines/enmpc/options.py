@@ -10,7 +10,7 @@ from benchmark.options import options_from_mapping
 from benchmark.units import STEPS_PER_DAY
 
 DERIVATIVE_MODES = ("structured", "expand", "mx")
-INITIALISATIONS = ("coarse", "steady")
+INITIALISATIONS = ("rule", "coarse", "steady")
 TERMINAL_MODES = ("valued", "hard")
 TERMINAL_SUMP_MODES = ("start", "free")
 REPLAN_MODES = ("auto", "periodic", "once")
@@ -97,8 +97,11 @@ class EnmpcOptions:
     # from the steady state and interpolates it onto the collocation grid; "steady" starts from the constant
     # steady state. Measured (full day, cold): 18.7 / 12.1 / 7.1 / 4.1 s against 43 / 27 / 10 / 4.7 s on a
     # negative-price, a negative, a volatile and a calm day: Ipopt's long non-convex approach to a load-shifting
-    # optimum is then walked on the small problem.
-    initialisation: str = "coarse"
+    # optimum is then walked on the small problem. "rule" (default) starts that coarse solve from the price-rank
+    # rule's load shift (`EnmpcProblem.rule_start`) instead of the steady state: measured on the benchmark's
+    # negative, volatile and calm days, 95 / 95 / 11 coarse iterations become 71 / 27 / 11, the same optimum to
+    # 1e-11 relative (docs/findings.md, "Speed").
+    initialisation: str = "rule"
     # Extra Ipopt options passed through unchanged (e.g. {"print_level": 5, "print_timing_statistics": "yes"}).
     ipopt_options: tuple[tuple[str, Any], ...] = ()
 

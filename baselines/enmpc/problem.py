@@ -16,7 +16,7 @@ from baselines.enmpc.process import apply_process_settings
 from baselines.enmpc.solution import ACCEPTED_STATUSES, EnmpcSolution, WarmStart
 from benchmark.constraints import TERMINAL_TANK_MOL
 from benchmark.episode import STOP_REQUESTED, inventory_rates
-from benchmark.plant import PlantParameters, plant_functions
+from benchmark.plant import PlantParameters, plant_functions, target_calculator
 from benchmark.units import CONTROL_INTERVAL_S
 
 
@@ -178,9 +178,11 @@ class EnmpcProblem(CollocationNlp):
         started = time.perf_counter()
         if warm_start is None:
             args["x0"] = self.initial_guess(x0, z0, u_prev)
-            if self.options.initialisation == "coarse" and self.options.points > 1:
+            if self.options.initialisation in ("rule", "coarse") and self.options.points > 1:
                 coarse_problem = self._coarse()
-                coarse = coarse_problem.solve(x0, z0, prices, u_prev, None, demand, target_tank_mol, sump_target,
+                start = coarse_problem.rule_start(x0, z0, prices, demand) if self.options.initialisation == "rule" \
+                    else None
+                coarse = coarse_problem.solve(x0, z0, prices, u_prev, start, demand, target_tank_mol, sump_target,
                                               price)
                 if coarse.success:
                     # The same problem: its terminal slacks (the end-of-day deviations) carry over as they are.
@@ -212,6 +214,18 @@ class EnmpcProblem(CollocationNlp):
     def _coarse(self) -> EnmpcProblem:
         coarse = replace(self.options, degree=1, elements_per_interval=1, initialisation="steady")
         return enmpc_problem(self.params, coarse, self.n)
+
+    def rule_start(self, x0: np.ndarray, z0: np.ndarray, prices: np.ndarray, demand_mol_s: float) -> WarmStart:
+        """A primal point from the price-rank rule's schedule on ``prices`` (`baselines.rule`): each interval at
+        the economic steady-state inputs of its setpoint, the states this problem's own model gives from x0."""
+        from baselines.rule import RuleOptions, rule_setpoints  # the rule executes through the LMPC package
+
+        calculator = target_calculator(self.params, demand_mol_s)
+        setpoints = rule_setpoints(self.params, prices, demand_mol_s, RuleOptions())
+        inputs = np.array([calculator.inputs(s) for s in setpoints])
+        constant = self.guess_from_trajectory(np.tile(x0, (self.n + 1, 1)), np.tile(z0, (self.n, 1)), inputs)
+        return WarmStart(w=self.simulated_guess(x0, constant, demand_mol_s), lam_x=None, lam_g=None,
+                         n_intervals=self.n, w_block=self.w_block, g_block=self.g_block)
 
     def guess_from_trajectory(self, states: np.ndarray, algebraics: np.ndarray, inputs: np.ndarray,
                               slacks: np.ndarray | None = None) -> np.ndarray:

@@ -37,11 +37,12 @@ def references(params, day, tmp_path_factory):
     return validation.day_references(params, [day], bound=False)
 
 
-def _stepper(env, action):
+def _stepper(env, next_action):
+    """One environment step per call, the action from ``next_action()``, a new day when one ends."""
     env.reset(seed=0)
 
     def step():
-        _, _, terminated, truncated, _ = env.step(action)
+        _, _, terminated, truncated, _ = env.step(next_action())
         if terminated or truncated:
             env.reset()
 
@@ -51,12 +52,21 @@ def _stepper(env, action):
 def test_bench_direct_env_step(benchmark, params, day):
     env = make_env("direct_rl", params, [day])
     # A fixed off-centre action, so the column keeps moving and IDAS takes real steps.
-    benchmark(_stepper(env, np.array([0.3, -0.2, 0.1, 0.05], np.float32)))
+    action = np.array([0.3, -0.2, 0.1, 0.05], np.float32)
+    benchmark(_stepper(env, lambda: action))
+
+
+def test_bench_direct_env_step_random_actions(benchmark, params, day):
+    """As in the warm-up and exploration of a training: the inputs move every step, and IDAS takes several times
+    the steps of a held input (the fixed action above) to follow the transient each move starts."""
+    actions = np.random.default_rng(0)
+    benchmark(_stepper(make_env("direct_rl", params, [day]), lambda: actions.uniform(-1, 1, 4).astype(np.float32)))
 
 
 def test_bench_rl_lmpc_env_step(benchmark, params, day):
     env = make_env("rl_lmpc", params, [day])
-    benchmark(_stepper(env, np.array([0.4], np.float32)))
+    action = np.array([0.4], np.float32)
+    benchmark(_stepper(env, lambda: action))
 
 
 def test_bench_policy_decision(benchmark, params, day, references, tmp_path):
