@@ -105,9 +105,11 @@ class EnmpcProblem(CollocationNlp):
         if kind == "primed":
             # From the coarse optimum simulated on the collocation grid (`simulated_guess`): a smaller barrier than
             # from the steady state (measured: 20 and 29 iterations on two default days; 63 on the first from the
-            # interpolated optimum). Not Ipopt's adaptive barrier: it ignores mu_init and starts at mu = 1 (measured:
-            # 14 iterations on the first day, but more than 200 s of solving on the second).
-            ipopt.update(mu_init=1e-4)
+            # interpolated optimum). 1e-5 rather than 1e-4: 794 -> 526 iterations over the 26 default and
+            # validation days, adjusted costs within 3.3e-6 (docs/findings.md, "Speed"). Not Ipopt's adaptive
+            # barrier: it ignores mu_init and starts at mu = 1 (measured: 14 iterations on the first day, but more
+            # than 200 s of solving on the second).
+            ipopt.update(mu_init=1e-5)
         if kind == "warm":
             # Start from the shifted primal-dual point with the barrier where it ended. MUMPS's own scaling is off:
             # with near-active bounds it made each factorisation ≈8x slower (measured: 15 s vs 1.8 s, 6 iterations).
