@@ -166,9 +166,7 @@ class TargetCalculator:
         self.demand_mol_s = params.demand_mol_s if demand_mol_s is None else float(demand_mol_s)
         self.tank_mol = params.tank_initial_mol if tank_mol is None else float(tank_mol)
         self.reference = economic_steady_state(params, None, self.demand_mol_s, self.tank_mol)
-        # Grid points by production, None where infeasible: a dictionary look-up instead of the solver cache's,
-        # which hashes the whole parameter set on every call (measured: 0.43 ms of an RL-LMPC step's targets).
-        self._grid: dict[float, EconomicPoint | None] = {}
+        self._infeasible: set[float] = set()
 
     def point(self, production_mol_s: float) -> EconomicPoint:
         """The exact economic steady state at this production (cached per process)."""
@@ -189,12 +187,12 @@ class TargetCalculator:
     def _grid_point(self, production_mol_s: float) -> EconomicPoint | None:
         """The grid point, or None where no feasible steady state exists (remembered: Ipopt needs many
         iterations to prove infeasibility, and RL agents probe the range's ends every step)."""
-        if production_mol_s not in self._grid:
+        if production_mol_s not in self._infeasible:
             try:
-                self._grid[production_mol_s] = self.point(production_mol_s)
+                return self.point(production_mol_s)
             except PlantError:
-                self._grid[production_mol_s] = None
-        return self._grid[production_mol_s]
+                self._infeasible.add(production_mol_s)
+        return None
 
     def inputs(self, production_mol_s: float) -> np.ndarray:
         a, b, w = self._bracket(production_mol_s)
