@@ -220,7 +220,8 @@ class EnmpcProblem(CollocationNlp):
     def rule_start(self, x0: np.ndarray, z0: np.ndarray, prices: np.ndarray, demand_mol_s: float) -> WarmStart:
         """A primal point from the price-rank rule's schedule on ``prices`` (`baselines.rule`): each interval at
         the economic steady-state inputs of its setpoint, the states this problem's own model gives from x0."""
-        from baselines.rule import RuleOptions, rule_setpoints  # the rule executes through the LMPC package
+        # Imported when a cold start needs it: the rule's module loads the LMPC package (cvxpy, PIQP).
+        from baselines.rule import RuleOptions, rule_setpoints
 
         calculator = target_calculator(self.params, demand_mol_s)
         setpoints = rule_setpoints(self.params, prices, demand_mol_s, RuleOptions())
