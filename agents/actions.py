@@ -374,10 +374,10 @@ def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = Non
     if agent == "direct_rl":
         return DirectActionMap(params, o.action, o.action_scale)
     if agent == "rl_lmpc":
-        guard = o.terminal_guard
+        guard = {"terminal_guard": o.terminal_guard}
         if o.action == "levels":
-            return LevelsActionMap(LmpcActionMap(params, lmpc_options, "centred", o.action_scale, guard), o.levels)
+            return LevelsActionMap(LmpcActionMap(params, lmpc_options, "centred", o.action_scale, **guard), o.levels)
         if o.action in RANK_ACTIONS:
-            return RankActionMap(LmpcActionMap(params, lmpc_options, "centred", terminal_guard=guard), o.action)
-        return LmpcActionMap(params, lmpc_options, o.action, o.action_scale, guard)
+            return RankActionMap(LmpcActionMap(params, lmpc_options, "centred", **guard), o.action)
+        return LmpcActionMap(params, lmpc_options, o.action, o.action_scale, **guard)
     raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")

@@ -100,8 +100,9 @@ class EnmpcOptions:
     # optimum is then walked on the small problem. "rule" (default) starts that coarse solve from the price-rank
     # rule's load shift (`EnmpcProblem.rule_start`) instead of the steady state. Measured on the 26 default and
     # validation days: coarse iterations 2 267 -> 1 918 in all, CPU 631 -> 565 s (median 23.3 -> 20.6 s a day,
-    # ten days slower, up to 1.7x); the same optimum to 1e-8 on 25 days, and 1.64 (1.2 %) cheaper on
-    # epex_id3/2024-07-06, where the steady start ends in a worse local optimum (docs/findings.md, "Speed").
+    # ten days slower, up to 1.7x); the same optimum to 1e-8 on 25 days, and 1.64 (1.2 %) cheaper in adjusted
+    # cost on epex_id3/2024-07-06, a day of negative mean price on which it ends the tank short, which the
+    # scorer credits (docs/findings.md, "Speed").
     initialisation: str = "rule"
     # Extra Ipopt options passed through unchanged (e.g. {"print_level": 5, "print_timing_statistics": "yes"}).
     ipopt_options: tuple[tuple[str, Any], ...] = ()

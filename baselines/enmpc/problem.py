@@ -182,8 +182,9 @@ class EnmpcProblem(CollocationNlp):
             args["x0"] = self.initial_guess(x0, z0, u_prev)
             if self.options.initialisation in ("rule", "coarse") and self.options.points > 1:
                 coarse_problem = self._coarse()
-                start = coarse_problem.rule_start(x0, z0, prices, demand) if self.options.initialisation == "rule" \
-                    else None
+                start = None
+                if self.options.initialisation == "rule":
+                    start = coarse_problem.rule_start(x0, z0, prices, demand)
                 coarse = coarse_problem.solve(x0, z0, prices, u_prev, start, demand, target_tank_mol, sump_target,
                                               price)
                 if coarse.success:
