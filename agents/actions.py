@@ -1,22 +1,26 @@
 """What an RL agent's action means: the `ActionMap` of each agent, shared by the environments and by a trained
 policy played as a controller.
 
-`DirectActionMap` maps four numbers onto the input box; `LmpcActionMap` maps one number onto the feasible product
-range and lets its own LMPC move the four inputs to track that setpoint (agent → LMPC → plant).
+`DirectActionMap` maps four numbers onto the input box. A `SetpointActionMap` maps one number onto the feasible
+product range and realises that setpoint as inputs: RL-LMPC's `LmpcActionMap` lets its own LMPC move the four
+inputs to track it (agent → LMPC → plant); direct RL's `SteadyMapActionMap` sets them at once to the economic
+steady state at the setpoint, its drain corrected by the sump's level loop (agent → steady-state map → plant, no
+optimiser at decision time).
 
 Actions (`EnvOptions.action`): "centred" (default) maps action 0 to the economic steady state at the day's demand
 (direct: its four inputs; RL-LMPC: the demand, which the LMPC tracks at its economic target), −1 and +1 to the
 bounds (or ``action_scale`` of the way there: a residual policy around the economic point), linearly on each
 side, so exploration noise starts around the best steady operation instead of the box's middle; "seed" maps
-[−1, 1] affinely onto the bounds (the seed paper's); "levels" (RL-LMPC only) makes the action one of
-``levels`` discrete choices, the centred actions −1, …, 0, …, +1 evenly spaced: the product range's two ends, the
-demand and evenly between on each side (the optimal schedules are nearly bang-bang between the ends of the range,
-and a discrete choice can hold the demand exactly, where a continuous critic jitters around it); "rank_pairs",
-"rank_share" and "rank_ends" (RL-LMPC only) act on the day's price ranks, the form of the price-rank rule
-(`baselines.rule`): the action sets how many of the day's cheapest quarter hours are made above the demand and
-how many of its dearest below it (`RankActionMap`), so a constant action is a rank rule and the critic ranks a
-share, not a setpoint within a mol/s. ``terminal_guard`` (RL-LMPC, any action) clips the product setpoint to
-those from which the tank can still return to its terminal target before the day's end (`reachable_setpoint`),
+[−1, 1] affinely onto the bounds (the seed paper's); "setpoint" (direct RL only) is RL-LMPC's centred setpoint
+through the steady-state map; "levels" makes the setpoint one of ``levels`` discrete choices, the centred actions
+−1, …, 0, …, +1 evenly spaced: the product range's two ends, the demand and evenly between on each side (the
+optimal schedules are nearly bang-bang between the ends of the range, and a discrete choice can hold the demand
+exactly, where a continuous critic jitters around it); "rank_pairs", "rank_share" and "rank_ends" act on the day's
+price ranks, the form of the price-rank rule (`baselines.rule`): the action sets how many of the day's cheapest
+quarter hours are made above the demand and how many of its dearest below it (`RankActionMap`), so a constant
+action is a rank rule and the critic ranks a share, not a setpoint within a mol/s. For direct RL "levels" and the
+rank actions go through the steady-state map. ``terminal_guard`` (any setpoint action) clips the product setpoint
+to those from which the tank can still return to its terminal target before the day's end (`reachable_setpoint`),
 so the terminal target is the action map's structure rather than something the critic must learn.
 """
 
@@ -33,11 +37,15 @@ from agents.observations import SUITE_OBS_LIMIT, EnvOptions
 from benchmark.constraints import TERMINAL_TANK_MOL
 from benchmark.controller import Observation
 from benchmark.plant import (
+    INPUT_NAMES,
     PlantParameters,
     economic_steady_state,
+    target_calculator,
 )
 from benchmark.scenarios import Scenario
 from benchmark.units import CONTROL_INTERVAL_S, STEPS_PER_DAY
+
+DRAIN_INPUT = INPUT_NAMES.index("f_drain_mol_s")
 
 
 def scale_action(action: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -151,45 +159,28 @@ def reachable_setpoint(setpoint: float, tank_dev_mol: float, steps_left: int, de
     return min(max(setpoint, lowest), highest)
 
 
-class LmpcActionMap(_BoxActions):
-    """RL-LMPC: one product-flow setpoint on `product_range(params)` ("centred": 0 is the demand), tracked by an
-    LMPC at the scenario's operating point (economic targets from the target calculator, or the nominal point).
-
-    One LMPC is built per (demand, operating point) (normally one).
-    """
+class SetpointActionMap(_BoxActions):
+    """One product-flow setpoint on `product_range(params)` ("centred": 0 is the day's demand), realised as plant
+    inputs by a subclass (`realise`): RL-LMPC's LMPC tracks it, direct RL's steady-state map jumps to it. With
+    ``terminal_guard`` the setpoint is first held within the tank's reach of its terminal target."""
 
     n_actions = 1
 
-    def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred", scale: float = 1.0,
+    def __init__(self, params: PlantParameters, kind: str = "centred", scale: float = 1.0,
                  terminal_guard: bool = False) -> None:
-        from baselines.lmpc import LmpcOptions, product_range
+        from baselines.lmpc import product_range
         from baselines.rule import RuleOptions
 
         self.params, self.kind, self.scale, self.terminal_guard = params, kind, scale, terminal_guard
-        # The guard returns the tank by the rule's settle tail before the day's end: the LMPC's last 2 h at or
-        # above the demand let the column sump recover (`baselines.rule.RuleOptions.settle_steps`).
+        # The guard returns the tank by the rule's settle tail before the day's end: the last 2 h at or above the
+        # demand let the column sump recover (`baselines.rule.RuleOptions.settle_steps`).
         self.guard_margin_steps = RuleOptions().settle_steps
-        if options is None:
-            options = LmpcOptions()
-        elif isinstance(options, Mapping):
-            options = LmpcOptions.from_mapping(options)
-        self.options = options
         lo, hi = product_range(params)
         self.lower, self.upper = np.array([float(lo)]), np.array([float(hi)])
         self.centre = np.array([float(params.demand_mol_s)])
-        self._lmpcs: dict[tuple[float, str], Any] = {}
-        self._lmpc: Any = None
-        self.reset_demand(params.demand_mol_s)
 
     def reset_demand(self, demand_mol_s: float, operating_point: str = "economic") -> None:
-        from baselines.lmpc import Lmpc
-
-        key = (float(demand_mol_s), operating_point)
-        if key not in self._lmpcs:
-            self._lmpcs[key] = Lmpc(self.params, self.options, demand_mol_s=key[0], operating_point=operating_point)
-        self._lmpc = self._lmpcs[key]
-        self._lmpc.reset()
-        self.centre = np.clip(np.array([key[0]]), self.lower, self.upper)
+        self.centre = np.clip(np.array([float(demand_mol_s)]), self.lower, self.upper)
 
     def reset(self, scenario: Scenario) -> None:
         self.reset_demand(scenario.demand_mol_s, scenario.operating_point)
@@ -203,12 +194,47 @@ class LmpcActionMap(_BoxActions):
         return self.track(self.setpoint(action), observation)
 
     def track(self, setpoint: float, observation: Observation) -> MappedAction:
-        """The LMPC's inputs towards the product-flow ``setpoint`` (mol/s), held within the tank's reach of its
-        terminal target with ``terminal_guard``."""
+        """The inputs towards the product-flow ``setpoint`` (mol/s), held within the tank's reach of its terminal
+        target with ``terminal_guard``."""
         if self.terminal_guard:
             setpoint = reachable_setpoint(
                 setpoint, observation.outputs["n_tank_mol"] - TERMINAL_TANK_MOL, STEPS_PER_DAY - observation.step,
                 float(self.centre[0]), float(self.lower[0]), float(self.upper[0]), self.guard_margin_steps)
+        return self.realise(setpoint, observation)
+
+    def realise(self, setpoint: float, observation: Observation) -> MappedAction:
+        raise NotImplementedError
+
+
+class LmpcActionMap(SetpointActionMap):
+    """RL-LMPC: the setpoint tracked by an LMPC at the scenario's operating point (economic targets from the target
+    calculator, or the nominal point). One LMPC is built per (demand, operating point) (normally one)."""
+
+    def __init__(self, params: PlantParameters, options: Any = None, kind: str = "centred", scale: float = 1.0,
+                 terminal_guard: bool = False) -> None:
+        from baselines.lmpc import LmpcOptions
+
+        super().__init__(params, kind, scale, terminal_guard)
+        if options is None:
+            options = LmpcOptions()
+        elif isinstance(options, Mapping):
+            options = LmpcOptions.from_mapping(options)
+        self.options = options
+        self._lmpcs: dict[tuple[float, str], Any] = {}
+        self._lmpc: Any = None
+        self.reset_demand(params.demand_mol_s)
+
+    def reset_demand(self, demand_mol_s: float, operating_point: str = "economic") -> None:
+        from baselines.lmpc import Lmpc
+
+        key = (float(demand_mol_s), operating_point)
+        if key not in self._lmpcs:
+            self._lmpcs[key] = Lmpc(self.params, self.options, demand_mol_s=key[0], operating_point=operating_point)
+        self._lmpc = self._lmpcs[key]
+        self._lmpc.reset()
+        super().reset_demand(demand_mol_s, operating_point)
+
+    def realise(self, setpoint: float, observation: Observation) -> MappedAction:
         solution = self._lmpc.solve(observation.state, observation.previous_inputs, setpoint)
         inputs = np.asarray(solution.inputs, dtype=float)
         failed = bool(solution.failed)
@@ -220,15 +246,38 @@ class LmpcActionMap(_BoxActions):
         return MappedAction(inputs, info, stats, solver_status=str(solution.status), solver_failed=failed)
 
 
+class SteadyMapActionMap(SetpointActionMap):
+    """Direct RL on a setpoint: the four inputs set at once to the economic steady state at the setpoint (the
+    target calculator's, which RL-LMPC's LMPC tracks as its target), with no optimiser between the agent and the
+    plant. One feedback stays, the level loop every column has: the drain takes the sump's excess over that steady
+    state's holdup out within one interval. A steady state's drain only balances the sump at its own holdup, so
+    without the loop a jump in production leaves the sump and ΔT_IRC outside their bands for hours (the rule's
+    schedule: 10.2 h a day on the validation days; with the loop 0.8 h, the transients right after a jump)."""
+
+    def __init__(self, params: PlantParameters, kind: str = "centred", scale: float = 1.0,
+                 terminal_guard: bool = False) -> None:
+        super().__init__(params, kind, scale, terminal_guard)
+        self.input_lower, self.input_upper = params.bounds.as_arrays()
+        self.reset_demand(params.demand_mol_s)
+
+    def reset_demand(self, demand_mol_s: float, operating_point: str = "economic") -> None:
+        super().reset_demand(demand_mol_s, operating_point)
+        self.calculator = target_calculator(self.params, float(demand_mol_s))
+
+    def realise(self, setpoint: float, observation: Observation) -> MappedAction:
+        inputs = self.calculator.inputs(setpoint)
+        excess = observation.outputs["sump_holdup_mol"] - self.calculator.sump_holdup_mol(setpoint)
+        inputs[DRAIN_INPUT] += excess / CONTROL_INTERVAL_S
+        return MappedAction(np.clip(inputs, self.input_lower, self.input_upper), {"product_setpoint_mol_s": setpoint})
+
+
 class LevelsActionMap(_NoFeatures):
-    """A discrete choice among ``levels`` centred actions −1, …, +1 of an inner map with one action (RL-LMPC's
+    """A discrete choice among ``levels`` centred actions −1, …, +1 of a setpoint map (RL-LMPC's or direct RL's
     setpoint): level i is the centred action −1 + 2i / (levels − 1), so the middle level is the demand."""
 
     n_actions = 1
 
-    def __init__(self, inner: LmpcActionMap, levels: int) -> None:
-        if inner.n_actions != 1:
-            raise ValueError("discrete levels need a map with one action (RL-LMPC's setpoint)")
+    def __init__(self, inner: SetpointActionMap, levels: int) -> None:
         self.inner, self.levels = inner, int(levels)
         self.actions = np.linspace(-1.0, 1.0, self.levels)
 
@@ -287,7 +336,7 @@ class RankActionMap(_BoxActions):
 
     feature_names = ("rank_cheap_action", "rank_dear_action")
 
-    def __init__(self, inner: LmpcActionMap, kind: str) -> None:
+    def __init__(self, inner: SetpointActionMap, kind: str) -> None:
         from baselines.rule import RuleOptions
 
         if kind not in RANK_ACTIONS:
@@ -355,29 +404,38 @@ class RankActionMap(_BoxActions):
 
 
 AGENTS = ("direct_rl", "rl_lmpc")
-RLLMPC_ONLY_ACTIONS = ("levels", *RANK_ACTIONS)
+# Actions on the product setpoint: RL-LMPC's LMPC tracks it, direct RL's steady-state map jumps to it.
+SETPOINT_ACTIONS = ("levels", *RANK_ACTIONS)
 
 
 def check_agent_action(agent: str, options: EnvOptions) -> None:
-    if options.action in RLLMPC_ONLY_ACTIONS and agent != "rl_lmpc":
-        raise ValueError(f"action = {options.action!r} is RL-LMPC's (one setpoint to choose); {agent} sets four "
-                         "inputs")
-    if options.terminal_guard and agent != "rl_lmpc":
-        raise ValueError(f"terminal_guard holds RL-LMPC's product setpoint; {agent} sets four inputs")
+    if options.action == "setpoint" and agent != "direct_rl":
+        raise ValueError(f"action = 'setpoint' is direct RL's setpoint through the steady-state map; {agent}'s "
+                         "'centred' action is its setpoint")
+    if options.terminal_guard and agent == "direct_rl" and options.action not in ("setpoint", *SETPOINT_ACTIONS):
+        raise ValueError(f"terminal_guard holds a product setpoint; direct RL's {options.action!r} action sets "
+                         "four inputs (a setpoint action: setpoint, " + ", ".join(SETPOINT_ACTIONS) + ")")
 
 
 def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None,
                     options: EnvOptions | Mapping[str, Any] | None = None) -> ActionMap:
-    """The action map of ``agent`` ('direct_rl' or 'rl_lmpc') for the action options of ``options``."""
+    """The action map of ``agent`` ('direct_rl' or 'rl_lmpc') for the action options of ``options``: direct RL's
+    setpoint actions ("setpoint", "levels", the rank actions) go through the steady-state map, RL-LMPC's
+    through its LMPC."""
     o = EnvOptions.from_mapping(options)
     check_agent_action(agent, o)
+    guard = {"terminal_guard": o.terminal_guard}
     if agent == "direct_rl":
-        return DirectActionMap(params, o.action, o.action_scale)
-    if agent == "rl_lmpc":
-        guard = {"terminal_guard": o.terminal_guard}
-        if o.action == "levels":
-            return LevelsActionMap(LmpcActionMap(params, lmpc_options, "centred", o.action_scale, **guard), o.levels)
-        if o.action in RANK_ACTIONS:
-            return RankActionMap(LmpcActionMap(params, lmpc_options, "centred", **guard), o.action)
-        return LmpcActionMap(params, lmpc_options, o.action, o.action_scale, **guard)
-    raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
+        if o.action in ("centred", "seed"):
+            return DirectActionMap(params, o.action, o.action_scale)
+        setpoints: SetpointActionMap = SteadyMapActionMap(params, "centred", o.action_scale, **guard)
+    elif agent == "rl_lmpc":
+        kind = "centred" if o.action in SETPOINT_ACTIONS else o.action
+        setpoints = LmpcActionMap(params, lmpc_options, kind, o.action_scale, **guard)
+    else:
+        raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
+    if o.action == "levels":
+        return LevelsActionMap(setpoints, o.levels)
+    if o.action in RANK_ACTIONS:
+        return RankActionMap(setpoints, o.action)
+    return setpoints

@@ -41,7 +41,7 @@ TANK_DEVIATION_SCALE_MOL = 34_560.0  # 2 % of the terminal target
 QUARTERS_PER_HOUR = 4
 LOOKAHEAD_QUARTERS = OBSERVATION_HOURS * QUARTERS_PER_HOUR  # 48: the prices the seed observation averages
 OBSERVATION_KINDS = ("suite", "seed")
-ACTION_KINDS = ("centred", "seed", "levels", "rank_pairs", "rank_share", "rank_ends")
+ACTION_KINDS = ("centred", "seed", "setpoint", "levels", "rank_pairs", "rank_share", "rank_ends")
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class EnvOptions:
     price_context: bool = True  # the suite observation's price now and mean price to the day's end
     # "levels": the number of discrete actions (odd: the two ends of the range, the centre, evenly between).
     levels: int = 5
-    # RL-LMPC: hold the setpoint where the tank can still reach its terminal target (`agents.actions`).
+    # A setpoint action: hold the setpoint where the tank can still reach its terminal target (`agents.actions`).
     terminal_guard: bool = False
 
     def __post_init__(self) -> None:
@@ -67,7 +67,7 @@ class EnvOptions:
             raise ValueError(f"price_hours must be an integer in [1, 24], got {self.price_hours!r}")
         if not 0.0 < self.action_scale <= 1.0:
             raise ValueError(f"action_scale must be in (0, 1], got {self.action_scale!r}")
-        if self.action not in ("centred", "levels") and self.action_scale != 1.0:
+        if self.action not in ("centred", "setpoint", "levels") and self.action_scale != 1.0:
             raise ValueError("action_scale applies to centred actions only")
         if self.observation == "seed" and self.price_hours != OBSERVATION_HOURS:
             raise ValueError(f"the seed observation has {OBSERVATION_HOURS} price hours")

@@ -52,7 +52,7 @@ class Sb3TrainingOptions:
 
 def check_action_options(agent: str, algo: str, options: EnvOptions, demo: DemonstrationOptions,
                          steps: int, algo_kwargs: Mapping[str, Any]) -> None:
-    """What the action options must agree with, before anything is built: the agent (levels are RL-LMPC's), the
+    """What the action options must agree with, before anything is built: the agent (its actions, the guard), the
     algorithm (discrete or continuous), and the demonstrations (`agents.demonstrations.check_demonstrations`)."""
     check_agent_action(agent, options)
     check_action_kind(algo, options.action == "levels")

@@ -57,6 +57,7 @@ def main() -> None:
             # one with a falling capture that the reward and the scorer disagree.
             "return_curve": [round(v, 3) for v in curve["eval_return"]],
             "terminal_dev_pct_curve": [round(v, 2) for v in curve["eval_terminal_dev_pct"]],  # mean |dev| a day
+            "violation_h_curve": [round(v, 2) for v in curve["eval_violation_h"]],  # mean a day, all constraints
             "wall_s": round(time.perf_counter() - started, 1), "eval_s": round(result.eval_time_s, 1),
         }), flush=True)
 

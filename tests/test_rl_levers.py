@@ -10,7 +10,14 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from agents import sb3, validation
-from agents.actions import LevelsActionMap, RankActionMap, make_action_map, price_positions, reachable_setpoint
+from agents.actions import (
+    LevelsActionMap,
+    RankActionMap,
+    SteadyMapActionMap,
+    make_action_map,
+    price_positions,
+    reachable_setpoint,
+)
 from agents.demonstrations import (
     DemonstrationBuffer,
     DemonstrationOptions,
@@ -56,8 +63,6 @@ def test_levels_options_are_checked():
     for bad in (2, 4, 1, 3.0):
         with pytest.raises(ValueError, match="odd integer"):
             EnvOptions(action="levels", levels=bad)
-    with pytest.raises(ValueError, match="RL-LMPC's"):
-        make_action_map("direct_rl", None, None, LEVELS)
 
 
 def test_levels_env_passes_gymnasium_and_sb3_checks(params, day):
@@ -86,8 +91,7 @@ def test_algorithms_must_fit_the_action_kind(params, day):
     with pytest.raises(ValueError, match="continuously"):
         trainer.check(TrainingSpec(steps=2000), Sb3TrainingOptions(algo="TD3", env=LEVELS))
     trainer.check(TrainingSpec(steps=2000), Sb3TrainingOptions(algo="QRDQN", env=LEVELS))
-    with pytest.raises(ValueError, match="RL-LMPC's"):
-        Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000), Sb3TrainingOptions(algo="DQN", env=LEVELS))
+    Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000), Sb3TrainingOptions(algo="DQN", env=LEVELS))
 
 
 @pytest.mark.parametrize("algo", ["TD3", "DQN"])
@@ -317,9 +321,7 @@ def test_rank_features_are_each_quarter_hours_trading_threshold_in_the_observati
         env.encoder(env._observation, np.zeros(1))
 
 
-def test_rank_actions_are_rl_lmpcs_and_demonstrate_only_as_pairs():
-    with pytest.raises(ValueError, match="RL-LMPC's"):
-        make_action_map("direct_rl", None, None, {"action": "rank_pairs"})
+def test_rank_actions_demonstrate_only_as_pairs_or_shares():
     with pytest.raises(ValueError, match="action_scale"):
         EnvOptions(action="rank_ends", action_scale=0.5)
     with pytest.raises(ValueError, match="rank_share actions"):
@@ -376,8 +378,66 @@ def test_the_terminal_guard_brings_a_policy_that_always_overproduces_back_to_the
     assert info["outputs"]["n_tank_mol"] - TERMINAL_TANK_MOL > 0.1 * TERMINAL_TANK_MOL
 
 
-def test_the_terminal_guard_is_rl_lmpcs_and_a_boolean(params):
-    with pytest.raises(ValueError, match="terminal_guard holds RL-LMPC's product setpoint"):
+def test_the_terminal_guard_needs_a_setpoint_and_a_boolean(params):
+    with pytest.raises(ValueError, match="terminal_guard holds a product setpoint; direct RL's 'centred' action"):
         make_action_map("direct_rl", params, None, {"terminal_guard": True})
     with pytest.raises(ValueError, match="terminal_guard = 1: expected bool"):
         EnvOptions.from_mapping({"terminal_guard": 1})
+
+
+def test_direct_rls_setpoint_actions_go_through_the_steady_state_map(params, day):
+    """Direct RL's setpoint actions ("setpoint", "levels", the rank actions) set the economic steady state's inputs
+    at the setpoint; the level loop adds the sump's excess over that steady state's holdup to the drain, to be
+    taken out within the interval."""
+    from benchmark.controller import Observation
+    from benchmark.plant import INPUT_NAMES, target_calculator
+
+    rank = make_action_map("direct_rl", params, None, {"action": "rank_share", "terminal_guard": True})
+    assert isinstance(rank, RankActionMap) and isinstance(rank.inner, SteadyMapActionMap)
+    assert rank.inner.terminal_guard
+    levels = make_action_map("direct_rl", params, None, LEVELS)
+    assert isinstance(levels, LevelsActionMap) and isinstance(levels.inner, SteadyMapActionMap)
+    action_map = make_action_map("direct_rl", params, None, {"action": "setpoint"})
+    assert isinstance(action_map, SteadyMapActionMap) and action_map.space.shape == (1,)
+    action_map.reset(day)
+    calculator = target_calculator(params, day.demand_mol_s)
+    setpoint = action_map.setpoint(np.array([0.5]))
+    assert day.demand_mol_s < setpoint < product_range(params)[1]
+    holdup = calculator.sump_holdup_mol(setpoint)
+    state = calculator.reference.state
+    for excess in (0.0, 450.0):
+        observation = Observation(step=10, time_s=9_000.0, state=state, outputs={"sump_holdup_mol": holdup + excess},
+                                  previous_inputs=calculator.reference.inputs, forecast=day.forecast(10, 48))
+        inputs = action_map(np.array([0.5]), observation).inputs
+        expected = calculator.inputs(setpoint)
+        expected[INPUT_NAMES.index("f_drain_mol_s")] += excess / 900.0
+        np.testing.assert_allclose(inputs, expected, rtol=1e-12)
+    with pytest.raises(ValueError, match="'setpoint' is direct RL's setpoint through the steady-state map"):
+        make_action_map("rl_lmpc", params, None, {"action": "setpoint"})
+
+
+def test_the_rule_through_the_steady_state_map_keeps_the_sump_in_its_band_but_for_the_jumps(params):
+    """The rule's schedule (rank share +1) played through direct RL's map on a trading day: without the level
+    loop the sump and ΔT_IRC leave their bands for 10 h of it; with it only the intervals right after a jump."""
+    from benchmark.controller import Action
+    from benchmark.episode import score_episode
+
+    day = validation_scenarios()[0]  # epex_da/2023-01-01: the rule trades 40 quarter hours each way
+    action_map = make_action_map("direct_rl", params, None, {"action": "rank_share", "terminal_guard": True})
+
+    class RankRule:
+        name = "rank_rule"
+
+        def reset(self, scenario):
+            action_map.reset(scenario)
+
+        def act(self, observation):
+            return Action(action_map(np.ones(1), observation).inputs)
+
+    result = run_episode(RankRule(), day, params)
+    assert result.status == "ok"
+    kpis = score_episode(result.trajectory, day, params)
+    assert kpis["viol_sump_time_s"] <= 2 * 900.0 and kpis["viol_dt_irc_time_s"] <= 4 * 900.0
+    assert kpis["viol_impurity_time_s"] == 0.0 and kpis["viol_tank_time_s"] == 0.0
+    assert abs(kpis["terminal_dev_pct"]) < 0.1
+    assert result.trajectory["product_mol_s"].max() > day.demand_mol_s + 1.0  # it traded

@@ -198,6 +198,10 @@ class TargetCalculator:
         a, b, w = self._bracket(production_mol_s)
         return (1.0 - w) * a.inputs + w * b.inputs
 
+    def sump_holdup_mol(self, production_mol_s: float) -> float:
+        a, b, w = self._bracket(production_mol_s)
+        return (1.0 - w) * a.sump_holdup_mol + w * b.sump_holdup_mol
+
     def outputs(self, production_mol_s: float) -> dict[str, float]:
         a, b, w = self._bracket(production_mol_s)
         return {name: (1.0 - w) * a.outputs[name] + w * b.outputs[name] for name in a.outputs}
