@@ -15,13 +15,14 @@ side, so exploration noise starts around the best steady operation instead of th
 through the steady-state map; "levels" makes the setpoint one of ``levels`` discrete choices, the centred actions
 −1, …, 0, …, +1 evenly spaced: the product range's two ends, the demand and evenly between on each side (the
 optimal schedules are nearly bang-bang between the ends of the range, and a discrete choice can hold the demand
-exactly, where a continuous critic jitters around it); "rank_pairs", "rank_share" and "rank_ends" act on the day's
-price ranks, the form of the price-rank rule (`baselines.rule`): the action sets how many of the day's cheapest
-quarter hours are made above the demand and how many of its dearest below it (`RankActionMap`), so a constant
-action is a rank rule and the critic ranks a share, not a setpoint within a mol/s. For direct RL "levels" and the
-rank actions go through the steady-state map. ``terminal_guard`` (any setpoint action) clips the product setpoint
-to those from which the tank can still return to its terminal target before the day's end (`reachable_setpoint`),
-so the terminal target is the action map's structure rather than something the critic must learn.
+exactly, where a continuous critic jitters around it); "rank_pairs", "rank_share", "rank_rule" and "rank_ends" act
+on the day's price ranks, the form of the price-rank rule (`baselines.rule`): the action sets how many of the day's
+cheapest quarter hours are made above the demand and how many of its dearest below it (`RankActionMap`), so a
+constant action is a rank rule and the critic ranks a share, not a setpoint within a mol/s. For direct RL "levels"
+and the rank actions go through the steady-state map. ``terminal_guard`` (any setpoint action) clips the product
+setpoint to those from which the tank can still return to its terminal target before the day's end
+(`reachable_setpoint`), so the terminal target is the action map's structure rather than something the critic must
+learn.
 """
 
 from __future__ import annotations
@@ -299,7 +300,7 @@ class LevelsActionMap(_NoFeatures):
 
 
 RANK_PAIRS = STEPS_PER_DAY // 2  # a share of 1 trades half the day's quarter hours each way
-RANK_ACTIONS = ("rank_pairs", "rank_share", "rank_ends")
+RANK_ACTIONS = ("rank_pairs", "rank_share", "rank_rule", "rank_ends")
 
 
 def price_positions(prices: np.ndarray, settle_steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -317,21 +318,23 @@ def price_positions(prices: np.ndarray, settle_steps: int) -> tuple[np.ndarray, 
 
 
 class RankActionMap(_BoxActions):
-    """RL-LMPC on the day's price ranks, tracked by the LMPC of an inner `LmpcActionMap`.
+    """A setpoint on the day's price ranks, realised by an inner `SetpointActionMap` (RL-LMPC's LMPC, direct RL's
+    steady-state map).
 
     At reset the day's forecast prices (as the first observation holds them: the rule's day-ahead information) are
-    ranked; an action a in [−1, 1] is a count (a + 1) / 2 · N of quarter hours. "rank_pairs" (one action, N = 48):
-    the cheapest that many quarter hours are made at the demand plus the rule's swing (the smaller distance to the
-    product range's ends), the dearest that many at the demand minus it, so a constant action is the rule with that
-    many pairs and no test of whether a pair pays. "rank_share" (one action): the same with N the pairs the rule
-    finds paying that day (`baselines.rule.rule_schedule`), so +1 is the rule and the agent chooses how much of its
-    trade to do. "rank_ends" (two actions, the cheap and the dear count, N = 48 each): the cheap quarter hours go to
-    the range's top, the dear ones to its bottom, the counts chosen apart (the optimal schedules are nearly
-    bang-bang between the ends). A quarter hour in both sets (ties near the median) stays at the demand; the day's
-    last ``settle_steps`` are never dear, as the rule's. The features tell the agent, at each step, the action above
-    which this quarter hour is traded cheap and dear (its place in the ranking on the action's scale; 5, the
-    observation's limit, where it never is), since the observation's prices alone do not give the past quarter
-    hours' ranks.
+    ranked; an action a in [−1, 1] is a count (a + 1) / 2 · N of quarter hours. "rank_pairs" (one action, N = 48): the
+    cheapest that many quarter hours are made at the demand plus the rule's swing (the smaller distance to the product
+    range's ends), the dearest that many at the demand minus it, so a constant action is the rule with that many pairs
+    and no test of whether a pair pays. "rank_share" (one action): the same with N the pairs the rule finds paying that
+    day (`baselines.rule.rule_schedule`), so +1 is the rule and the agent chooses how much of its trade to do.
+    "rank_rule" (one action): the same pairs with the rule at the action's centre, 0, where an untrained policy and its
+    exploration noise start: −1 holds the demand, +1 trades every pair of the day (those the rule finds not paying too).
+    "rank_ends" (two actions, the cheap and the dear count, N = 48 each): the cheap quarter hours go to the range's top,
+    the dear ones to its bottom, the counts chosen apart (the optimal schedules are nearly bang-bang between the ends).
+    A quarter hour in both sets (ties near the median) stays at the demand; the day's last ``settle_steps`` are never
+    dear, as the rule's. The features tell the agent, at each step, the action above which this quarter hour is traded
+    cheap and dear (its place in the ranking on the action's scale; 5, the observation's limit, where it never is),
+    since the observation's prices alone do not give the past quarter hours' ranks.
     """
 
     feature_names = ("rank_cheap_action", "rank_dear_action")
@@ -357,7 +360,7 @@ class RankActionMap(_BoxActions):
             self.up, self.down = upper - demand, demand - lower
         else:
             self.up = self.down = largest_swing(self.inner.params, demand)
-        if self.kind == "rank_share":
+        if self.kind in ("rank_share", "rank_rule"):
             self.pairs = float(self.rule_pairs(rule_schedule(self.inner.params, scenario, self.rule)))
 
     def rule_pairs(self, schedule: np.ndarray) -> int:
@@ -365,20 +368,41 @@ class RankActionMap(_BoxActions):
         return int(np.count_nonzero(schedule > self.inner.centre[0]))
 
     def rule_action(self, schedule: np.ndarray) -> np.ndarray:
-        """The constant action that plays the rule's ``schedule`` of this day: "rank_share" +1 (all the pairs that
-        pay, −1 on a day without any), "rank_pairs" a count between P − 1 and P (exactly the P cheapest and dearest
-        quarter hours); "rank_ends" has none (its swings are the range's ends, not the rule's)."""
+        """The constant action that plays the rule's ``schedule`` of this day: "rank_share" +1 (all the pairs that pay,
+        −1 on a day without any), "rank_rule" 0 (−1 on a day without any), "rank_pairs" a count between P − 1 and P
+        (exactly the P cheapest and dearest quarter hours); "rank_ends" has none (its swings are the range's ends, not
+        the rule's)."""
         if self.kind == "rank_ends":
             raise ValueError("the rule's swing is not a rank_ends action")
         pairs = self.rule_pairs(schedule)
         if self.kind == "rank_share":
             return np.array([1.0 if pairs else -1.0], dtype=np.float32)
+        if self.kind == "rank_rule":
+            return np.array([0.0 if pairs else -1.0], dtype=np.float32)
         return np.array([max(-1.0, 2.0 * (pairs - 0.5) / self.pairs - 1.0)], dtype=np.float32)
+
+    def _most_share(self) -> float:
+        """"rank_rule"'s share at +1: every pair of the day (at least the rule's)."""
+        return max(RANK_PAIRS / self.pairs, 1.0) if self.pairs else 1.0
+
+    def share(self, action: np.ndarray) -> np.ndarray:
+        """The action's share of the day's N pairs: (a + 1) / 2; "rank_rule" 1 + a below 0 (0 holds the demand at
+        −1), up to every pair of the day at +1."""
+        a = self.normalised(action)
+        if self.kind != "rank_rule":
+            return (a + 1.0) / 2.0
+        return np.where(a <= 0.0, 1.0 + a, 1.0 + a * (self._most_share() - 1.0))
+
+    def action_at(self, share: np.ndarray) -> np.ndarray:
+        """The action whose share is ``share`` (`share`'s inverse; shares beyond +1's map above +1)."""
+        if self.kind != "rank_rule":
+            return 2.0 * share - 1.0
+        above = (share - 1.0) / (self._most_share() - 1.0) if self._most_share() > 1.0 else np.inf
+        return np.where(share <= 1.0, share - 1.0, above)
 
     def counts(self, action: np.ndarray) -> tuple[float, float]:
         """(cheap, dear) quarter hours traded for an action."""
-        a = self.normalised(action)
-        shares = (a + 1.0) / 2.0 * self.pairs
+        shares = self.share(action) * self.pairs
         return float(shares[0]), float(shares[-1])
 
     def setpoint(self, action: np.ndarray, step: int) -> float:
@@ -393,11 +417,11 @@ class RankActionMap(_BoxActions):
 
     def features(self, observation: Observation) -> np.ndarray:
         step = min(observation.step, STEPS_PER_DAY - 1)
-        # Traded cheap iff cheap[step] < (a + 1) / 2 · N, i.e. a > 2 · cheap[step] / N − 1: the action's threshold.
+        # Traded cheap iff cheap[step] < share(a) · N: the action's threshold is the share cheap[step] / N's action.
         positions = np.array([self.cheap[step], self.dear[step]], dtype=float)
         if self.pairs == 0:
             return np.full(2, SUITE_OBS_LIMIT)
-        return np.minimum(2.0 * positions / self.pairs - 1.0, SUITE_OBS_LIMIT)
+        return np.minimum(self.action_at(positions / self.pairs), SUITE_OBS_LIMIT)
 
     def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
         return self.inner.track(self.setpoint(action, observation.step), observation)

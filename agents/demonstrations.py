@@ -1,11 +1,11 @@
 """Demonstrations: training days played by the price-rank rule (`baselines.rule`, the `rule_lmpc` row) through
 the agent's own environment, their transitions written into the replay buffer before learning starts.
 
-The rule's setpoint at each quarter hour becomes the agent action that asks for it (the nearest level for
-discrete levels, the inverse of the centred map for a continuous setpoint, the rule's pair count for
-"rank_pairs", +1 for "rank_share": either then plays the rule's schedule exactly); with probability ``epsilon`` a random
-action is played instead, so the buffer also holds the consequences of leaving the rule. The demonstration steps
-are environment steps: they count towards the training's budget (`agents.training.train`).
+The rule's setpoint at each quarter hour becomes the agent action that asks for it (the nearest level for discrete
+levels, the inverse of the centred map for a continuous setpoint, the rule's pair count for "rank_pairs", +1 for
+"rank_share", 0 for "rank_rule": each then plays the rule's schedule exactly); with probability ``epsilon`` a random
+action is played instead, so the buffer also holds the consequences of leaving the rule. The demonstration steps are
+environment steps: they count towards the training's budget (`agents.training.train`).
 
 With ``share`` > 0 the demonstrations stay in the loss after the agent's own transitions outnumber them: that share
 of every batch is drawn from them (`DemonstrationBuffer`; RLPD's symmetric sampling, Ball et al. 2023, at 0.5).
@@ -60,9 +60,9 @@ def check_demonstrations(agent: str, algo: str, options: EnvOptions, demo: Demon
     if demo.days:
         if agent != "rl_lmpc":
             raise ValueError("demonstrations are the rule's setpoints: they need the RL-LMPC agent")
-        if options.action not in ("centred", "levels", "rank_pairs", "rank_share"):
-            raise ValueError("demonstrations need centred, levels, rank_pairs or rank_share actions (the rule's "
-                             f"swing is not a {options.action!r} action)")
+        if options.action not in ("centred", "levels", "rank_pairs", "rank_share", "rank_rule"):
+            raise ValueError("demonstrations need centred, levels, rank_pairs, rank_share or rank_rule actions (the "
+                             f"rule's swing is not a {options.action!r} action)")
         if demo.days * STEPS_PER_DAY >= steps:
             raise ValueError(f"{demo.days} demonstration days take {demo.days * STEPS_PER_DAY} of the {steps} "
                              "steps: no budget is left to learn")

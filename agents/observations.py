@@ -41,7 +41,7 @@ TANK_DEVIATION_SCALE_MOL = 34_560.0  # 2 % of the terminal target
 QUARTERS_PER_HOUR = 4
 LOOKAHEAD_QUARTERS = OBSERVATION_HOURS * QUARTERS_PER_HOUR  # 48: the prices the seed observation averages
 OBSERVATION_KINDS = ("suite", "seed")
-ACTION_KINDS = ("centred", "seed", "setpoint", "levels", "rank_pairs", "rank_share", "rank_ends")
+ACTION_KINDS = ("centred", "seed", "setpoint", "levels", "rank_pairs", "rank_share", "rank_rule", "rank_ends")
 
 
 @dataclass(frozen=True)
