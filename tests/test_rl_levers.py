@@ -273,7 +273,7 @@ def test_price_positions_rank_the_day_and_keep_the_settle_tail_off_the_dear_side
     assert dear.tolist() == [0, 2, 1, 5, 5]  # the last two are never dear
 
 
-@pytest.mark.parametrize("kind", ["rank_pairs", "rank_share"])
+@pytest.mark.parametrize("kind", ["rank_pairs", "rank_share", "rank_rule"])
 def test_the_rules_rank_action_plays_the_rules_schedule(params, day, kind):
     """The rule's schedule is a constant rank action (its pair count; the whole paying share), so demonstrations
     are exact."""
@@ -324,7 +324,7 @@ def test_rank_features_are_each_quarter_hours_trading_threshold_in_the_observati
 def test_rank_actions_demonstrate_only_as_pairs_or_shares():
     with pytest.raises(ValueError, match="action_scale"):
         EnvOptions(action="rank_ends", action_scale=0.5)
-    with pytest.raises(ValueError, match="rank_share actions"):
+    with pytest.raises(ValueError, match="rank_share or rank_rule actions"):
         check_demonstrations("rl_lmpc", "TD3", EnvOptions(action="rank_ends"), DemonstrationOptions(days=2),
                              10_000, {})
 
@@ -339,6 +339,25 @@ def test_rank_share_counts_the_pairs_that_pay(params, day):
     half = np.array([action_map.setpoint(np.array([0.0]), k) for k in range(96)])
     assert np.count_nonzero(half > day.demand_mol_s) == int(np.ceil(paying / 2))
     assert np.count_nonzero(half > day.demand_mol_s) == np.count_nonzero(half < day.demand_mol_s)
+
+
+def test_rank_rule_centres_the_rule_and_trades_every_pair_at_plus_one(params, day):
+    share = make_action_map("rl_lmpc", params, None, {"action": "rank_share"})
+    centred = make_action_map("rl_lmpc", params, None, {"action": "rank_rule"})
+    for action_map in (share, centred):
+        action_map.reset(day)
+    assert centred.pairs == share.pairs == 40  # epex_da/2023-01-01: the rule trades 40 pairs
+    assert centred.counts(np.array([0.0])) == share.counts(np.array([1.0])) == (40.0, 40.0)
+    assert centred.counts(np.array([-0.5])) == share.counts(np.array([0.0])) == (20.0, 20.0)
+    assert centred.counts(np.array([-1.0])) == (0.0, 0.0)
+    assert centred.counts(np.array([1.0])) == (48.0, 48.0)  # every pair of the day
+    # The features are each quarter hour's threshold on the action's own scale.
+    for step in range(96):
+        observation = type("At", (), {"step": step})()
+        cheap_threshold = float(centred.features(observation)[0])
+        if cheap_threshold < 1.0:
+            assert centred.counts(np.array([cheap_threshold + 1e-6]))[0] > centred.cheap[step]
+            assert centred.counts(np.array([max(cheap_threshold - 1e-6, -1.0)]))[0] <= centred.cheap[step] + 1e-4
 
 
 def test_reachable_setpoint_leaves_a_setpoint_alone_while_the_tank_can_return_in_time():
