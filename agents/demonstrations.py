@@ -24,7 +24,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.actions import ActionMap, LevelsActionMap, LmpcActionMap, RankActionMap
+from agents.actions import ActionMap, LevelsActionMap, RankActionMap, SetpointActionMap
 from agents.envs import AsuEnv
 from agents.observations import EnvOptions
 from benchmark.options import options_from_mapping
@@ -55,14 +55,16 @@ class DemonstrationOptions:
 
 def check_demonstrations(agent: str, algo: str, options: EnvOptions, demo: DemonstrationOptions, steps: int,
                          algo_kwargs: Mapping[str, Any]) -> None:
-    """Demonstrations are the rule's setpoints: RL-LMPC's, with an action that can ask for any of them, within the
-    budget; a share of every batch needs SB3's one-step replay buffer of an off-policy ``algo`` (its class name)."""
+    """Demonstrations are the rule's setpoints: an action that can ask for any of them (RL-LMPC's, or direct RL's
+    through its steady-state map), within the budget; a share of every batch needs SB3's one-step replay buffer of
+    an off-policy ``algo`` (its class name)."""
     if demo.days:
-        if agent != "rl_lmpc":
-            raise ValueError("demonstrations are the rule's setpoints: they need the RL-LMPC agent")
-        if options.action not in ("centred", "levels", "rank_pairs", "rank_share", "rank_rule"):
-            raise ValueError("demonstrations need centred, levels, rank_pairs, rank_share or rank_rule actions (the "
-                             f"rule's swing is not a {options.action!r} action)")
+        setpoints = ("centred", "levels", "rank_pairs", "rank_share", "rank_rule")
+        if agent == "direct_rl":
+            setpoints = ("setpoint", *setpoints[1:])  # direct RL's centred action is four inputs
+        if options.action not in setpoints:
+            raise ValueError(f"demonstrations are the rule's setpoints: {agent}'s need {', '.join(setpoints)} "
+                             f"actions (the rule's swing is not a {options.action!r} action)")
         if demo.days * STEPS_PER_DAY >= steps:
             raise ValueError(f"{demo.days} demonstration days take {demo.days * STEPS_PER_DAY} of the {steps} "
                              "steps: no budget is left to learn")
@@ -106,7 +108,7 @@ class DemonstrationBuffer(ReplayBuffer):
         return self._get_samples(indices, env=env)
 
 
-def setpoint_action(action_map: LmpcActionMap | LevelsActionMap, setpoint: float) -> np.ndarray:
+def setpoint_action(action_map: SetpointActionMap | LevelsActionMap, setpoint: float) -> np.ndarray:
     """The agent action whose setpoint is (nearest to) ``setpoint``."""
     if isinstance(action_map, LevelsActionMap):
         setpoints = [action_map.inner.setpoint(action_map.normalised(i)) for i in range(action_map.levels)]
@@ -126,7 +128,7 @@ def demonstrated_action(action_map: ActionMap, schedule: np.ndarray, step: int) 
 
 
 def add_demonstrations(model: BaseAlgorithm, env: AsuEnv, options: DemonstrationOptions, seed: int) -> int:
-    """Play ``options.days`` training days (drawn as the env draws them) with the rule (the RL-LMPC env's, checked
+    """Play ``options.days`` training days (drawn as the env draws them) with the rule (on a setpoint action, checked
     by `check_demonstrations`) and write every transition into ``model.replay_buffer``; the number of steps taken."""
     from baselines.rule import RuleOptions, rule_schedule
 

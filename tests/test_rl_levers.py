@@ -174,9 +174,11 @@ def test_demonstration_options_are_checked():
     for bad in ({"days": -1}, {"days": 1.5}, {"epsilon": 2.0}, {"day": 3}, {"share": 1.0}, {"share": -0.1}):
         with pytest.raises(ValueError, match="demonstration"):
             DemonstrationOptions.from_mapping(bad)
-    with pytest.raises(ValueError, match="RL-LMPC agent"):
+    with pytest.raises(ValueError, match="direct_rl's need setpoint, levels, rank_pairs, rank_share, rank_rule"):
         Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000), Sb3TrainingOptions(demonstrations={"days": 3}))
-    with pytest.raises(ValueError, match="centred, levels, rank_pairs or rank_share"):
+    Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000),
+                                  Sb3TrainingOptions(env={"action": "rank_share"}, demonstrations={"days": 3}))
+    with pytest.raises(ValueError, match="rl_lmpc's need centred, levels, rank_pairs, rank_share, rank_rule"):
         Sb3Trainer("rl_lmpc").check(TrainingSpec(steps=2000),
                                     Sb3TrainingOptions(env={"action": "seed"}, demonstrations={"days": 3}))
 
