@@ -63,8 +63,8 @@ def check_demonstrations(agent: str, algo: str, options: EnvOptions, demo: Demon
         if agent == "direct_rl":
             setpoints = ("setpoint", *setpoints[1:])  # direct RL's centred action is four inputs
         if options.action not in setpoints:
-            raise ValueError(f"demonstrations are the rule's setpoints: {agent}'s need {', '.join(setpoints)} "
-                             f"actions (the rule's swing is not a {options.action!r} action)")
+            raise ValueError(f"demonstrations are the rule's setpoints: {agent}'s need one of the actions "
+                             f"{', '.join(setpoints)} (the rule's swing is not a {options.action!r} action)")
         if demo.days * STEPS_PER_DAY >= steps:
             raise ValueError(f"{demo.days} demonstration days take {demo.days * STEPS_PER_DAY} of the {steps} "
                              "steps: no budget is left to learn")

@@ -174,11 +174,11 @@ def test_demonstration_options_are_checked():
     for bad in ({"days": -1}, {"days": 1.5}, {"epsilon": 2.0}, {"day": 3}, {"share": 1.0}, {"share": -0.1}):
         with pytest.raises(ValueError, match="demonstration"):
             DemonstrationOptions.from_mapping(bad)
-    with pytest.raises(ValueError, match="direct_rl's need setpoint, levels, rank_pairs, rank_share, rank_rule"):
+    with pytest.raises(ValueError, match="direct_rl's need one of the actions setpoint, levels, rank_pairs"):
         Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000), Sb3TrainingOptions(demonstrations={"days": 3}))
     Sb3Trainer("direct_rl").check(TrainingSpec(steps=2000),
                                   Sb3TrainingOptions(env={"action": "rank_share"}, demonstrations={"days": 3}))
-    with pytest.raises(ValueError, match="rl_lmpc's need centred, levels, rank_pairs, rank_share, rank_rule"):
+    with pytest.raises(ValueError, match="rl_lmpc's need one of the actions centred, levels, rank_pairs"):
         Sb3Trainer("rl_lmpc").check(TrainingSpec(steps=2000),
                                     Sb3TrainingOptions(env={"action": "seed"}, demonstrations={"days": 3}))
 
@@ -326,7 +326,7 @@ def test_rank_features_are_each_quarter_hours_trading_threshold_in_the_observati
 def test_rank_actions_demonstrate_only_as_pairs_or_shares():
     with pytest.raises(ValueError, match="action_scale"):
         EnvOptions(action="rank_ends", action_scale=0.5)
-    with pytest.raises(ValueError, match="rank_share or rank_rule actions"):
+    with pytest.raises(ValueError, match="rl_lmpc's need one of the actions centred, levels, rank_pairs"):
         check_demonstrations("rl_lmpc", "TD3", EnvOptions(action="rank_ends"), DemonstrationOptions(days=2),
                              10_000, {})
 
