@@ -249,11 +249,12 @@ class LmpcActionMap(SetpointActionMap):
 
 class SteadyMapActionMap(SetpointActionMap):
     """Direct RL on a setpoint: the four inputs set at once to the economic steady state at the setpoint (the
-    target calculator's, which RL-LMPC's LMPC tracks as its target), with no optimiser between the agent and the
-    plant. One feedback stays, the level loop every column has: the drain takes the sump's excess over that steady
-    state's holdup out within one interval. A steady state's drain only balances the sump at its own holdup, so
-    without the loop a jump in production leaves the sump and ΔT_IRC outside their bands for hours (the rule's
-    schedule: 10.2 h a day on the validation days; with the loop 0.8 h, the transients right after a jump)."""
+    target calculator's, which RL-LMPC's LMPC tracks as its target at the economic operating point; the map is the
+    economic one at any operating point), with no optimiser between the agent and the plant. One feedback stays,
+    the level loop a column's basic control has: the drain takes the sump's excess over that steady state's holdup
+    out within one interval. A steady state's drain only balances the sump at its own holdup, so without the loop
+    a jump in production leaves the sump and ΔT_IRC outside their bands for hours (the rule's schedule: 10.2 h a
+    day on the validation days; with the loop 0.8 h, the transients right after a jump)."""
 
     def __init__(self, params: PlantParameters, kind: str = "centred", scale: float = 1.0,
                  terminal_guard: bool = False) -> None:
@@ -327,8 +328,9 @@ class RankActionMap(_BoxActions):
     range's ends), the dearest that many at the demand minus it, so a constant action is the rule with that many pairs
     and no test of whether a pair pays. "rank_share" (one action): the same with N the pairs the rule finds paying that
     day (`baselines.rule.rule_schedule`), so +1 is the rule and the agent chooses how much of its trade to do.
-    "rank_rule" (one action): the same pairs with the rule at the action's centre, 0, where an untrained policy and its
-    exploration noise start: −1 holds the demand, +1 trades every pair of the day (those the rule finds not paying too).
+    "rank_rule" (one action): the rule at the action's centre, 0, where an untrained policy and its exploration noise
+    start: from −1 (the demand) to 0 a share of the rule's P paying pairs, from 0 to +1 on to every pair of the day
+    (N = 48, those the rule finds not paying too).
     "rank_ends" (two actions, the cheap and the dear count, N = 48 each): the cheap quarter hours go to the range's top,
     the dear ones to its bottom, the counts chosen apart (the optimal schedules are nearly bang-bang between the ends).
     A quarter hour in both sets (ties near the median) stays at the demand; the day's last ``settle_steps`` are never
@@ -381,29 +383,15 @@ class RankActionMap(_BoxActions):
             return np.array([0.0 if pairs else -1.0], dtype=np.float32)
         return np.array([max(-1.0, 2.0 * (pairs - 0.5) / self.pairs - 1.0)], dtype=np.float32)
 
-    def _most_share(self) -> float:
-        """"rank_rule"'s share at +1: every pair of the day (at least the rule's)."""
-        return max(RANK_PAIRS / self.pairs, 1.0) if self.pairs else 1.0
-
-    def share(self, action: np.ndarray) -> np.ndarray:
-        """The action's share of the day's N pairs: (a + 1) / 2; "rank_rule" 1 + a below 0 (0 holds the demand at
-        −1), up to every pair of the day at +1."""
-        a = self.normalised(action)
-        if self.kind != "rank_rule":
-            return (a + 1.0) / 2.0
-        return np.where(a <= 0.0, 1.0 + a, 1.0 + a * (self._most_share() - 1.0))
-
-    def action_at(self, share: np.ndarray) -> np.ndarray:
-        """The action whose share is ``share`` (`share`'s inverse; shares beyond +1's map above +1)."""
-        if self.kind != "rank_rule":
-            return 2.0 * share - 1.0
-        above = (share - 1.0) / (self._most_share() - 1.0) if self._most_share() > 1.0 else np.inf
-        return np.where(share <= 1.0, share - 1.0, above)
-
     def counts(self, action: np.ndarray) -> tuple[float, float]:
-        """(cheap, dear) quarter hours traded for an action."""
-        shares = self.share(action) * self.pairs
-        return float(shares[0]), float(shares[-1])
+        """(cheap, dear) quarter hours traded for an action: (a + 1) / 2 · N; "rank_rule" (1 + a) · P up to the
+        rule's P pairs at 0, then on to all N = 48 at +1."""
+        a = self.normalised(action)
+        if self.kind == "rank_rule":
+            counts = np.where(a <= 0.0, (1.0 + a) * self.pairs, self.pairs + a * (RANK_PAIRS - self.pairs))
+        else:
+            counts = (a + 1.0) / 2.0 * self.pairs
+        return float(counts[0]), float(counts[-1])
 
     def setpoint(self, action: np.ndarray, step: int) -> float:
         cheap_count, dear_count = self.counts(action)
@@ -417,28 +405,37 @@ class RankActionMap(_BoxActions):
 
     def features(self, observation: Observation) -> np.ndarray:
         step = min(observation.step, STEPS_PER_DAY - 1)
-        # Traded cheap iff cheap[step] < share(a) · N: the action's threshold is the share cheap[step] / N's action.
+        # Traded cheap iff cheap[step] < the action's count: the threshold is the action whose count is cheap[step].
         positions = np.array([self.cheap[step], self.dear[step]], dtype=float)
+        if self.kind == "rank_rule":
+            below = positions / self.pairs - 1.0 if self.pairs else np.zeros(2)
+            above = (positions - self.pairs) / (RANK_PAIRS - self.pairs) if self.pairs < RANK_PAIRS else np.zeros(2)
+            thresholds = np.where(positions < self.pairs, below, above)
+            return np.where(positions < RANK_PAIRS, thresholds, SUITE_OBS_LIMIT)
         if self.pairs == 0:
             return np.full(2, SUITE_OBS_LIMIT)
-        return np.minimum(self.action_at(positions / self.pairs), SUITE_OBS_LIMIT)
+        return np.minimum(2.0 * positions / self.pairs - 1.0, SUITE_OBS_LIMIT)
 
     def __call__(self, action: np.ndarray, observation: Observation) -> MappedAction:
         return self.inner.track(self.setpoint(action, observation.step), observation)
 
 
 AGENTS = ("direct_rl", "rl_lmpc")
-# Actions on the product setpoint: RL-LMPC's LMPC tracks it, direct RL's steady-state map jumps to it.
-SETPOINT_ACTIONS = ("levels", *RANK_ACTIONS)
+# Setpoint actions of both agents (RL-LMPC's LMPC tracks the setpoint, direct RL's steady-state map jumps to it);
+# direct RL's continuous one is "setpoint", RL-LMPC's "centred" or "seed".
+SHARED_SETPOINT_ACTIONS = ("levels", *RANK_ACTIONS)
+DIRECT_SETPOINT_ACTIONS = ("setpoint", *SHARED_SETPOINT_ACTIONS)
 
 
 def check_agent_action(agent: str, options: EnvOptions) -> None:
+    if agent not in AGENTS:
+        raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
     if options.action == "setpoint" and agent != "direct_rl":
         raise ValueError(f"action = 'setpoint' is direct RL's setpoint through the steady-state map; {agent}'s "
                          "'centred' action is its setpoint")
-    if options.terminal_guard and agent == "direct_rl" and options.action not in ("setpoint", *SETPOINT_ACTIONS):
+    if options.terminal_guard and agent == "direct_rl" and options.action not in DIRECT_SETPOINT_ACTIONS:
         raise ValueError(f"terminal_guard holds a product setpoint; direct RL's {options.action!r} action sets "
-                         "four inputs (a setpoint action: setpoint, " + ", ".join(SETPOINT_ACTIONS) + ")")
+                         f"four inputs (a setpoint action: {', '.join(DIRECT_SETPOINT_ACTIONS)})")
 
 
 def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = None,
@@ -453,11 +450,9 @@ def make_action_map(agent: str, params: PlantParameters, lmpc_options: Any = Non
         if o.action in ("centred", "seed"):
             return DirectActionMap(params, o.action, o.action_scale)
         setpoints: SetpointActionMap = SteadyMapActionMap(params, "centred", o.action_scale, **guard)
-    elif agent == "rl_lmpc":
-        kind = "centred" if o.action in SETPOINT_ACTIONS else o.action
-        setpoints = LmpcActionMap(params, lmpc_options, kind, o.action_scale, **guard)
     else:
-        raise ValueError(f"unknown agent {agent!r}; valid agents: {', '.join(AGENTS)}")
+        kind = "centred" if o.action in SHARED_SETPOINT_ACTIONS else o.action
+        setpoints = LmpcActionMap(params, lmpc_options, kind, o.action_scale, **guard)
     if o.action == "levels":
         return LevelsActionMap(setpoints, o.levels)
     if o.action in RANK_ACTIONS:

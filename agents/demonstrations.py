@@ -1,5 +1,6 @@
-"""Demonstrations: training days played by the price-rank rule (`baselines.rule`, the `rule_lmpc` row) through
-the agent's own environment, their transitions written into the replay buffer before learning starts.
+"""Demonstrations: training days played by the price-rank rule's setpoints (`baselines.rule`, the `rule_lmpc`
+row's schedule; for direct RL through its steady-state map) through the agent's own environment, their
+transitions written into the replay buffer before learning starts.
 
 The rule's setpoint at each quarter hour becomes the agent action that asks for it (the nearest level for discrete
 levels, the inverse of the centred map for a continuous setpoint, the rule's pair count for "rank_pairs", +1 for

@@ -102,7 +102,7 @@ def check_action_kind(algo: str, discrete: bool) -> None:
         raise ValueError(f"{name} acts continuously: it cannot choose among discrete levels (env action = "
                          f"'levels'); use DQN, QRDQN or PPO, or a continuous action")
     if not discrete and name in DISCRETE_ONLY:
-        raise ValueError(f"{name} chooses among discrete actions: give the RL-LMPC agent env = "
+        raise ValueError(f"{name} chooses among discrete actions: give the agent env = "
                          "{ action = 'levels', levels = K }")
 
 

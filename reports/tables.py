@@ -103,13 +103,24 @@ def suspicious_days(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["day", "controller", "seed", "adjusted cost", "bound cost", "capture [%]"])
 
 
+# What a decision of an RL agent is; a profile's variants are named after their agent (`rl_lmpc_rank`, …).
+AGENT_DECISIONS = (("rl_lmpc", "policy inference + tracking LMPC"),
+                   ("direct_rl", "policy inference (+ steady-state map look-up on a setpoint action)"))
+
+
+def decision_kind(controller: str) -> str:
+    for agent, kind in AGENT_DECISIONS:
+        if controller == agent or controller.startswith(f"{agent}_"):
+            return kind
+    return "optimisation / rule"
+
+
 def decision_times(trajectories: pd.DataFrame) -> pd.DataFrame:
     """Per controller: the per-decision wall time of act() (for RL agents: policy inference, plus the tracking
     LMPC for rl_lmpc), in ms; ``solves`` counts the decisions that solved something (the others looked a stored
     plan up), and the median over those is given apart."""
     if trajectories.empty:
         return pd.DataFrame()
-    kinds = {"direct_rl": "policy inference", "rl_lmpc": "policy inference + tracking LMPC"}
     rows = []
     for controller in ordered_controllers(trajectories["controller"]):
         cells = trajectories[trajectories["controller"] == controller]
@@ -135,7 +146,7 @@ def decision_times(trajectories: pd.DataFrame) -> pd.DataFrame:
                 "p95 [ms]": 1e3 * np.percentile(t, 95),
                 "max [ms]": 1e3 * t.max(),
                 "per day [s]": float(t.sum()) / n_days,
-                "kind": kinds.get(controller, "optimisation / rule"),
+                "kind": decision_kind(controller),
             }
         )
     return pd.DataFrame(rows).set_index("controller")

@@ -38,7 +38,8 @@ class ConstantAction:
         self.action_map.reset(scenario)
 
     def act(self, observation: Observation) -> Action:
-        return Action(self.action_map(self.action, observation).inputs)
+        mapped = self.action_map(self.action, observation)
+        return Action(mapped.inputs, mapped.solver_status, mapped.solver_failed, stats=mapped.stats)
 
 
 def main() -> None:
@@ -61,13 +62,23 @@ def main() -> None:
     action_map = make_action_map(args.agent, params, None, env)
     for value in args.actions:
         action = np.full(action_map.n_actions, value)
-        pooled = score_days(ConstantAction(action_map, action), params, days, references)
-        per_day = {day.name: round(score_days(ConstantAction(action_map, action), params, [day], [ref]).capture_pct, 1)
-                   for day, ref in zip(days, references, strict=True) if ref.opportunity > 0}
-        print(json.dumps({"agent": args.agent, "env": env, "action": value, "days": args.days or "validation",
-                          "capture_pct": round(pooled.capture_pct, 1), "violation_h": round(pooled.violation_h, 2),
-                          "terminal_dev_pct": round(pooled.terminal_dev_pct, 3), "failed_days": pooled.failed_days,
-                          "capture_by_day": per_day}), flush=True)
+        controller = ConstantAction(action_map, action)
+        scores = [score_days(controller, params, [day], [ref]) for day, ref in zip(days, references, strict=True)]
+        # Pooled as `score_days` pools: a day's saving is its opportunity times its capture; a failed day loses
+        # the money at stake; a day without opportunity saves what its adjusted cost says.
+        saved = sum(-ref.money_at_stake if score.failed_days else ref.reference_cost - score.cost
+                    for score, ref in zip(scores, references, strict=True))
+        opportunity = sum(ref.opportunity for ref in references)
+        finished = [score for score in scores if not score.failed_days]
+        print(json.dumps({
+            "agent": args.agent, "env": env, "action": value, "days": args.days or "validation",
+            "capture_pct": round(100.0 * saved / opportunity, 1) if opportunity > 0 else None,
+            "violation_h": round(float(np.mean([s.violation_h for s in finished])), 2) if finished else None,
+            "terminal_dev_pct": round(float(np.mean([s.terminal_dev_pct for s in finished])), 3) if finished else None,
+            "failed_days": len(scores) - len(finished),
+            "capture_by_day": {day.name: round(score.capture_pct, 1)
+                               for day, ref, score in zip(days, references, scores, strict=True)
+                               if ref.opportunity > 0}}), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
-"""The RL levers beyond continuous TD3: discrete production levels for RL-LMPC and the algorithms that act in
-them, n-step returns, and the rule's demonstrations in the replay buffer."""
+"""The RL levers beyond continuous TD3: discrete production levels and the algorithms that act in them, the rank
+actions, the terminal guard, direct RL's steady-state map, n-step returns, and the rule's demonstrations in the
+replay buffer."""
 
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ from baselines.lmpc import product_range
 from benchmark.constraints import TERMINAL_TANK_MOL
 from benchmark.episode import run_episode
 from benchmark.experiment import TrainingSpec
+from benchmark.units import STEPS_PER_DAY
 
 LEVELS = {"action": "levels", "levels": 5}
 
@@ -123,14 +125,15 @@ def test_a_levels_policy_plays_a_day_as_a_controller(params, day):
         PolicyController("rl_lmpc", model, make_action_map("rl_lmpc", params, None, None), None)
 
 
-def test_setpoint_actions_invert_the_action_maps(params, day):
-    continuous = make_action_map("rl_lmpc", params, None, {"action_scale": 0.5})
+@pytest.mark.parametrize(("agent", "continuous_action"), [("rl_lmpc", "centred"), ("direct_rl", "setpoint")])
+def test_setpoint_actions_invert_the_action_maps(params, day, agent, continuous_action):
+    continuous = make_action_map(agent, params, None, {"action": continuous_action, "action_scale": 0.5})
     continuous.reset(day)
     lo, hi = product_range(params)
     for setpoint in np.linspace(day.demand_mol_s - (day.demand_mol_s - lo) / 2,
                                 day.demand_mol_s + (hi - day.demand_mol_s) / 2, 7):
         assert continuous.setpoint(setpoint_action(continuous, setpoint)) == pytest.approx(setpoint)
-    levels = make_action_map("rl_lmpc", params, None, LEVELS)
+    levels = make_action_map(agent, params, None, LEVELS)
     levels.reset(day)
     assert int(setpoint_action(levels, hi + 5.0)) == 4 and int(setpoint_action(levels, day.demand_mol_s)) == 2
     assert int(setpoint_action(levels, lo + 0.1)) == 0
@@ -275,13 +278,14 @@ def test_price_positions_rank_the_day_and_keep_the_settle_tail_off_the_dear_side
     assert dear.tolist() == [0, 2, 1, 5, 5]  # the last two are never dear
 
 
+@pytest.mark.parametrize("agent", ["rl_lmpc", "direct_rl"])
 @pytest.mark.parametrize("kind", ["rank_pairs", "rank_share", "rank_rule"])
-def test_the_rules_rank_action_plays_the_rules_schedule(params, day, kind):
+def test_the_rules_rank_action_plays_the_rules_schedule(params, day, kind, agent):
     """The rule's schedule is a constant rank action (its pair count; the whole paying share), so demonstrations
-    are exact."""
+    are exact, through either agent's setpoint map."""
     from baselines.rule import RuleOptions, rule_schedule
 
-    action_map = make_action_map("rl_lmpc", params, None, {"action": kind})
+    action_map = make_action_map(agent, params, None, {"action": kind})
     assert isinstance(action_map, RankActionMap) and action_map.space.shape == (1,)
     action_map.reset(day)
     schedule = rule_schedule(params, day, RuleOptions())
@@ -362,6 +366,38 @@ def test_rank_rule_centres_the_rule_and_trades_every_pair_at_plus_one(params, da
             assert centred.counts(np.array([max(cheap_threshold - 1e-6, -1.0)]))[0] <= centred.cheap[step] + 1e-4
 
 
+@pytest.mark.parametrize("pairs", [0, 1, 47, 48])
+def test_rank_rule_trades_every_pair_at_plus_one_whatever_the_rules_pairs(params, pairs):
+    """At +1 every pair of the day (48), at 0 the rule's P, at −1 none; each quarter hour's feature is the action
+    above which it is traded, 5 where it never is (the day's last positions)."""
+    action_map = make_action_map("rl_lmpc", params, None, {"action": "rank_rule"})
+    action_map.pairs = float(pairs)
+    assert action_map.counts(np.array([1.0])) == (48.0, 48.0)
+    assert action_map.counts(np.array([0.0])) == (pairs, pairs)
+    assert action_map.counts(np.array([-1.0])) == (0.0, 0.0)
+    actions = np.linspace(-1.0, 1.0, 2001)
+    for position in range(STEPS_PER_DAY):
+        action_map.cheap = action_map.dear = np.full(STEPS_PER_DAY, position)
+        threshold = float(action_map.features(type("At", (), {"step": 0})())[0])
+        traded = np.array([position < action_map.counts(np.array([a]))[0] for a in actions])
+        if position >= 48:
+            assert threshold == 5.0 and not traded.any()
+        else:
+            # Traded exactly above the threshold (to the grid's spacing).
+            assert np.all(traded[actions > threshold + 1e-3]) and not np.any(traded[actions < threshold - 1e-3])
+
+
+def test_a_guarded_direct_setpoint_returns_the_tank_to_its_target(params, day):
+    env = make_env("direct_rl", params, [day], options={"action": "setpoint", "terminal_guard": True})
+    env.reset(seed=0)
+    done, info = False, {}
+    while not done:
+        _, _, done, _, info = env.step(np.ones(1, dtype=np.float32))
+    assert not info["plant_failed"]
+    assert abs(info["outputs"]["n_tank_mol"] - TERMINAL_TANK_MOL) / TERMINAL_TANK_MOL < 0.02
+    assert info["product_setpoint_mol_s"] < params.demand_mol_s + 1e-6  # the guard was acting at the end
+
+
 def test_reachable_setpoint_leaves_a_setpoint_alone_while_the_tank_can_return_in_time():
     demand, lower, upper, dt = 20.0, 15.0, 25.0, 900.0
     # 50 intervals to go: any setpoint in the range is kept.
@@ -400,8 +436,10 @@ def test_the_terminal_guard_brings_a_policy_that_always_overproduces_back_to_the
 
 
 def test_the_terminal_guard_needs_a_setpoint_and_a_boolean(params):
-    with pytest.raises(ValueError, match="terminal_guard holds a product setpoint; direct RL's 'centred' action"):
-        make_action_map("direct_rl", params, None, {"terminal_guard": True})
+    for four_inputs in ("centred", "seed"):
+        with pytest.raises(ValueError, match=f"terminal_guard holds a product setpoint; direct RL's '{four_inputs}'"):
+            make_action_map("direct_rl", params, None, {"action": four_inputs, "terminal_guard": True})
+    assert make_action_map("rl_lmpc", params, None, {"terminal_guard": True}).terminal_guard
     with pytest.raises(ValueError, match="terminal_guard = 1: expected bool"):
         EnvOptions.from_mapping({"terminal_guard": 1})
 
