@@ -387,17 +387,6 @@ def test_rank_rule_trades_every_pair_at_plus_one_whatever_the_rules_pairs(params
             assert np.all(traded[actions > threshold + 1e-3]) and not np.any(traded[actions < threshold - 1e-3])
 
 
-def test_a_guarded_direct_setpoint_returns_the_tank_to_its_target(params, day):
-    env = make_env("direct_rl", params, [day], options={"action": "setpoint", "terminal_guard": True})
-    env.reset(seed=0)
-    done, info = False, {}
-    while not done:
-        _, _, done, _, info = env.step(np.ones(1, dtype=np.float32))
-    assert not info["plant_failed"]
-    assert abs(info["outputs"]["n_tank_mol"] - TERMINAL_TANK_MOL) / TERMINAL_TANK_MOL < 0.02
-    assert info["product_setpoint_mol_s"] < params.demand_mol_s + 1e-6  # the guard was acting at the end
-
-
 def test_reachable_setpoint_leaves_a_setpoint_alone_while_the_tank_can_return_in_time():
     demand, lower, upper, dt = 20.0, 15.0, 25.0, 900.0
     # 50 intervals to go: any setpoint in the range is kept.
@@ -415,23 +404,25 @@ def test_reachable_setpoint_leaves_a_setpoint_alone_while_the_tank_can_return_in
     assert reachable_setpoint(25.0, 50.0 * dt, 5, demand, lower, upper, 8) == lower
 
 
-def test_the_terminal_guard_brings_a_policy_that_always_overproduces_back_to_the_target(params, day):
-    guarded = {"action": "centred", "terminal_guard": True}
-    assert EnvOptions.from_mapping(guarded).record()["terminal_guard"] is True
-    assert "terminal_guard" not in EnvOptions().record()  # an unguarded agent's identity as before
-    env = make_env("rl_lmpc", params, [day], options=guarded)
+def _last_info_at_the_top(env) -> dict:
+    """Play a day at action +1 (the product range's top) and return the last step's info."""
     env.reset(seed=0)
     done, info = False, {}
     while not done:
         _, _, done, _, info = env.step(np.ones(1, dtype=np.float32))
+    return info
+
+
+@pytest.mark.parametrize(("agent", "action"), [("rl_lmpc", "centred"), ("direct_rl", "setpoint")])
+def test_the_terminal_guard_brings_a_policy_that_always_overproduces_back_to_the_target(params, day, agent, action):
+    guarded = {"action": action, "terminal_guard": True}
+    assert EnvOptions.from_mapping(guarded).record()["terminal_guard"] is True
+    assert "terminal_guard" not in EnvOptions().record()  # an unguarded agent's identity as before
+    info = _last_info_at_the_top(make_env(agent, params, [day], options=guarded))
     assert not info["plant_failed"]
     assert abs(info["outputs"]["n_tank_mol"] - TERMINAL_TANK_MOL) / TERMINAL_TANK_MOL < 0.02
-    assert info["product_setpoint_mol_s"] < params.demand_mol_s + 1e-9  # the guard was acting at the end
-    unguarded = make_env("rl_lmpc", params, [day])
-    unguarded.reset(seed=0)
-    done = False
-    while not done:
-        _, _, done, _, info = unguarded.step(np.ones(1, dtype=np.float32))
+    assert info["product_setpoint_mol_s"] < params.demand_mol_s + 1e-6  # the guard was acting at the end
+    info = _last_info_at_the_top(make_env(agent, params, [day], options={"action": action}))
     assert info["outputs"]["n_tank_mol"] - TERMINAL_TANK_MOL > 0.1 * TERMINAL_TANK_MOL
 
 
