@@ -25,9 +25,10 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.actions import ActionMap, LevelsActionMap, RankActionMap, SetpointActionMap
+from agents.actions import ActionMap, LevelsActionMap, SetpointActionMap
 from agents.envs import AsuEnv
 from agents.observations import EnvOptions
+from agents.rank_actions import RankActionMap
 from benchmark.options import options_from_mapping
 from benchmark.units import STEPS_PER_DAY
 

@@ -61,7 +61,7 @@ class RuleOptions:
 
 def price_orders(prices: np.ndarray, settle_steps: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The quarter hours from the cheapest up, and from the dearest down among all but the last ``settle_steps``
-    (ties in time order): the rankings the rule pairs, and `agents.actions.RankActionMap` acts on."""
+    (ties in time order): the rankings the rule pairs, and `agents.rank_actions.RankActionMap` acts on."""
     p = np.asarray(prices, dtype=float)
     return np.argsort(p, kind="stable"), np.argsort(-p[: max(0, p.size - settle_steps)], kind="stable")
 

@@ -11,14 +11,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from agents import sb3, validation
-from agents.actions import (
-    LevelsActionMap,
-    RankActionMap,
-    SteadyMapActionMap,
-    make_action_map,
-    price_positions,
-    reachable_setpoint,
-)
+from agents.actions import LevelsActionMap, SteadyMapActionMap, make_action_map, reachable_setpoint
 from agents.demonstrations import (
     DemonstrationBuffer,
     DemonstrationOptions,
@@ -30,6 +23,7 @@ from agents.demonstrations import (
 from agents.envs import make_env
 from agents.observations import EnvOptions
 from agents.policy import PolicyController
+from agents.rank_actions import RankActionMap, price_positions
 from agents.training import Sb3Trainer, train, validation_scenarios
 from agents.training_options import Sb3TrainingOptions
 from baselines.lmpc import product_range
@@ -453,7 +447,7 @@ def test_direct_rls_setpoint_actions_go_through_the_steady_state_map(params, day
     calculator = target_calculator(params, day.demand_mol_s)
     setpoint = action_map.setpoint(np.array([0.5]))
     assert day.demand_mol_s < setpoint < product_range(params)[1]
-    holdup = calculator.sump_holdup_mol(setpoint)
+    _, holdup = calculator.inputs_and_sump_holdup(setpoint)
     state = calculator.reference.state
     for excess in (0.0, 450.0):
         observation = Observation(step=10, time_s=9_000.0, state=state, outputs={"sump_holdup_mol": holdup + excess},

@@ -198,9 +198,10 @@ class TargetCalculator:
         a, b, w = self._bracket(production_mol_s)
         return (1.0 - w) * a.inputs + w * b.inputs
 
-    def sump_holdup_mol(self, production_mol_s: float) -> float:
+    def inputs_and_sump_holdup(self, production_mol_s: float) -> tuple[np.ndarray, float]:
+        """The target's inputs and its sump holdup [mol], from one look-up (a plant step's map needs both)."""
         a, b, w = self._bracket(production_mol_s)
-        return (1.0 - w) * a.sump_holdup_mol + w * b.sump_holdup_mol
+        return (1.0 - w) * a.inputs + w * b.inputs, (1.0 - w) * a.sump_holdup_mol + w * b.sump_holdup_mol
 
     def outputs(self, production_mol_s: float) -> dict[str, float]:
         a, b, w = self._bracket(production_mol_s)
